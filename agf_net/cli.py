@@ -1,0 +1,143 @@
+"""``agf-net`` command line: the only module that knows argv and exit codes.
+
+Exit codes: 0 success; 2 bad input or usage (one line on stderr, nothing
+written); 3 a solver did not converge (nothing written).  Every command that
+prints a result ends stdout with one JSON line of its headline figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+from .errors import ConvergenceError, InputError
+
+EXIT_OK, EXIT_INPUT, EXIT_CONVERGENCE = 0, 2, 3
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        raise InputError(f"usage: {message}")
+
+
+def _json_default(o):
+    try:
+        import numpy as np
+
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+    except ImportError:  # pragma: no cover
+        pass
+    return str(o)
+
+
+def print_json(obj) -> None:
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        return v
+
+    print(json.dumps(clean(obj), default=_json_default))
+
+
+def _positive_float(name):
+    def conv(text):
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+        if not (math.isfinite(v) and v > 0):
+            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text!r}")
+        return v
+
+    return conv
+
+
+# ----------------------------------------------------------------------------
+def cmd_relax(args) -> int:
+    from .io import load_network, save_network
+    from .solvers import relax
+
+    net = load_network(args.input)
+    t0 = time.perf_counter()
+    res = relax(net, method=args.method, ftol=args.ftol)
+    seconds = time.perf_counter() - t0
+    if not res.converged:
+        raise ConvergenceError(f"{res.method} did not converge: {res.message}; residual max|F| = "
+                               f"{res.max_force:.3e} after {res.iterations} iterations", res)
+    save_network(res.network, args.out)
+    out = res.summary()
+    out["seconds"] = seconds
+    out["n"] = net.n
+    print(f"relaxed {net.n} disks, {net.n_bonds} bonds with {res.method}: "
+          f"{res.iterations} iterations, max|F| = {res.max_force:.3e}, E = {res.energy:.12g}")
+    print_json(out)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="agf-net", description="Active granular fluid model: sparse network solver.")
+    sub = p.add_subparsers(dest="command", parser_class=_Parser)
+    sub.required = True
+    r = sub.add_parser("relax", help="mechanical equilibrium of a network file")
+    r.add_argument("input")
+    r.add_argument("--out", required=True)
+    r.add_argument("--method", default="newton")
+    r.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12)
+    r.set_defaults(func=cmd_relax)
+    for name, register in _EXTRA_COMMANDS:
+        register(sub)
+    return p
+
+
+_EXTRA_COMMANDS: list = []
+
+
+def extra_command(name):
+    """Decorator used by other modules to add sub-commands (run, check, analyze, ...)."""
+
+    def deco(register):
+        _EXTRA_COMMANDS.append((name, register))
+        return register
+
+    return deco
+
+
+def _load_extra_commands():
+    import importlib
+
+    for mod in ("agf_net.run_cli", "agf_net.analysis_cli", "agf_net.check_cli", "agf_net.sweep"):
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name != mod:
+                raise
+
+
+def main(argv=None) -> int:
+    _load_extra_commands()
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        return args.func(args)
+    except InputError as exc:
+        print(f"agf-net: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except ConvergenceError as exc:
+        print(f"agf-net: not converged: {exc}", file=sys.stderr)
+        return EXIT_CONVERGENCE
+    except KeyboardInterrupt:
+        print("agf-net: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

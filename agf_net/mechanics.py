@@ -1,0 +1,231 @@
+"""Energy, forces, sparse Hessian and particle stress of a network.
+
+Pure functions of positions and a :class:`~agf_net.network.Network`.  The pair
+law (:mod:`agf_net.pair`) is mapped here over a :class:`PairList`: the bonds
+(full harmonic springs) followed by non-bonded candidate pairs (repulsive only
+while overlapping).  Displacements come from :meth:`Box.minimum_image` only.
+
+Conventions: ``dr_p = x_j - x_i`` for pair ``p = (i, j)``; ``F = -dE/dx``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from . import pair as pairlaw
+from .network import Network, pairs_within
+
+
+class PairList:
+    """Bonds plus non-bonded candidate pairs within ``max(d) + skin`` (a Verlet list).
+
+    The candidate list stays valid while no disk has moved more than
+    ``skin / 2`` since it was built (diameters only shrink in this model, which
+    keeps it valid under constriction).  ``epoch`` increments on every rebuild,
+    so sparsity patterns keyed on it can be reused in between.
+
+    Parameters
+    ----------
+    net : Network
+    skin : float
+        Extra range of the candidate list, in small-disk diameters.
+    """
+
+    def __init__(self, net: Network, skin: float = 0.3):
+        self.skin = float(skin)
+        self.box = net.box
+        self.bonds = net.bonds
+        self.n = net.n
+        self.epoch = -1
+        self._max_diam = float(net.diam.max())
+        self.rebuild(net.pos)
+
+    def rebuild(self, pos: np.ndarray) -> None:
+        cand = pairs_within(pos, self.box, self._max_diam + self.skin)
+        if self.bonds.size and cand.size:
+            bkey = self.bonds[:, 0] * self.n + self.bonds[:, 1]
+            ckey = cand[:, 0] * self.n + cand[:, 1]
+            cand = cand[~np.isin(ckey, bkey)]
+        self.pairs = np.concatenate([self.bonds, cand]).astype(np.int64)
+        self.i = self.pairs[:, 0].copy()
+        self.j = self.pairs[:, 1].copy()
+        self.bonded = np.zeros(len(self.pairs), dtype=bool)
+        self.bonded[: len(self.bonds)] = True
+        self.ref_pos = np.array(pos, dtype=np.float64, copy=True)
+        self.epoch += 1
+
+    def update(self, pos: np.ndarray, diam: np.ndarray | None = None) -> bool:
+        """Rebuild if needed; return True when the pair set (and so the pattern) changed."""
+        grew = diam is not None and float(diam.max()) > self._max_diam
+        if grew:
+            self._max_diam = float(diam.max())
+        disp = pos - self.ref_pos
+        if grew or float(np.max(np.einsum("ij,ij->i", disp, disp))) > (0.5 * self.skin) ** 2:
+            self.rebuild(pos)
+            return True
+        return False
+
+
+def _geometry(pos, net: Network, plist: PairList):
+    dr = net.box.minimum_image(pos[plist.j] - pos[plist.i])
+    r = np.sqrt(np.einsum("ij,ij->i", dr, dr))
+    dij = 0.5 * (net.diam[plist.i] + net.diam[plist.j])
+    on = plist.bonded | (r < dij)
+    return dr, r, dij, on
+
+
+def _tether_disp(pos, net: Network):
+    return net.box.minimum_image(pos - net.tether_anchor)
+
+
+def energy(pos, net: Network, plist: PairList) -> float:
+    """Total energy (pairs + tethers)."""
+    _, r, dij, on = _geometry(pos, net, plist)
+    e, _, _ = pairlaw.harmonic(r[on], dij[on])
+    total = float(np.sum(e))
+    if net.has_tethers:
+        u = _tether_disp(pos, net)
+        total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
+    return total
+
+
+def energy_forces(pos, net: Network, plist: PairList):
+    """Energy and forces ``(N, 2)``; forces obey Newton's third law pair by pair."""
+    dr, r, dij, on = _geometry(pos, net, plist)
+    dr, r, dij = dr[on], r[on], dij[on]
+    e, de, _ = pairlaw.harmonic(r, dij)
+    fvec = (de / r)[:, None] * dr  # force on i (dE/dx_i = -de * n)
+    n = net.n
+    ii, jj = plist.i[on], plist.j[on]
+    forces = np.empty((n, 2))
+    for k in range(2):
+        forces[:, k] = np.bincount(ii, fvec[:, k], minlength=n) - np.bincount(jj, fvec[:, k], minlength=n)
+    total = float(np.sum(e))
+    if net.has_tethers:
+        u = _tether_disp(pos, net)
+        total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
+        forces -= net.tether_k[:, None] * u
+    return total, forces
+
+
+def max_force(forces: np.ndarray) -> float:
+    """The one convergence measure of agf-net: ``max_i |F_i|``."""
+    return float(np.sqrt(np.max(np.einsum("ij,ij->i", forces, forces)))) if len(forces) else 0.0
+
+
+def pair_stiffness(pos, net: Network, plist: PairList):
+    """2x2 stiffness blocks ``K_p = V'' n n^T + (V'/r)(I - n n^T)`` (P, 2, 2), zero where off."""
+    dr, r, dij, on = _geometry(pos, net, plist)
+    _, de, d2e = pairlaw.harmonic(r, dij)
+    rs = np.where(r > 0, r, 1.0)
+    nvec = dr / rs[:, None]
+    nn = nvec[:, :, None] * nvec[:, None, :]
+    t = (de / rs)[:, None, None]
+    K = d2e[:, None, None] * nn + t * (np.eye(2)[None] - nn)
+    K[~on] = 0.0
+    return K
+
+
+class HessianPattern:
+    """Fixed CSC pattern of the Hessian for one pair-list epoch, with pinned dofs removed.
+
+    Assembly is one ``bincount`` into the stored ``data`` layout, so the matrix's
+    pattern is identical between calls and a symbolic factorisation can be reused.
+
+    Parameters
+    ----------
+    plist : PairList
+    n : int
+        Number of disks.
+    fixed : (k,) int
+        Degrees of freedom (``2*i + axis``) removed from the matrix (pinning).
+    lower : bool
+        Store only the lower triangle (what CHOLMOD reads).
+    """
+
+    def __init__(self, plist: PairList, n: int, fixed=(), lower: bool = True):
+        self.epoch = plist.epoch
+        self.fixed = tuple(int(f) for f in fixed)
+        self.lower = lower
+        ndof = 2 * n
+        keep = np.ones(ndof, dtype=bool)
+        keep[list(self.fixed)] = False
+        newidx = np.full(ndof, -1, dtype=np.int64)
+        newidx[keep] = np.arange(int(keep.sum()))
+        self.keep = keep
+        self.nred = int(keep.sum())
+        i, j = plist.i, plist.j
+        a = np.array([0, 0, 1, 1])
+        b = np.array([0, 1, 0, 1])
+        # entry order per pair: block (i,i), (j,j), (i,j), (j,i); each block 4 entries (a,b)
+        ri = 2 * i[:, None] + a[None]
+        rj = 2 * j[:, None] + a[None]
+        ci = 2 * i[:, None] + b[None]
+        cj = 2 * j[:, None] + b[None]
+        rows = np.concatenate([ri, rj, ri, rj], axis=1).ravel()
+        cols = np.concatenate([ci, cj, cj, ci], axis=1).ravel()
+        diag = np.arange(ndof)
+        rows = np.concatenate([rows, diag])
+        cols = np.concatenate([cols, diag])
+        rr, cc = newidx[rows], newidx[cols]
+        ok = (rr >= 0) & (cc >= 0)
+        if lower:
+            ok &= rr >= cc
+        self.entry_ok = ok
+        key = cc[ok] * self.nred + rr[ok]
+        uniq, inv = np.unique(key, return_inverse=True)
+        self.inv = inv.ravel()
+        self.nnz = len(uniq)
+        self.indices = (uniq % self.nred).astype(np.int32)
+        colcount = np.bincount(uniq // self.nred, minlength=self.nred)
+        self.indptr = np.concatenate([[0], np.cumsum(colcount)]).astype(np.int32)
+        self.n_pair_entries = 16 * len(i)
+        diag_red = newidx[diag]
+        self._diag_pos = None
+        self.diag_dofs = diag_red
+
+    def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
+        """Matrix from pair blocks ``K`` (P,2,2) and an extra diagonal (2N,) (tethers)."""
+        kf = K.reshape(len(K), 4)
+        vals = np.concatenate([kf, kf, -kf, -kf], axis=1).ravel()
+        d = np.zeros(2 * (len(self.keep) // 2)) if diag_extra is None else diag_extra
+        vals = np.concatenate([vals, d])
+        data = np.bincount(self.inv, weights=vals[self.entry_ok], minlength=self.nnz)
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.nred, self.nred))
+
+
+def tether_diagonal(net: Network) -> np.ndarray | None:
+    if not net.has_tethers:
+        return None
+    return np.repeat(net.tether_k, 2)
+
+
+def hessian(net: Network, pos=None, plist: PairList | None = None) -> sp.csr_matrix:
+    """Full sparse Hessian ``(2N, 2N)`` (dof ``2*i + axis``), symmetric, all entries."""
+    pos = net.pos if pos is None else pos
+    plist = PairList(net) if plist is None else plist
+    pat = HessianPattern(plist, net.n, lower=False)
+    return pat.assemble(pair_stiffness(pos, net, plist), tether_diagonal(net)).tocsr()
+
+
+def particle_stress(net: Network, pos=None, plist: PairList | None = None) -> np.ndarray:
+    """Particle stress sigma(i) of Eq. (5): ``sum_j (r_ij/d_ij - 1)`` over interacting partners.
+
+    Partners are the bonded disks and the overlapping non-bonded ones; tethers do
+    not count.  Positive = tensile.  Returns (N,) float64.
+
+    Examples
+    --------
+    Two bonded disks stretched to r = 1.2 d: each carries sigma = 0.2.
+    """
+    pos = net.pos if pos is None else pos
+    plist = PairList(net) if plist is None else plist
+    _, r, dij, on = _geometry(pos, net, plist)
+    s = pairlaw.strain(r[on], dij[on])
+    ii, jj = plist.i[on], plist.j[on]
+    return np.bincount(ii, s, minlength=net.n) + np.bincount(jj, s, minlength=net.n)
+
+
+def net_energy_forces(net: Network):
+    """Convenience: energy and forces of a network at its own positions."""
+    return energy_forces(net.pos, net, PairList(net))

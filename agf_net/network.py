@@ -1,0 +1,189 @@
+"""The bonded disk network: positions, diameters, bonds, box, states, tethers.
+
+A :class:`Network` is a small immutable-by-convention dataclass; functions that
+change it (:func:`constrict`, :meth:`Network.with_positions`) return a new one.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .box import Box
+from .errors import InputError
+
+INACTIVE, ACTIVE, CONSTRICTED = 0, 1, 2
+STATE_NAMES = ("inactive", "active", "constricted")
+
+
+@dataclass(frozen=True, eq=False)
+class Network:
+    """A bonded disk network.
+
+    Attributes
+    ----------
+    pos : (N, 2) float64
+        Disk centres (any finite x; the box maps them).
+    diam : (N,) float64
+        Current diameters.
+    bonds : (M, 2) int64
+        Bonded pairs ``i < j``, each once.
+    box : Box
+    state : (N,) int8 or None
+        0 inactive, 1 active, 2 constricted.
+    tether_anchor : (N, 2) float64 or None
+    tether_k : (N,) float64 or None
+        Tether stiffness, 0 for untethered disks.
+    """
+
+    pos: np.ndarray
+    diam: np.ndarray
+    bonds: np.ndarray
+    box: Box
+    state: np.ndarray | None = None
+    tether_anchor: np.ndarray | None = None
+    tether_k: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        validate(self)
+
+    @property
+    def n(self) -> int:
+        return self.pos.shape[0]
+
+    @property
+    def n_bonds(self) -> int:
+        return self.bonds.shape[0]
+
+    @property
+    def has_tethers(self) -> bool:
+        return self.tether_k is not None and bool(np.any(self.tether_k > 0))
+
+    def with_positions(self, pos: np.ndarray) -> "Network":
+        return replace(self, pos=np.asarray(pos, dtype=np.float64))
+
+    def bond_images(self) -> np.ndarray:
+        """(M, 2) integer image shift of each bond: ``x_j - x_i + shift*L`` is the bond vector.
+
+        Derived by minimum image from the current positions (bond lengths are far
+        below half the box; :func:`validate` checks that at load time).
+        """
+        i, j = self.bonds.T
+        raw = self.pos[j] - self.pos[i]
+        return (-self.box.image_shift(raw)).astype(np.int64)
+
+
+def _fail(msg: str):
+    raise InputError(msg)
+
+
+def validate(net: Network) -> None:
+    """Check shapes, finiteness, indices and diameters; raise :class:`InputError`."""
+    object.__setattr__(net, "pos", np.ascontiguousarray(net.pos, dtype=np.float64))
+    object.__setattr__(net, "diam", np.ascontiguousarray(net.diam, dtype=np.float64))
+    object.__setattr__(net, "bonds", np.ascontiguousarray(net.bonds, dtype=np.int64).reshape(-1, 2))
+    pos, diam, bonds = net.pos, net.diam, net.bonds
+    if pos.ndim != 2 or pos.shape[1] != 2:
+        _fail(f"pos must have shape (N, 2), got {pos.shape}")
+    n = pos.shape[0]
+    if n < 2:
+        _fail(f"a network needs at least 2 disks, got {n}")
+    if diam.shape != (n,):
+        _fail(f"diam must have shape ({n},), got {diam.shape}")
+    if not np.all(np.isfinite(pos)):
+        _fail("pos contains NaN or inf")
+    if not np.all(np.isfinite(diam)):
+        _fail("diam contains NaN or inf")
+    if np.any(diam <= 0):
+        _fail(f"diam must be positive (disk {int(np.argmin(diam))} has {float(diam.min())})")
+    if bonds.size:
+        if bonds.min() < 0 or bonds.max() >= n:
+            _fail(f"bond index out of range [0, {n})")
+        if np.any(bonds[:, 0] == bonds[:, 1]):
+            _fail(f"self-bond on disk {int(bonds[bonds[:, 0] == bonds[:, 1]][0, 0])}")
+        if np.any(bonds[:, 0] > bonds[:, 1]):
+            _fail("bonds must be stored with i < j")
+        key = bonds[:, 0] * n + bonds[:, 1]
+        if np.unique(key).size != key.size:
+            _fail("duplicate bond")
+        dr = net.box.minimum_image(pos[bonds[:, 1]] - pos[bonds[:, 0]])
+        half = 0.5 * net.box.lengths[net.box.periodic]
+        if half.size and np.any(np.abs(dr[:, net.box.periodic]) >= half - 1e-12):
+            _fail("a bond is longer than half the periodic box: its image is ambiguous")
+    if net.state is not None:
+        st = np.asarray(net.state)
+        if st.shape != (n,):
+            _fail(f"state must have shape ({n},), got {st.shape}")
+        if not np.all(np.isin(st, (INACTIVE, ACTIVE, CONSTRICTED))):
+            _fail("state values must be 0 (inactive), 1 (active) or 2 (constricted)")
+        object.__setattr__(net, "state", st.astype(np.int8))
+    if (net.tether_anchor is None) != (net.tether_k is None):
+        _fail("tether_anchor and tether_k go together")
+    if net.tether_k is not None:
+        anc = np.asarray(net.tether_anchor, dtype=np.float64)
+        k = np.asarray(net.tether_k, dtype=np.float64)
+        if anc.shape != (n, 2) or k.shape != (n,):
+            _fail(f"tether_anchor must be ({n}, 2) and tether_k ({n},)")
+        if not (np.all(np.isfinite(anc)) and np.all(np.isfinite(k))):
+            _fail("tether_anchor or tether_k contains NaN or inf")
+        if np.any(k < 0):
+            _fail("tether_k must be >= 0")
+        object.__setattr__(net, "tether_anchor", anc)
+        object.__setattr__(net, "tether_k", k)
+
+
+def pairs_within(pos: np.ndarray, box: Box, rmax: float) -> np.ndarray:
+    """All pairs ``i < j`` with minimum-image distance below ``rmax``: (P, 2) int64.
+
+    Complexity O(N log N) with a k-d tree; periodic directions handled by the box.
+    """
+    wrapped, boxsize = box.kdtree_boxsize(pos)
+    if np.any(rmax >= 0.5 * box.lengths[box.periodic]):
+        raise InputError(f"interaction range {rmax:.3g} exceeds half the periodic box")
+    tree = cKDTree(wrapped, boxsize=boxsize)
+    pairs = tree.query_pairs(rmax, output_type="ndarray").astype(np.int64)
+    if pairs.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs.sort(axis=1)
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    return pairs[order]
+
+
+def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1) -> np.ndarray:
+    """Bonds between pairs with ``r_ij <= cutoff * d_ij`` (paper, Eq. 1).
+
+    Returns (M, 2) int64 sorted pairs ``i < j``.  Only minimum images are
+    considered, so along a free direction no pair is bonded "through" the edge.
+    """
+    cand = pairs_within(pos, box, cutoff * float(diam.max()) * (1 + 1e-12))
+    if cand.size == 0:
+        return cand
+    dr = box.minimum_image(pos[cand[:, 1]] - pos[cand[:, 0]])
+    r = np.hypot(dr[:, 0], dr[:, 1])
+    dij = 0.5 * (diam[cand[:, 0]] + diam[cand[:, 1]])
+    return cand[r <= cutoff * dij]
+
+
+def constrict(net: Network, idx, factor: float) -> Network:
+    """Return a copy where disks ``idx`` have diameter ``factor * d`` and state constricted."""
+    diam = net.diam.copy()
+    diam[idx] *= factor
+    state = None
+    if net.state is not None:
+        state = net.state.copy()
+        state[idx] = CONSTRICTED
+    return replace(net, diam=diam, state=state)
+
+
+def bonded_neighbors(net: Network):
+    """CSR-style adjacency of the bond graph: (indptr (N+1,), indices)."""
+    n = net.n
+    i, j = net.bonds.T
+    rows = np.concatenate([i, j])
+    cols = np.concatenate([j, i])
+    order = np.lexsort((cols, rows))
+    counts = np.bincount(rows, minlength=n)
+    indptr = np.concatenate([[0], np.cumsum(counts)])
+    return indptr, cols[order]

@@ -1,0 +1,44 @@
+"""Scalar pair law of the AGF model (paper, Eqs. 1-2 and 6).
+
+Both the repulsion and the adhesion are the same harmonic expression
+``V(r) = (eps/2) (1 - r/d)^2``; what differs is *where* it acts (bonded pairs at
+all r, non-bonded pairs only for r < d).  That selection is made where the law
+is mapped over pairs (:mod:`agf_net.mechanics`), not here.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def harmonic(r: np.ndarray, d: np.ndarray, eps: float = 1.0):
+    """Energy and its first two radial derivatives.
+
+    Parameters
+    ----------
+    r, d : (P,) float
+        Pair distances and contact distances ``d_ij = (d_i + d_j)/2``.
+
+    Returns
+    -------
+    e, de, d2e : (P,) float
+        ``V``, ``dV/dr`` and ``d2V/dr2``.
+
+    Examples
+    --------
+    >>> harmonic(np.array([0.9]), np.array([1.0]))[0]
+    array([0.005])
+    """
+    x = 1.0 - r / d
+    e = 0.5 * eps * x * x
+    de = -eps * x / d
+    d2e = eps / (d * d)
+    return e, de, d2e
+
+
+def strain(r: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """``r/d - 1``: a pair's contribution to the particle stress of Eq. (5).
+
+    Eq. (5) reads ``sigma(i) = -sum_j (d_ij/eps) f_ij`` with ``f_ij = -dV/dr``;
+    for the harmonic law this is exactly ``sum_j (r_ij/d_ij - 1)``.
+    """
+    return r / d - 1.0

@@ -1,0 +1,58 @@
+"""Minimisers of a network's energy; all return :class:`MinimizeResult`.
+
+``relax(net, method=...)`` is the one entry point; every method uses the same
+convergence measure, ``max_i |F_i| <= ftol``.
+"""
+from __future__ import annotations
+
+from ..errors import ConvergenceError, InputError
+from .lbfgs import LBFGSSolver
+from .newton import NewtonSolver
+from .result import MinimizeResult
+
+METHODS = {"newton": NewtonSolver, "lbfgs": LBFGSSolver}
+
+
+def register(name, cls):
+    METHODS[name] = cls
+
+
+def make_solver(method: str = "newton", **options):
+    """A reusable solver object for ``method`` (keeps factorisations between calls)."""
+    try:
+        cls = METHODS[method]
+    except KeyError:
+        raise InputError(f"unknown method {method!r}; choose from {', '.join(sorted(METHODS))}") from None
+    return cls(**options)
+
+
+def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bool = False,
+          **options) -> MinimizeResult:
+    """Mechanical equilibrium of ``net``.
+
+    Parameters
+    ----------
+    net : Network
+    method : str
+        ``"newton"`` (default) or any registered method (``"fire"``, ``"md"``, ...).
+    ftol : float
+        Tolerance on ``max_i |F_i|``.
+    raise_on_failure : bool
+        Raise :class:`ConvergenceError` instead of returning ``converged=False``.
+
+    Examples
+    --------
+    >>> res = relax(net)                      # doctest: +SKIP
+    >>> res.converged, res.max_force <= 1e-12  # doctest: +SKIP
+    (True, True)
+    """
+    if not ftol > 0:
+        raise InputError(f"ftol must be positive, got {ftol}")
+    res = make_solver(method, ftol=ftol, **options).minimize(net)
+    if raise_on_failure and not res.converged:
+        raise ConvergenceError(f"{method}: {res.message} after {res.iterations} iterations "
+                               f"(max|F| = {res.max_force:.3e})", res)
+    return res
+
+
+__all__ = ["relax", "make_solver", "register", "MinimizeResult", "NewtonSolver", "METHODS"]

@@ -1,0 +1,94 @@
+"""Sparse symmetric positive-definite solves: CHOLMOD (fast path) or SciPy SuperLU.
+
+:class:`SPDSolver` keeps CHOLMOD's symbolic analysis while the matrix pattern
+(identified by a key the caller provides) stays the same, and refactorises in
+place.  Without scikit-sparse it falls back to SuperLU in symmetric mode, whose
+pivots then give the inertia, and says so once with a warning.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+try:  # pragma: no cover - depends on the installation
+    from sksparse import cholmod as _cholmod
+except Exception:  # ImportError, or a broken shared library
+    _cholmod = None
+
+HAVE_CHOLMOD = _cholmod is not None
+_warned = False
+
+
+class NotPositiveDefinite(Exception):
+    """The (shifted) matrix is not positive definite."""
+
+
+def default_backend() -> str:
+    return "cholmod" if HAVE_CHOLMOD else "scipy"
+
+
+class SPDSolver:
+    """Factorise ``H + shift*I`` and solve; reuse the symbolic analysis per pattern key.
+
+    Parameters
+    ----------
+    backend : {"auto", "cholmod", "scipy"}
+    """
+
+    def __init__(self, backend: str = "auto"):
+        global _warned
+        if backend == "auto":
+            backend = default_backend()
+            if backend == "scipy" and not _warned:
+                warnings.warn("scikit-sparse (CHOLMOD) is not available: using SciPy SuperLU, "
+                              "which is slower", RuntimeWarning, stacklevel=2)
+                _warned = True
+        if backend == "cholmod" and not HAVE_CHOLMOD:
+            raise ValueError("backend 'cholmod' requested but scikit-sparse is not installed")
+        if backend not in ("cholmod", "scipy"):
+            raise ValueError(f"unknown linear-algebra backend {backend!r}")
+        self.backend = backend
+        self.lower_only = backend == "cholmod"
+        self._key = None
+        self._factor = None
+        self.n_analyze = 0
+        self.n_factor = 0
+        self.n_solve = 0
+
+    def factorize(self, H: sp.csc_matrix, key, shift: float = 0.0) -> None:
+        """Raise :class:`NotPositiveDefinite` if ``H + shift*I`` is not SPD."""
+        self.n_factor += 1
+        if self.backend == "cholmod":
+            if key is None or key != self._key or self._factor is None:
+                self._factor = _cholmod.analyze(H, mode="auto")
+                self._key = key
+                self.n_analyze += 1
+            try:
+                self._factor.cholesky_inplace(H, beta=shift)
+            except _cholmod.CholmodNotPositiveDefiniteError as exc:
+                raise NotPositiveDefinite(str(exc)) from None
+            return
+        A = H if shift == 0.0 else H + shift * sp.identity(H.shape[0], format="csc")
+        try:
+            lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True})
+        except RuntimeError as exc:  # exactly singular
+            raise NotPositiveDefinite(str(exc)) from None
+        piv = lu.U.diagonal()
+        if not np.all(np.isfinite(piv)) or np.any(piv <= 0):
+            raise NotPositiveDefinite("a pivot is not positive")
+        self._factor = lu
+        self.n_analyze += 1
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        self.n_solve += 1
+        if self.backend == "cholmod":
+            return self._factor(b)
+        return self._factor.solve(b)
+
+    def stats(self) -> dict:
+        return {"backend": self.backend, "analyses": self.n_analyze,
+                "factorizations": self.n_factor, "solves": self.n_solve}

@@ -1,0 +1,189 @@
+"""Newton's method on the sparse Hessian with Cholesky solves (the default solver).
+
+One :class:`NewtonSolver` serves a whole run: it keeps the pair list, the
+Hessian pattern and CHOLMOD's symbolic analysis between equilibria as long as
+the network's bonds and the candidate pairs stay the same.
+
+Zero modes and indefiniteness
+-----------------------------
+Without tethers a network has two rigid-translation zero modes.  They are
+removed exactly by pinning one disk (its two rows/columns are dropped); because
+the forces sum to zero, the pinned disk is in balance when all others are.
+If the pinned Hessian is still not positive definite (floppy or buckling
+directions, compressed bonds), the solver shifts it, ``H + mu I``, escalating
+``mu`` by 10x until the factorisation succeeds and the step descends; each
+shift is recorded in ``stats["shifts"]``.  Tethered networks have no zero
+modes: nothing is pinned.
+
+Line search
+-----------
+Backtracking on the energy (Armijo).  Near round-off the predicted decrease
+is below the energy's own precision; there a step is accepted when the energy
+did not rise beyond round-off and ``max_i |F_i|`` decreased.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import mechanics as mech
+from ..network import Network
+from .linalg import NotPositiveDefinite, SPDSolver
+from .result import MinimizeResult
+
+EPS = np.finfo(float).eps
+
+
+class NewtonSolver:
+    """Reusable Newton minimiser.
+
+    Parameters
+    ----------
+    ftol : float
+        Convergence when ``max_i |F_i| <= ftol``.
+    maxiter : int
+    backend : {"auto", "cholmod", "scipy"}
+    max_step : float
+        Largest displacement of any disk in one step (a trust radius), in
+        small-disk diameters.
+    skin : float
+        Verlet skin of the candidate pair list.
+    """
+
+    method = "newton"
+
+    def __init__(self, ftol: float = 1e-12, maxiter: int = 100, backend: str = "auto",
+                 max_step: float = 0.5, skin: float = 0.3, shift_floor: float = 0.0):
+        self.ftol = float(ftol)
+        self.shift_floor = float(shift_floor)
+        self.maxiter = int(maxiter)
+        self.max_step = float(max_step)
+        self.skin = float(skin)
+        self.linear = SPDSolver(backend)
+        self._plist = None
+        self._pattern = None
+        self._topology = None
+
+    # ------------------------------------------------------------------
+    def _pair_list(self, net: Network) -> mech.PairList:
+        topo = (id(net.bonds), net.n, tuple(net.box.lengths), tuple(net.box.periodic))
+        if self._plist is None or topo != self._topology or not np.array_equal(self._plist.bonds, net.bonds):
+            self._plist = mech.PairList(net, skin=self.skin)
+            self._topology = topo
+            self._pattern = None
+        else:
+            self._plist.update(net.pos, net.diam)
+        return self._plist
+
+    def _fixed_dofs(self, net: Network, pos, plist) -> tuple:
+        """Pin the disk with most interacting partners (never a rattler), unless tethered."""
+        if net.has_tethers:
+            return ()
+        _, _, _, on = mech._geometry(pos, net, plist)
+        degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
+        p = int(np.argmax(degree))
+        return (2 * p, 2 * p + 1)
+
+    def _hessian(self, pos, net, plist, fixed):
+        pat = self._pattern
+        if pat is None or pat.epoch != plist.epoch or pat.fixed != fixed:
+            pat = mech.HessianPattern(plist, net.n, fixed, lower=self.linear.lower_only)
+            self._pattern = pat
+        H = pat.assemble(mech.pair_stiffness(pos, net, plist), mech.tether_diagonal(net))
+        return H, pat
+
+    # ------------------------------------------------------------------
+    def minimize(self, net: Network) -> MinimizeResult:
+        t0 = time.perf_counter()
+        plist = self._pair_list(net)
+        pos = net.pos.copy()
+        fixed = self._fixed_dofs(net, pos, plist)
+        E, F = mech.energy_forces(pos, net, plist)
+        fmax = mech.max_force(F)
+        history = [fmax]
+        stats = {"shifts": [], "line_search_backtracks": 0, "pinned_dofs": list(fixed),
+                 "unshifted_last": None, "pair_list_rebuilds": 0}
+        nfac0 = self.linear.n_factor
+        message = "converged"
+        it = 0
+        floor = self.shift_floor
+        shift = floor
+        while fmax > self.ftol:
+            if not np.isfinite(fmax):
+                message = "non-finite forces"
+                break
+            if it >= self.maxiter:
+                message = f"no convergence in {self.maxiter} Newton iterations (max|F| = {fmax:.3e})"
+                break
+            it += 1
+            H, pat = self._hessian(pos, net, plist, fixed)
+            g = -F.ravel()[pat.keep]
+            step, shift = self._newton_step(H, g, pat, shift, stats)
+            if step is None:
+                message = "could not find a descent direction (Hessian shift escalation exhausted)"
+                break
+            full = np.zeros(2 * net.n)
+            full[pat.keep] = step
+            full = full.reshape(-1, 2)
+            longest = float(np.sqrt(np.max(np.einsum("ij,ij->i", full, full))))
+            alpha = min(1.0, self.max_step / longest) if longest > 0 else 1.0
+            slope = float(g @ step)
+            accepted = False
+            for _ in range(40):
+                trial = pos + alpha * full
+                if plist.update(trial):
+                    stats["pair_list_rebuilds"] += 1
+                Et, Ft = mech.energy_forces(trial, net, plist)
+                ft = mech.max_force(Ft)
+                noise = 64 * EPS * max(abs(E), abs(Et), 1e-300)
+                armijo = Et <= E + 1e-4 * alpha * slope
+                roundoff = abs(alpha * slope) < noise and Et - E <= noise and ft < fmax
+                if np.isfinite(Et) and (armijo or roundoff):
+                    accepted = True
+                    break
+                alpha *= 0.5
+                stats["line_search_backtracks"] += 1
+            if not accepted:
+                if shift <= floor:
+                    # the Newton direction failed: retry this iteration with a shifted Hessian
+                    shift = self._initial_shift(H)
+                    stats["shifts"].append({"iteration": it, "shift": shift, "why": "line search failed"})
+                    continue
+                message = f"line search failed at max|F| = {fmax:.3e}"
+                break
+            pos, E, F, fmax = trial, Et, Ft, ft
+            history.append(fmax)
+            shift = max(floor, 0.1 * shift)  # relax the shift after success
+            if shift < 1e-14:
+                shift = floor
+        converged = bool(fmax <= self.ftol)
+        if converged:
+            message = "converged" if it else "already at equilibrium"
+        stats["factorizations"] = self.linear.n_factor - nfac0
+        stats["seconds"] = time.perf_counter() - t0
+        stats["backend"] = self.linear.backend
+        return MinimizeResult(net.with_positions(pos), float(E), float(fmax), it, converged,
+                              message, history, self.method, stats)
+
+    @staticmethod
+    def _initial_shift(H) -> float:
+        return 1e-8 * float(np.max(np.abs(H.diagonal()))) + 1e-12
+
+    def _newton_step(self, H, g, pat, shift, stats):
+        """Solve ``(H + shift I) p = -g`` with shift escalation; return (p, shift)."""
+        key = (pat.epoch, pat.fixed, pat.nred)
+        for _ in range(30):
+            try:
+                self.linear.factorize(H, key, shift)
+                p = self.linear.solve(-g)
+                if np.all(np.isfinite(p)) and float(g @ p) < 0:
+                    stats["unshifted_last"] = shift == 0.0
+                    stats["last_shift"] = shift
+                    return p, shift
+                why = "not a descent direction"
+            except NotPositiveDefinite:
+                why = "not positive definite"
+            shift = max(self._initial_shift(H), 10.0 * shift)
+            stats["shifts"].append({"shift": shift, "why": why})
+        return None, shift

@@ -1,0 +1,53 @@
+"""The one result type of every minimiser."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class MinimizeResult:
+    """Outcome of a minimisation.
+
+    Attributes
+    ----------
+    network : Network
+        The input network with the final positions.
+    energy : float
+    max_force : float
+        ``max_i |F_i|`` at the final positions (the convergence measure).
+    iterations : int
+    converged : bool
+        ``max_force <= ftol``.
+    message : str
+    history : list of float
+        ``max_force`` after every iteration, starting with the initial state.
+    method : str
+    stats : dict
+        Method-specific counters (factorisations, shifts, fallbacks, seconds, ...).
+    """
+
+    network: object
+    energy: float
+    max_force: float
+    iterations: int
+    converged: bool
+    message: str
+    history: list = field(default_factory=list)
+    method: str = ""
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.network.pos
+
+    def summary(self) -> dict:
+        return {
+            "method": self.method,
+            "converged": bool(self.converged),
+            "max_force": float(self.max_force),
+            "iterations": int(self.iterations),
+            "energy": float(self.energy),
+            "message": self.message,
+        }

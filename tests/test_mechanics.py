@@ -1,0 +1,134 @@
+"""Energy, forces, Hessian and stress checked by independent computations."""
+import numpy as np
+import pytest
+
+from agf_net import mechanics as mech
+from agf_net.box import Box
+from agf_net.network import Network, build_bonds
+from conftest import random_network
+
+
+def fd_forces(net, plist, h=1e-6):
+    pos = net.pos.copy()
+    F = np.zeros_like(pos)
+    for i in range(net.n):
+        for a in range(2):
+            p1 = pos.copy(); p1[i, a] += h
+            p2 = pos.copy(); p2[i, a] -= h
+            F[i, a] = -(mech.energy(p1, net, plist) - mech.energy(p2, net, plist)) / (2 * h)
+    return F
+
+
+@pytest.mark.parametrize("periodic", [(True, False), (True, True)])
+def test_forces_match_finite_differences(periodic):
+    net = random_network(14, seed=3, periodic=periodic)
+    plist = mech.PairList(net)
+    # the configuration must contain both overlapping non-bonded pairs and pairs across the x edge
+    dr = net.pos[plist.j] - net.pos[plist.i]
+    assert np.any(np.abs(dr[:, 0]) > 3.0), "no pair across the periodic boundary"
+    _, r, dij, on = mech._geometry(net.pos, net, plist)
+    assert np.any(on & ~plist.bonded), "no overlapping non-bonded pair"
+    _, F = mech.energy_forces(net.pos, net, plist)
+    np.testing.assert_allclose(F, fd_forces(net, plist), atol=1e-8)
+
+
+def test_hessian_matches_finite_differences_of_forces():
+    net = random_network(14, seed=5)
+    plist = mech.PairList(net)
+    H = mech.hessian(net, plist=plist).toarray()
+    h = 1e-6
+    num = np.zeros_like(H)
+    for k in range(2 * net.n):
+        p1 = net.pos.copy().ravel(); p1[k] += h
+        p2 = net.pos.copy().ravel(); p2[k] -= h
+        _, F1 = mech.energy_forces(p1.reshape(-1, 2), net, plist)
+        _, F2 = mech.energy_forces(p2.reshape(-1, 2), net, plist)
+        num[:, k] = -(F1.ravel() - F2.ravel()) / (2 * h)
+    np.testing.assert_allclose(H, H.T, atol=1e-14)
+    np.testing.assert_allclose(H, num, atol=1e-6)
+
+
+def test_newton_third_law_and_translation_invariance():
+    net = random_network(20, seed=11, periodic=(True, True))
+    plist = mech.PairList(net)
+    E, F = mech.energy_forces(net.pos, net, plist)
+    np.testing.assert_allclose(F.sum(axis=0), 0.0, atol=1e-13)
+    shifted = net.pos + np.array([0.37, -1.9])
+    E2, F2 = mech.energy_forces(shifted, net, mech.PairList(net.with_positions(shifted)))
+    assert E2 == pytest.approx(E, rel=1e-12)
+    np.testing.assert_allclose(F2, F, atol=1e-12)
+    # the Hessian annihilates rigid translations
+    H = mech.hessian(net, plist=plist)
+    for t in (np.tile([1.0, 0.0], net.n), np.tile([0.0, 1.0], net.n)):
+        np.testing.assert_allclose(H @ t, 0.0, atol=1e-12)
+
+
+def test_stress_two_disks_by_hand():
+    box = Box([10.0, 10.0], [True, False])
+    net = Network(np.array([[1.0, 1.0], [2.2, 1.0]]), np.array([1.0, 1.0]), np.array([[0, 1]]), box)
+    np.testing.assert_allclose(mech.particle_stress(net), [0.2, 0.2])
+    E, F = mech.net_energy_forces(net)
+    assert E == pytest.approx(0.5 * 0.2**2)
+    # stretched bond pulls the disks together with |F| = eps/d * (r/d - 1)
+    np.testing.assert_allclose(F, [[0.2, 0.0], [-0.2, 0.0]], atol=1e-15)
+    # non-bonded overlapping pair: compressive, only while r < d
+    net2 = Network(np.array([[1.0, 1.0], [1.8, 1.0]]), np.array([1.0, 1.0]), np.zeros((0, 2), int), box)
+    np.testing.assert_allclose(mech.particle_stress(net2), [-0.2, -0.2])
+    net3 = Network(np.array([[1.0, 1.0], [2.2, 1.0]]), np.array([1.0, 1.0]), np.zeros((0, 2), int), box)
+    np.testing.assert_allclose(mech.particle_stress(net3), [0.0, 0.0])
+    assert mech.net_energy_forces(net3)[0] == 0.0
+
+
+def test_stress_triangle_by_hand():
+    # equilateral triangle of side 1.1 with unit disks, all bonded: each disk has 2 bonds at strain 0.1
+    box = Box([20.0, 20.0], [True, False])
+    s = 1.1
+    pos = np.array([[5.0, 5.0], [5.0 + s, 5.0], [5.0 + s / 2, 5.0 + s * np.sqrt(3) / 2]])
+    net = Network(pos, np.ones(3), np.array([[0, 1], [0, 2], [1, 2]]), box)
+    np.testing.assert_allclose(mech.particle_stress(net), [0.2, 0.2, 0.2])
+    # mixed sizes: d_ij = 1.05 for a 1.0-1.1 pair
+    net2 = Network(pos, np.array([1.0, 1.1, 1.0]), np.array([[0, 1], [0, 2], [1, 2]]), box)
+    e01 = s / 1.05 - 1
+    e02 = s / 1.0 - 1
+    e12 = s / 1.05 - 1
+    np.testing.assert_allclose(mech.particle_stress(net2), [e01 + e02, e01 + e12, e02 + e12])
+
+
+def test_stress_chain_through_periodic_boundary():
+    # three disks in a row across x = 0 of a box of length 3.3: a closed ring of three bonds
+    L = 3.3
+    box = Box([L, 10.0], [True, False])
+    pos = np.array([[0.2, 5.0], [1.3, 5.0], [L - 0.9, 5.0]])  # spacings 1.1, 1.1, 1.1 through the edge
+    net = Network(pos, np.ones(3), np.array([[0, 1], [1, 2], [0, 2]]), box)
+    np.testing.assert_allclose(mech.particle_stress(net), [0.2, 0.2, 0.2], atol=1e-12)
+    images = net.bond_images()
+    assert images[2, 0] == -1 and images[0, 0] == 0  # bond 0-2 goes through the edge
+    # the ring is in equilibrium by symmetry
+    _, F = mech.net_energy_forces(net)
+    np.testing.assert_allclose(F, 0.0, atol=1e-14)
+
+
+def test_no_bond_through_free_boundary():
+    box = Box([10.0, 10.0], [True, False])
+    pos = np.array([[5.0, 0.2], [5.0, 9.8], [0.1, 5.0], [9.9, 5.0]])
+    bonds = build_bonds(pos, np.ones(4), box)
+    assert bonds.tolist() == [[2, 3]]
+    bonds_xy = build_bonds(pos, np.ones(4), Box([10.0, 10.0], [True, True]))
+    assert bonds_xy.tolist() == [[0, 1], [2, 3]]
+
+
+def test_tether_energy_forces_hessian():
+    net = random_network(10, seed=2)
+    rng = np.random.default_rng(0)
+    from dataclasses import replace
+    k = np.where(rng.random(net.n) < 0.5, 0.3, 0.0)
+    net = replace(net, tether_anchor=net.pos + rng.normal(0, 0.2, (net.n, 2)), tether_k=k)
+    plist = mech.PairList(net)
+    _, F = mech.energy_forces(net.pos, net, plist)
+    np.testing.assert_allclose(F, fd_forces(net, plist), atol=1e-8)
+    H = mech.hessian(net, plist=plist).toarray()
+    # tethers break translation invariance: the Hessian is no longer singular along translations
+    assert np.linalg.norm(H @ np.tile([1.0, 0.0], net.n)) > 0.1
+    # tethers are not part of sigma(i)
+    free = replace(net, tether_anchor=None, tether_k=None)
+    np.testing.assert_allclose(mech.particle_stress(net), mech.particle_stress(free))
