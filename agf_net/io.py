@@ -109,3 +109,109 @@ def save_network(net: Network, path, stress=None) -> None:
             np.savez(fh, **arrays)
 
     atomic_write(path, write)
+
+
+# ----------------------------------------------------------------------------
+# run directories
+EVENTS_HEADER = "step,n,particle,stress,stress_max"
+
+
+def write_text(path, text: str) -> None:
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            fh.write(text)
+
+    atomic_write(path, write)
+
+
+def write_json(path, obj) -> None:
+    import json
+
+    from .cli import _json_default
+
+    write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
+
+
+def events_csv(events) -> str:
+    lines = [EVENTS_HEADER]
+    lines += [f"{e.step},{e.n},{e.particle},{e.stress!r},{e.stress_max!r}" for e in events]
+    return "\n".join(lines) + "\n"
+
+
+def read_events(path):
+    """Read ``events.csv``: a dict of numpy arrays keyed by the header names."""
+    path = Path(path)
+    try:
+        text = path.read_text().splitlines()
+    except OSError:
+        raise InputError(f"{path}: cannot read") from None
+    if not text or text[0].strip() != EVENTS_HEADER:
+        raise InputError(f"{path}: header must be '{EVENTS_HEADER}'")
+    rows = [ln.split(",") for ln in text[1:] if ln.strip()]
+    if any(len(r) != 5 for r in rows):
+        raise InputError(f"{path}: every row needs 5 fields")
+    try:
+        cols = list(zip(*rows)) if rows else [(), (), (), (), ()]
+        return {"step": np.array(cols[0], dtype=np.int64), "n": np.array(cols[1], dtype=np.int64),
+                "particle": np.array(cols[2], dtype=np.int64),
+                "stress": np.array(cols[3], dtype=np.float64),
+                "stress_max": np.array(cols[4], dtype=np.float64)}
+    except ValueError:
+        raise InputError(f"{path}: malformed number") from None
+
+
+def snapshot_name(n: int) -> str:
+    return f"n{int(n):03d}.npz"
+
+
+class GSDTrajectory:
+    """Append one frame per equilibrium to a GSD (HOOMD schema) file.
+
+    Types are the states (``inactive``, ``active``, ``constricted``); the particle
+    stress is logged as ``particles/stress``; the step and n as ``agf/step`` and
+    ``agf/n``.  GSD boxes are periodic in every direction: along a free y the box
+    height is the span of the disks plus a margin, and y is centred on zero.
+    """
+
+    TYPES = ["inactive", "active", "constricted"]
+
+    def __init__(self, path, box):
+        import gsd.hoomd
+
+        self.box = box
+        self.path = path
+        self._file = gsd.hoomd.open(name=str(path), mode="w")
+        self._y0 = None
+        self._ly = None
+
+    def append(self, net, stress, step: int, n: int) -> None:
+        import gsd.hoomd
+
+        pos = net.box.wrap(net.pos)
+        Lx, Ly = net.box.lengths
+        x = pos[:, 0] - 0.5 * Lx if net.box.periodic[0] else pos[:, 0]
+        if self._y0 is None:
+            if net.box.periodic[1]:
+                self._y0, self._ly = 0.5 * Ly, Ly
+            else:
+                self._y0 = 0.5 * (pos[:, 1].min() + pos[:, 1].max())
+                self._ly = 2.0 * (np.ptp(pos[:, 1]) + 4.0)
+        y = pos[:, 1] - self._y0
+        if net.box.periodic[1]:
+            y = y - Ly * np.floor(y / Ly + 0.5)
+        f = gsd.hoomd.Frame()
+        f.configuration.step = int(step)
+        f.configuration.dimensions = 2
+        f.configuration.box = [float(Lx), float(self._ly), 1.0, 0.0, 0.0, 0.0]
+        f.particles.N = net.n
+        f.particles.types = self.TYPES
+        f.particles.typeid = np.asarray(net.state, dtype=np.uint32)
+        f.particles.position = np.column_stack([x, y, np.zeros(net.n)]).astype(np.float32)
+        f.particles.diameter = net.diam.astype(np.float32)
+        f.log["particles/stress"] = np.asarray(stress, dtype=np.float64)
+        f.log["agf/n"] = np.array([n], dtype=np.int64)
+        f.log["agf/step"] = np.array([step], dtype=np.int64)
+        self._file.append(f)
+
+    def close(self) -> None:
+        self._file.close()

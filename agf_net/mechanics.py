@@ -127,14 +127,16 @@ def pair_stiffness(pos, net: Network, plist: PairList):
 
 
 class HessianPattern:
-    """Fixed CSC pattern of the Hessian for one pair-list epoch, with pinned dofs removed.
+    """Fixed CSC pattern of the Hessian for a set of pairs, with pinned dofs removed.
 
     Assembly is one ``bincount`` into the stored ``data`` layout, so the matrix's
     pattern is identical between calls and a symbolic factorisation can be reused.
+    Every diagonal entry is present (for shifts and tethers).
 
     Parameters
     ----------
-    plist : PairList
+    i, j : (P,) int
+        The pairs whose 2x2 blocks enter the matrix.
     n : int
         Number of disks.
     fixed : (k,) int
@@ -143,10 +145,10 @@ class HessianPattern:
         Store only the lower triangle (what CHOLMOD reads).
     """
 
-    def __init__(self, plist: PairList, n: int, fixed=(), lower: bool = True):
-        self.epoch = plist.epoch
+    def __init__(self, i, j, n: int, fixed=(), lower: bool = True):
         self.fixed = tuple(int(f) for f in fixed)
         self.lower = lower
+        self.n_pairs = len(i)
         ndof = 2 * n
         keep = np.ones(ndof, dtype=bool)
         keep[list(self.fixed)] = False
@@ -154,7 +156,8 @@ class HessianPattern:
         newidx[keep] = np.arange(int(keep.sum()))
         self.keep = keep
         self.nred = int(keep.sum())
-        i, j = plist.i, plist.j
+        i = np.asarray(i, dtype=np.int64)
+        j = np.asarray(j, dtype=np.int64)
         a = np.array([0, 0, 1, 1])
         b = np.array([0, 1, 0, 1])
         # entry order per pair: block (i,i), (j,j), (i,j), (j,i); each block 4 entries (a,b)
@@ -179,16 +182,13 @@ class HessianPattern:
         self.indices = (uniq % self.nred).astype(np.int32)
         colcount = np.bincount(uniq // self.nred, minlength=self.nred)
         self.indptr = np.concatenate([[0], np.cumsum(colcount)]).astype(np.int32)
-        self.n_pair_entries = 16 * len(i)
-        diag_red = newidx[diag]
-        self._diag_pos = None
-        self.diag_dofs = diag_red
+        self.ndof = ndof
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """Matrix from pair blocks ``K`` (P,2,2) and an extra diagonal (2N,) (tethers)."""
         kf = K.reshape(len(K), 4)
         vals = np.concatenate([kf, kf, -kf, -kf], axis=1).ravel()
-        d = np.zeros(2 * (len(self.keep) // 2)) if diag_extra is None else diag_extra
+        d = np.zeros(self.ndof) if diag_extra is None else diag_extra
         vals = np.concatenate([vals, d])
         data = np.bincount(self.inv, weights=vals[self.entry_ok], minlength=self.nnz)
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.nred, self.nred))
@@ -204,7 +204,7 @@ def hessian(net: Network, pos=None, plist: PairList | None = None) -> sp.csr_mat
     """Full sparse Hessian ``(2N, 2N)`` (dof ``2*i + axis``), symmetric, all entries."""
     pos = net.pos if pos is None else pos
     plist = PairList(net) if plist is None else plist
-    pat = HessianPattern(plist, net.n, lower=False)
+    pat = HessianPattern(plist.i, plist.j, net.n, lower=False)
     return pat.assemble(pair_stiffness(pos, net, plist), tether_diagonal(net)).tocsr()
 
 

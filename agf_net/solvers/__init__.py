@@ -6,11 +6,13 @@ convergence measure, ``max_i |F_i| <= ftol``.
 from __future__ import annotations
 
 from ..errors import ConvergenceError, InputError
+from .fire import FIRESolver
 from .lbfgs import LBFGSSolver
+from .md import DampedMDSolver
 from .newton import NewtonSolver
 from .result import MinimizeResult
 
-METHODS = {"newton": NewtonSolver, "lbfgs": LBFGSSolver}
+METHODS = {"newton": NewtonSolver, "lbfgs": LBFGSSolver, "fire": FIRESolver, "md": DampedMDSolver}
 
 
 def register(name, cls):

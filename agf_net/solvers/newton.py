@@ -54,7 +54,9 @@ class NewtonSolver:
     method = "newton"
 
     def __init__(self, ftol: float = 1e-12, maxiter: int = 100, backend: str = "auto",
-                 max_step: float = 0.5, skin: float = 0.3, shift_floor: float = 0.0):
+                 max_step: float = 0.5, skin: float = 0.6, shift_floor: float = 0.0,
+                 contact_margin: float = 0.15,
+                 chord: bool = True, chord_ratio: float = 0.05):
         self.ftol = float(ftol)
         self.shift_floor = float(shift_floor)
         self.maxiter = int(maxiter)
@@ -64,10 +66,21 @@ class NewtonSolver:
         self._plist = None
         self._pattern = None
         self._topology = None
+        self._pinned = None
+        self._pattern_id = 0
+        self._extra_keys = np.zeros(0, np.int64)
+        self.contact_margin = float(contact_margin)
+        self.chord = bool(chord)
+        self.chord_ratio = float(chord_ratio)
+
+    @property
+    def pair_list(self):
+        """The pair list of the last minimisation (valid for its final positions)."""
+        return self._plist
 
     # ------------------------------------------------------------------
     def _pair_list(self, net: Network) -> mech.PairList:
-        topo = (id(net.bonds), net.n, tuple(net.box.lengths), tuple(net.box.periodic))
+        topo = (net.n, tuple(net.box.lengths), tuple(net.box.periodic))
         if self._plist is None or topo != self._topology or not np.array_equal(self._plist.bonds, net.bonds):
             self._plist = mech.PairList(net, skin=self.skin)
             self._topology = topo
@@ -80,17 +93,50 @@ class NewtonSolver:
         """Pin the disk with most interacting partners (never a rattler), unless tethered."""
         if net.has_tethers:
             return ()
+        if self._pinned is not None and self._pinned[0] == plist.epoch:
+            return self._pinned[1]
         _, _, _, on = mech._geometry(pos, net, plist)
         degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
         p = int(np.argmax(degree))
-        return (2 * p, 2 * p + 1)
+        self._pinned = (plist.epoch, (2 * p, 2 * p + 1))
+        return self._pinned[1]
 
     def _hessian(self, pos, net, plist, fixed):
+        """Assemble H on a pattern of bonds + non-bonded contacts seen so far.
+
+        The pattern (and CHOLMOD's symbolic analysis) changes only when a new
+        non-bonded contact appears, not when the candidate list is rebuilt.
+        """
+        K = mech.pair_stiffness(pos, net, plist)
+        nb = np.flatnonzero(~plist.bonded & np.any(K != 0.0, axis=(1, 2)))
+        keys = plist.i[nb] * net.n + plist.j[nb]
         pat = self._pattern
-        if pat is None or pat.epoch != plist.epoch or pat.fixed != fixed:
-            pat = mech.HessianPattern(plist, net.n, fixed, lower=self.linear.lower_only)
+        if pat is not None and pat.fixed == fixed:
+            slot = np.searchsorted(self._extra_keys, keys)
+            slot = np.minimum(slot, max(len(self._extra_keys) - 1, 0))
+            if len(keys) and (len(self._extra_keys) == 0 or np.any(self._extra_keys[slot] != keys)):
+                pat = None
+        else:
+            pat = None
+        if pat is None:
+            old = self._extra_keys if self._pattern is not None and self._pattern.fixed == fixed else np.zeros(0, np.int64)
+            # also near contacts (gap < contact_margin), so that new contacts rarely change the pattern
+            _, r, dij, _ = mech._geometry(pos, net, plist)
+            near = np.flatnonzero(~plist.bonded & (r < dij + self.contact_margin))
+            near_keys = plist.i[near] * net.n + plist.j[near]
+            self._extra_keys = np.union1d(old, np.union1d(keys, near_keys)).astype(np.int64)
+            ei, ej = np.divmod(self._extra_keys, net.n)
+            nbond = net.n_bonds
+            pat = mech.HessianPattern(np.concatenate([plist.i[:nbond], ei]),
+                                      np.concatenate([plist.j[:nbond], ej]), net.n, fixed,
+                                      lower=self.linear.lower_only)
             self._pattern = pat
-        H = pat.assemble(mech.pair_stiffness(pos, net, plist), mech.tether_diagonal(net))
+            self._pattern_id += 1
+            slot = np.searchsorted(self._extra_keys, keys)
+        Kp = np.zeros((pat.n_pairs, 2, 2))
+        Kp[: net.n_bonds] = K[: net.n_bonds]
+        Kp[net.n_bonds + slot] = K[nb]
+        H = pat.assemble(Kp, mech.tether_diagonal(net))
         return H, pat
 
     # ------------------------------------------------------------------
@@ -103,12 +149,14 @@ class NewtonSolver:
         fmax = mech.max_force(F)
         history = [fmax]
         stats = {"shifts": [], "line_search_backtracks": 0, "pinned_dofs": list(fixed),
-                 "unshifted_last": None, "pair_list_rebuilds": 0}
+                 "unshifted_last": None, "pair_list_rebuilds": 0, "chord_steps": 0}
         nfac0 = self.linear.n_factor
         message = "converged"
         it = 0
         floor = self.shift_floor
         shift = floor
+        reuse = False  # use the previous factorisation (a chord step)
+        pat = self._pattern
         while fmax > self.ftol:
             if not np.isfinite(fmax):
                 message = "non-finite forces"
@@ -117,12 +165,21 @@ class NewtonSolver:
                 message = f"no convergence in {self.maxiter} Newton iterations (max|F| = {fmax:.3e})"
                 break
             it += 1
-            H, pat = self._hessian(pos, net, plist, fixed)
-            g = -F.ravel()[pat.keep]
-            step, shift = self._newton_step(H, g, pat, shift, stats)
-            if step is None:
-                message = "could not find a descent direction (Hessian shift escalation exhausted)"
-                break
+            if reuse:
+                g = -F.ravel()[pat.keep]
+                step = self.linear.solve(-g)
+                stats["chord_steps"] += 1
+                if not (np.all(np.isfinite(step)) and float(g @ step) < 0):
+                    reuse = False
+                    it -= 1
+                    continue
+            else:
+                H, pat = self._hessian(pos, net, plist, fixed)
+                g = -F.ravel()[pat.keep]
+                step, shift = self._newton_step(H, g, pat, shift, stats)
+                if step is None:
+                    message = "could not find a descent direction (Hessian shift escalation exhausted)"
+                    break
             full = np.zeros(2 * net.n)
             full[pat.keep] = step
             full = full.reshape(-1, 2)
@@ -145,15 +202,22 @@ class NewtonSolver:
                 alpha *= 0.5
                 stats["line_search_backtracks"] += 1
             if not accepted:
+                if reuse:
+                    reuse = False  # stale factorisation: refactorise and retry
+                    it -= 1
+                    continue
                 if shift <= floor:
                     # the Newton direction failed: retry this iteration with a shifted Hessian
-                    shift = self._initial_shift(H)
+                    shift = max(self._initial_shift(H), 10 * floor)
                     stats["shifts"].append({"iteration": it, "shift": shift, "why": "line search failed"})
                     continue
                 message = f"line search failed at max|F| = {fmax:.3e}"
                 break
+            contraction = ft / fmax if fmax > 0 else 0.0
             pos, E, F, fmax = trial, Et, Ft, ft
             history.append(fmax)
+            # chord steps while the last step contracted the residual strongly and no shift is active
+            reuse = self.chord and alpha == 1.0 and contraction < self.chord_ratio and shift <= floor
             shift = max(floor, 0.1 * shift)  # relax the shift after success
             if shift < 1e-14:
                 shift = floor
@@ -172,7 +236,7 @@ class NewtonSolver:
 
     def _newton_step(self, H, g, pat, shift, stats):
         """Solve ``(H + shift I) p = -g`` with shift escalation; return (p, shift)."""
-        key = (pat.epoch, pat.fixed, pat.nred)
+        key = self._pattern_id
         for _ in range(30):
             try:
                 self.linear.factorize(H, key, shift)

@@ -1,0 +1,226 @@
+"""The AGF constriction run (paper, Sec. III.F): equilibrate, stress, probability, constrict.
+
+:func:`prepare` turns a scene into the initial equilibrated network;
+:func:`run_protocol` performs the constriction loop and reports to observers
+(snapshot writer, trajectory writer, progress bar); :func:`run_scene` does both
+and writes a run directory.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from . import mechanics as mech
+from .errors import ConvergenceError, InputError
+from .network import ACTIVE, CONSTRICTED, INACTIVE, Network, constrict
+from .protocol import constriction_probability, next_event
+from .solvers import make_solver
+
+
+@dataclass
+class Event:
+    step: int
+    n: int
+    particle: int
+    stress: float
+    stress_max: float
+
+
+@dataclass
+class Frame:
+    """One equilibrium of the run, as observers see it."""
+
+    n: int
+    step: int
+    network: Network
+    stress: np.ndarray
+
+
+@dataclass
+class RunResult:
+    scene: dict
+    events: list
+    snapshots: dict  # name (int) -> Frame
+    final: Frame
+    stop_reason: str
+    steps: int
+    idle_steps: int
+    seconds: dict
+    solver_stats: dict
+    extremes: list = field(default_factory=list)  # per equilibrium: n, then min/max per population
+    info: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {
+            "stop_reason": self.stop_reason,
+            "n": int(self.final.n),
+            "n_target": int(self.scene["run"]["n_target"]),
+            "steps": int(self.steps),
+            "idle_steps": int(self.idle_steps),
+            "events": len(self.events),
+            "equilibria": int(self.solver_stats.get("equilibria", 0)),
+            "seconds": float(self.seconds.get("total", math.nan)),
+            "timing": {k: float(v) for k, v in self.seconds.items()},
+            "solver": self.solver_stats,
+            "snapshots": sorted(int(k) for k in self.snapshots),
+            **self.info,
+        }
+
+
+# ----------------------------------------------------------------------------
+def _boundary(scene) -> tuple:
+    return (True, True) if scene["network"]["boundary"] == "periodic-xy" else (True, False)
+
+
+def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
+    """The bonded network before any relaxation, with states, and info about its making."""
+    from .packing import jammed_packing
+
+    pk, ac = scene["packing"], scene["activity"]
+    t0 = time.perf_counter()
+    if pk["source"]:
+        from .sources import network_from_source
+
+        net, info = network_from_source(scene)
+    else:
+        packing = jammed_packing(pk["n"], np.random.default_rng(pk["seed"]), ratio=pk["size_ratio"],
+                                 fraction_small=pk["fraction_small"], progress=progress)
+        net = packing.network(scene["network"]["bond_cutoff"], _boundary(scene))
+        L = net.box.lengths[1]
+        y = net.pos[:, 1]
+        lo, hi = ac["stripe"]
+        state = np.where((y > lo * L) & (y < hi * L), ACTIVE, INACTIVE).astype(np.int8)
+        net = replace(net, state=state)
+        info = {"phi": packing.phi, "packing_energy_per_disk": packing.energy_per_disk,
+                "packing_minimizations": packing.minimizations, "packing_converged": packing.converged}
+    info.update({"n_disks": net.n, "n_bonds": net.n_bonds,
+                 "n_active_initial": int(np.sum(net.state == ACTIVE)),
+                 "seconds_packing": time.perf_counter() - t0})
+    if info["n_active_initial"] == 0:
+        raise InputError("'activity.stripe' contains no disk")
+    nt = scene["run"]["n_target"]
+    if nt > info["n_active_initial"]:
+        raise InputError(f"'run.n_target' = {nt} exceeds the {info['n_active_initial']} active disks")
+    return net, info
+
+
+def population_extremes(stress, state) -> dict:
+    out = {}
+    for code, name in ((ACTIVE, "active"), (CONSTRICTED, "constricted"), (INACTIVE, "inactive")):
+        s = stress[state == code]
+        out[name] = (float(s.min()), float(s.max())) if s.size else (math.nan, math.nan)
+    return out
+
+
+class Equilibrator:
+    """Relaxes every state of a run with one reusable solver; never lets a non-equilibrium through."""
+
+    def __init__(self, method: str, ftol: float):
+        self.method = method
+        self.ftol = ftol
+        self.solver = make_solver(method, ftol=ftol)
+        self.count = 0
+        self.iterations = 0
+        self.seconds = 0.0
+        self.fallbacks = []
+
+    def __call__(self, net: Network) -> tuple[Network, np.ndarray]:
+        t0 = time.perf_counter()
+        res = self.solver.minimize(net)
+        self.count += 1
+        self.iterations += res.iterations
+        if not res.converged:
+            raise ConvergenceError(f"{self.method}: {res.message} (equilibrium {self.count}, "
+                                   f"max|F| = {res.max_force:.3e} after {res.iterations} iterations)", res)
+        plist = getattr(self.solver, "pair_list", None)
+        stress = mech.particle_stress(res.network, plist=plist)
+        self.seconds += time.perf_counter() - t0
+        return res.network, stress
+
+    def stats(self) -> dict:
+        out = {"method": self.method, "ftol": self.ftol, "equilibria": self.count,
+               "iterations": self.iterations, "seconds": self.seconds,
+               "mean_iterations": self.iterations / max(self.count, 1), "fallbacks": self.fallbacks}
+        lin = getattr(self.solver, "linear", None)
+        if lin is not None:
+            out.update(lin.stats())
+        return out
+
+
+def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False) -> RunResult:
+    """Run the constriction protocol from the (unrelaxed) network ``net`` with states.
+
+    Observers are callables ``obs(kind, frame)`` with kind ``"equilibrium"``
+    (every equilibrium, n = 0 included), ``"snapshot"`` (with ``frame.n`` set to
+    the snapshot's name) and ``"final"``.
+    """
+    ac, rn = scene["activity"], scene["run"]
+    rng = np.random.default_rng(rn["seed"])
+    eq = Equilibrator(rn["solver"], rn["ftol"])
+    t0 = time.perf_counter()
+    pending = [s for s in rn["snapshots"] if s <= rn["n_target"]]
+    events, snapshots, extremes = [], {}, []
+    steps = idle_total = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=rn["n_target"], desc=f"beta={ac['beta']:g}", unit="constr", leave=False)
+    stop_reason = ""
+    n = int(np.sum(net.state == CONSTRICTED))
+    try:
+        while True:
+            net, stress = eq(net)
+            frame = Frame(n, steps, net, stress)
+            extremes.append({"n": n, "step": steps, **population_extremes(stress, net.state)})
+            for obs in observers:
+                obs("equilibrium", frame)
+            if n == 0 and 0 not in snapshots:
+                snapshots[0] = frame
+            while pending and n >= pending[0]:
+                name = pending.pop(0)
+                snapshots[name] = Frame(name, steps, net, stress)
+                for obs in observers:
+                    obs("snapshot", snapshots[name])
+            if n >= rn["n_target"]:
+                stop_reason = "n_target reached"
+                break
+            active = np.flatnonzero(net.state == ACTIVE)
+            if active.size == 0:
+                stop_reason = "no active disks left"
+                break
+            P, snorm = constriction_probability(stress[active], ac["beta"], ac["alpha"], ac["p"],
+                                                ac["probability"], ac["stress_scale"], ac["floor"])
+            if P is None:
+                stop_reason = "sigma_max^A <= 0"
+                break
+            idle, chosen = next_event(P, rng)
+            if idle < 0:
+                stop_reason = "all constriction probabilities are zero"
+                break
+            if steps + idle + 1 > rn["max_steps"]:
+                steps = rn["max_steps"]
+                stop_reason = "max_steps reached"
+                break
+            steps += idle + 1
+            idle_total += idle
+            who = active[chosen]
+            n += who.size
+            for i in who:
+                events.append(Event(steps, n, int(i), float(stress[i]), float(snorm)))
+            net = constrict(net, who, ac["constriction_factor"])
+            if bar is not None:
+                bar.update(min(who.size, rn["n_target"] - bar.n))
+    finally:
+        if bar is not None:
+            bar.close()
+    final = Frame(n, steps, net, stress)
+    snapshots.setdefault(n, final)
+    for obs in observers:
+        obs("final", final)
+    seconds = {"protocol": time.perf_counter() - t0, "equilibria": eq.seconds}
+    return RunResult(scene, events, snapshots, final, stop_reason, steps, idle_total, seconds,
+                     eq.stats(), extremes)

@@ -1,0 +1,122 @@
+"""Run directories (INTERFACES.md): written in a ``.partial`` sibling, renamed into place at the end.
+
+An interrupted or failed run therefore never leaves a directory that looks
+complete: either ``DIR`` holds every file, or only ``DIR.partial-*`` exists
+(removed on failure).
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import io
+from .errors import InputError
+from .scene import to_toml
+
+
+class SnapshotWriter:
+    def __init__(self, folder: Path):
+        self.folder = folder / "snapshots"
+        self.folder.mkdir(parents=True, exist_ok=True)
+
+    def __call__(self, kind, frame):
+        if kind in ("snapshot", "final") or (kind == "equilibrium" and frame.n == 0 and frame.step == 0):
+            io.save_network(frame.network, self.folder / io.snapshot_name(frame.n), stress=frame.stress)
+
+
+class TrajectoryWriter:
+    def __init__(self, path: Path, box):
+        self.traj = io.GSDTrajectory(path, box)
+
+    def __call__(self, kind, frame):
+        if kind == "equilibrium":
+            self.traj.append(frame.network, frame.stress, frame.step, frame.n)
+        elif kind == "final":
+            self.traj.close()
+
+
+def extremes_csv(extremes) -> str:
+    cols = ["n", "step"]
+    pops = ("active", "constricted", "inactive")
+    for p in pops:
+        cols += [f"{p}_min", f"{p}_max"]
+    lines = [",".join(cols)]
+    for row in extremes:
+        vals = [str(row["n"]), str(row["step"])]
+        for p in pops:
+            lo, hi = row[p]
+            vals += ["" if math.isnan(lo) else repr(lo), "" if math.isnan(hi) else repr(hi)]
+        lines.append(",".join(vals))
+    return "\n".join(lines) + "\n"
+
+
+def prepare_dir(out: Path, overwrite: bool) -> Path:
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} exists and is not a directory")
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise InputError(f"--out {out} exists and is not empty (use --overwrite)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=out.name + ".partial-", dir=out.parent))
+
+
+def commit_dir(tmp: Path, out: Path) -> None:
+    out = Path(out)
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+
+
+def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, figures=None):
+    """Run ``scene`` and write its run directory at ``out``; return (RunResult, summary dict)."""
+    from .run import initial_network, run_protocol
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    tmp = prepare_dir(out, overwrite)
+    try:
+        net, info = initial_network(scene)
+        t_setup = time.perf_counter() - t_start
+        observers = [SnapshotWriter(tmp)]
+        if scene["run"]["trajectory"]:
+            observers.append(TrajectoryWriter(tmp / "trajectory.gsd", net.box))
+        result = run_protocol(net, scene, observers, progress=progress)
+        result.info.update(info)
+        io.write_text(tmp / "scene.toml", to_toml(scene))
+        io.write_text(tmp / "events.csv", io.events_csv(result.events))
+        io.write_text(tmp / "stress_extremes.csv", extremes_csv(result.extremes))
+        t_fig = time.perf_counter()
+        figs = []
+        want_figures = scene["run"]["figures"] if figures is None else figures
+        if want_figures:
+            from .run_figures import run_figures
+
+            figs = run_figures(result, tmp / "figures")
+        t_end = time.perf_counter()
+        result.seconds.update({"setup": t_setup, "figures": t_end - t_fig, "total": t_end - t_start})
+        summary = result.summary()
+        n_eq = max(result.solver_stats.get("equilibria", 1), 1)
+        summary["ms_per_equilibrium_step"] = 1e3 * result.seconds["protocol"] / n_eq
+        summary["figures"] = figs
+        io.write_json(tmp / "summary.json", summary)
+        commit_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return result, summary
+
+
+def snapshot_stress_series(folder: Path, names):
+    """Load (n, stress, state) of snapshots ``names`` from a run directory's ``snapshots``."""
+    out = []
+    for n in names:
+        path = Path(folder) / "snapshots" / io.snapshot_name(n)
+        if path.is_file():
+            with np.load(path) as d:
+                out.append((n, d["stress"], d["state"]))
+    return out

@@ -1,0 +1,203 @@
+"""Scenes: every parameter of an AGF run, validated, with the paper's defaults.
+
+A scene is a TOML file with sections ``[packing]``, ``[network]``,
+``[activity]`` and ``[run]``; every key is optional and defaults to the paper's
+value (Sec. III).  Unknown sections or keys, wrong types, NaN/inf and
+impossible values are refused with :class:`~agf_net.errors.InputError` naming
+the key.  ``to_toml`` writes the fully resolved scene (enough to rerun).
+
+Keys (type, default)
+--------------------
+[packing]
+    n (int, 512) disks; size_ratio (float, 1.1); fraction_small (float, 0.5);
+    seed (int, 1) packing seed; source (str, "") a network ``.npz`` or an
+    initial-configuration ``.npz`` (``pos``, ``diam``, ``box``) to use instead
+    of generating a packing; strip_center, strip_half_width (float, nan):
+    cut the strip ``|y - y0| <= h`` of the source (periodic x, free y).
+[network]
+    bond_cutoff (float, 1.1) bonds for ``r <= cutoff * d_ij``;
+    boundary (str, "periodic-x") or "periodic-xy".
+[activity]
+    stripe (two floats, [0.25, 0.75]) active band as fractions of L, by the
+    initial (packing) position; constriction_factor (float, 0.6); alpha (1.0);
+    p (odd int, 3); beta (float, 1e4); probability (str, "paper" = Eq. 7, or
+    "floored" = the authors' 2021 code); stress_scale (float, 0.464676666):
+    fixed normalisation of the floored variant; floor (float, 1.0) its cut.
+[run]
+    n_target (int, 100); snapshots (ints, [25, 50, 100]); seed (int, 0)
+    constriction randomness; solver (str, "newton"); ftol (float, 1e-12);
+    max_steps (int, 10**9) protocol steps including idle ones;
+    trajectory (bool, true) write ``trajectory.gsd``; figures (bool, true).
+"""
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+
+from .errors import InputError
+
+DEFAULTS = {
+    "packing": {"n": 512, "size_ratio": 1.1, "fraction_small": 0.5, "seed": 1, "source": "",
+                "strip_center": math.nan, "strip_half_width": math.nan},
+    "network": {"bond_cutoff": 1.1, "boundary": "periodic-x"},
+    "activity": {"stripe": [0.25, 0.75], "constriction_factor": 0.6, "alpha": 1.0, "p": 3,
+                 "beta": 1e4, "probability": "paper", "stress_scale": 0.464676666, "floor": 1.0},
+    "run": {"n_target": 100, "snapshots": [25, 50, 100], "seed": 0, "solver": "newton",
+            "ftol": 1e-12, "max_steps": 10**9, "trajectory": True, "figures": True},
+}
+NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width")}
+CHOICES = {("network", "boundary"): ("periodic-x", "periodic-xy"),
+           ("activity", "probability"): ("paper", "floored")}
+
+
+def default_scene() -> dict:
+    return copy.deepcopy(DEFAULTS)
+
+
+def _type_ok(default, value) -> bool:
+    if isinstance(default, bool):
+        return isinstance(value, bool)
+    if isinstance(default, int):
+        return isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(default, float):
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, str):
+        return isinstance(value, str)
+    if isinstance(default, list):
+        return isinstance(value, list)
+    return False
+
+
+def _typename(default) -> str:
+    if isinstance(default, list):
+        return "a list"
+    return {bool: "a boolean", int: "an integer", float: "a number", str: "a string"}[type(default)]
+
+
+def merge(scene: dict, overrides: dict) -> dict:
+    """Return ``scene`` updated with ``overrides`` ({section: {key: value}}), type-checked."""
+    out = copy.deepcopy(scene)
+    for section, values in overrides.items():
+        if section not in DEFAULTS:
+            raise InputError(f"unknown scene section [{section}]; known: {', '.join(DEFAULTS)}")
+        if not isinstance(values, dict):
+            raise InputError(f"[{section}] must be a table")
+        for key, value in values.items():
+            if key not in DEFAULTS[section]:
+                raise InputError(f"unknown key '{section}.{key}'")
+            default = DEFAULTS[section][key]
+            if not _type_ok(default, value):
+                raise InputError(f"'{section}.{key}' must be {_typename(default)}, got {value!r}")
+            if isinstance(default, float):
+                value = float(value)
+            out[section][key] = value
+    return out
+
+
+def validate(scene: dict) -> dict:
+    """Check values; return the scene (with floats normalised). Raises InputError naming the key."""
+    for section, values in scene.items():
+        for key, value in values.items():
+            nums = value if isinstance(value, list) else [value]
+            for v in nums:
+                if isinstance(v, float) and not math.isfinite(v) and (section, key) not in NAN_OK:
+                    raise InputError(f"'{section}.{key}' must be finite, got {v}")
+            if (section, key) in CHOICES and value not in CHOICES[(section, key)]:
+                raise InputError(f"'{section}.{key}' must be one of {', '.join(CHOICES[(section, key)])}, "
+                                 f"got {value!r}")
+    pk, nw, ac, rn = scene["packing"], scene["network"], scene["activity"], scene["run"]
+    if not pk["source"] and pk["n"] < 16:
+        raise InputError(f"'packing.n' must be at least 16, got {pk['n']}")
+    if not pk["size_ratio"] >= 1.0:
+        raise InputError(f"'packing.size_ratio' must be >= 1, got {pk['size_ratio']}")
+    if not 0.0 < pk["fraction_small"] < 1.0 and pk["size_ratio"] != 1.0:
+        raise InputError(f"'packing.fraction_small' must be in (0, 1), got {pk['fraction_small']}")
+    if pk["seed"] < 0:
+        raise InputError(f"'packing.seed' must be >= 0, got {pk['seed']}")
+    if math.isfinite(pk["strip_half_width"]) != math.isfinite(pk["strip_center"]):
+        raise InputError("'packing.strip_center' and 'packing.strip_half_width' go together")
+    if math.isfinite(pk["strip_half_width"]) and pk["strip_half_width"] <= 0:
+        raise InputError(f"'packing.strip_half_width' must be positive, got {pk['strip_half_width']}")
+    if not 1.0 <= nw["bond_cutoff"] < 2.0:
+        raise InputError(f"'network.bond_cutoff' must be in [1, 2), got {nw['bond_cutoff']}")
+    stripe = ac["stripe"]
+    if len(stripe) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in stripe):
+        raise InputError(f"'activity.stripe' must be two numbers [low, high], got {stripe!r}")
+    lo, hi = float(stripe[0]), float(stripe[1])
+    if not (0.0 <= lo < hi <= 1.0):
+        raise InputError(f"'activity.stripe' must satisfy 0 <= low < high <= 1, got {stripe!r}")
+    ac["stripe"] = [lo, hi]
+    if not 0.0 < ac["constriction_factor"] < 1.0:
+        raise InputError(f"'activity.constriction_factor' must be in (0, 1), got {ac['constriction_factor']}")
+    if not ac["alpha"] > 0:
+        raise InputError(f"'activity.alpha' must be > 0, got {ac['alpha']}")
+    if ac["p"] < 1 or ac["p"] % 2 == 0:
+        raise InputError(f"'activity.p' must be a positive odd integer, got {ac['p']}")
+    if ac["probability"] == "floored" and ac["beta"] <= -1:
+        raise InputError(f"'activity.beta' must be > -1 for the floored probability, got {ac['beta']}")
+    if not ac["stress_scale"] > 0:
+        raise InputError(f"'activity.stress_scale' must be > 0, got {ac['stress_scale']}")
+    if rn["n_target"] < 1:
+        raise InputError(f"'run.n_target' must be at least 1, got {rn['n_target']}")
+    snaps = rn["snapshots"]
+    if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in snaps):
+        raise InputError(f"'run.snapshots' must be non-negative integers, got {snaps!r}")
+    rn["snapshots"] = sorted(set(snaps))
+    if rn["seed"] < 0:
+        raise InputError(f"'run.seed' must be >= 0, got {rn['seed']}")
+    if not rn["ftol"] > 0:
+        raise InputError(f"'run.ftol' must be > 0, got {rn['ftol']}")
+    if rn["max_steps"] < 1:
+        raise InputError(f"'run.max_steps' must be >= 1, got {rn['max_steps']}")
+    from .solvers import METHODS
+
+    if rn["solver"] not in METHODS:
+        raise InputError(f"'run.solver' must be one of {', '.join(sorted(METHODS))}, got {rn['solver']!r}")
+    return scene
+
+
+def load_scene(path=None, overrides: dict | None = None) -> dict:
+    """Defaults, then the file at ``path`` (if any), then ``overrides``; validated."""
+    scene = default_scene()
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"scene file {path} does not exist")
+        try:
+            data = tomllib.loads(path.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(f"scene file {path} is not valid TOML: {str(exc).splitlines()[0]}") from None
+        scene = merge(scene, data)
+        src = scene["packing"]["source"]
+        if src and not Path(src).is_absolute():  # relative to the scene file
+            scene["packing"]["source"] = str((path.parent / src).resolve())
+    if overrides:
+        scene = merge(scene, overrides)
+    return validate(scene)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(type(v))
+
+
+def to_toml(scene: dict) -> str:
+    lines = ["# agf-net scene, fully resolved (every parameter, defaults included)"]
+    for section in DEFAULTS:
+        lines.append(f"\n[{section}]")
+        for key in DEFAULTS[section]:
+            lines.append(f"{key} = {_toml_value(scene[section][key])}")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,310 @@
+"""Damped molecular dynamics: the paper's equilibration (Appendix C.2), as a reference minimiser.
+
+Equations of motion
+-------------------
+``m_i a_i = F_i + sum_j F^R_ij`` with ``F_i = -dE/dx_i`` from
+:func:`agf_net.mechanics.energy_forces` (pairs and tethers) and the pairwise
+dissipative (resistance) force of Eq. (C.5)
+
+    F^R_ij = -b (v_ij . n_ij) n_ij,      v_ij = v_i - v_j,
+
+acting on every bonded pair and on every overlapping non-bonded pair
+(``r_ij < d_ij``), i.e. exactly the pairs that carry a conservative force.  It
+obeys Newton's third law, so the total momentum ``sum_i m_i v_i`` stays zero
+(runs start from rest).  Tethers are conservative only: a disk whose only
+interaction is its tether is not damped.
+
+Units and masses
+----------------
+Small-disk diameter, small-disk mass and eps are the units; ``b = 0.5`` is the
+paper's damping.  Masses are ``m_i = (d_i0 / d_small)^2``, from the *initial*
+diameters (1 and 1.1^2 = 1.21 for the paper's species) and are **not** changed
+by constriction.  With ``masses=None`` they are computed from the diameters of
+the network passed to :meth:`DampedMDSolver.minimize`, which is right only
+before any disk is constricted: a constriction run must pass the initial
+masses explicitly (the protocol does).  Masses and damping change only the
+path and the speed, not the equilibrium reached.
+
+Integrator
+----------
+Velocity Verlet.  The dissipative force depends on the velocity, which makes
+the exact scheme implicit; the standard explicit variant is used, in which each
+half-kick evaluates the dissipative force at the velocities current at its
+start::
+
+    v(t+h/2) = v(t)     + h/(2m) [F(x(t))   + F^R(x(t),   v(t))]
+    x(t+h)   = x(t)     + h v(t+h/2)
+    v(t+h)   = v(t+h/2) + h/(2m) [F(x(t+h)) + F^R(x(t+h), v(t+h/2))]
+
+(one conservative force evaluation and two cheap dissipative ones per step;
+the pair geometry of the second is reused by the next step's first half-kick).
+
+Stability limit
+---------------
+For a normal mode of angular frequency ``omega`` and damping rate ``gamma`` the
+scheme is stable for ``h omega < 2`` and ``h gamma <~ 4`` (computed from its
+amplification matrix).  Here ``omega_max^2 = lambda_max(M^-1 H)``, which is
+below ``~9 k_max / m_min`` with ``k_ij = eps / d_ij^2`` (so ``omega_max ~ 3``
+for unconstricted networks and up to ~5 once disks are constricted to 0.6 d),
+and ``gamma_max = b lambda_max(M^-1 L)`` with ``L`` the contact Laplacian of the
+``n n^T`` blocks (``gamma_max <~ 9 b / m_min``).  In practice ``h <~ 0.3`` is
+stable; the default ``h = 0.01`` is the authors' value and far inside the limit.
+A step beyond the limit is detected (non-finite or growing total energy, which
+a dissipative system cannot have) and reported as ``converged=False``.
+
+Stopping rules
+--------------
+``stop_rule="force"`` (default): stop when ``max_i |F_i| <= ftol`` (conservative
+forces, :func:`agf_net.mechanics.max_force`, evaluated every ``check_every``
+steps), the one convergence measure of agf-net.
+
+``stop_rule="energy_change"``: the rule of the authors' 2021 Fortran program,
+stop when the pair energy (tethers excluded) changed by at most
+``energy_rtol`` relative to its current value over the last ``window`` steps
+(compared at multiples of ``window``).  The force test is still applied and
+stops the run too if it is met first.  ``converged`` is always
+``max_i |F_i| <= ftol`` at the final state, and ``message`` says which rule
+stopped the run: an energy-change stop generally leaves ``converged=False``
+(the 2021 program's states have ``max|F|`` of 1e-3 to 6e-3).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import mechanics as mech
+from ..errors import InputError
+from ..network import Network
+from .result import MinimizeResult
+
+STOP_RULES = ("force", "energy_change")
+
+
+def default_masses(diam: np.ndarray) -> np.ndarray:
+    """``(d_i / d_min)^2`` rounded to 10 decimals (so the paper's species get exactly 1 and 1.21).
+
+    Only correct for *initial* (unconstricted) diameters; see the module notes.
+
+    Examples
+    --------
+    >>> default_masses(np.array([1.0, 1.1, 1.0])).tolist()
+    [1.0, 1.21, 1.0]
+    """
+    diam = np.asarray(diam, dtype=np.float64)
+    return np.round((diam / diam.min()) ** 2, 10)
+
+
+def check_masses(masses, n: int) -> np.ndarray:
+    m = np.asarray(masses, dtype=np.float64)
+    if m.shape != (n,):
+        raise InputError(f"masses must have shape ({n},), got {m.shape}")
+    if not np.all(np.isfinite(m)) or np.any(m <= 0):
+        raise InputError("masses must be finite and positive")
+    return m
+
+
+class PairDamping:
+    """Dissipative pair forces ``F^R_ij = -b (v_ij . n_ij) n_ij`` on the interacting pairs.
+
+    :meth:`set_geometry` stores the unit vectors of the pairs that carry a force
+    (bonded, or non-bonded with ``r < d_ij``) at one configuration; :meth:`forces`
+    then maps any velocity field to the dissipative forces (N, 2).
+    """
+
+    def __init__(self, b: float):
+        self.b = float(b)
+        self.ii = self.jj = self.nvec = None
+        self.n = 0
+
+    def set_geometry(self, pos, net: Network, plist: mech.PairList) -> None:
+        dr, r, _, on = mech._geometry(pos, net, plist)
+        r = r[on]
+        self.nvec = dr[on] / np.where(r > 0, r, 1.0)[:, None]
+        self.ii = plist.i[on]
+        self.jj = plist.j[on]
+        self.n = net.n
+
+    def forces(self, v: np.ndarray) -> np.ndarray:
+        out = np.zeros((self.n, 2))
+        if self.b == 0.0 or self.ii.size == 0:
+            return out
+        vij = v[self.ii] - v[self.jj]
+        s = -self.b * np.einsum("ij,ij->i", vij, self.nvec)
+        f = s[:, None] * self.nvec  # force on i; j gets -f
+        for k in range(2):
+            out[:, k] = (np.bincount(self.ii, f[:, k], minlength=self.n)
+                         - np.bincount(self.jj, f[:, k], minlength=self.n))
+        return out
+
+
+def dissipative_forces(pos, v, net: Network, plist: mech.PairList | None = None, b: float = 0.5):
+    """Convenience: the dissipative forces (N, 2) at positions ``pos`` and velocities ``v``."""
+    plist = mech.PairList(net) if plist is None else plist
+    damp = PairDamping(b)
+    damp.set_geometry(pos, net, plist)
+    return damp.forces(np.asarray(v, dtype=np.float64))
+
+
+def _tether_energy(pos, net: Network) -> float:
+    if not net.has_tethers:
+        return 0.0
+    u = mech._tether_disp(pos, net)
+    return 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
+
+
+class DampedMDSolver:
+    """Damped MD (velocity Verlet with pairwise normal damping) run until mechanical equilibrium.
+
+    Parameters
+    ----------
+    ftol : float
+        Convergence when ``max_i |F_i| <= ftol``.
+    dt : float
+        Time step (authors' value 0.01; see the module notes for the stability limit).
+    damping : float
+        Resistance constant ``b`` of Eq. (C.5) (paper: 0.5).  ``b=`` is accepted as an alias.
+    maxsteps : int
+        Largest number of MD steps.
+    check_every : int
+        Steps between evaluations of the stopping test (and of the energy check).
+    masses : (N,) array or None
+        Disk masses; ``None`` derives them from the current diameters
+        (:func:`default_masses`), correct only for unconstricted networks.
+    skin : float
+        Verlet skin of the candidate pair list.
+    stop_rule : {"force", "energy_change"}
+    energy_rtol, window : float, int
+        Parameters of ``stop_rule="energy_change"``.
+    """
+
+    method = "md"
+
+    def __init__(self, ftol: float = 1e-12, dt: float = 0.01, damping: float = 0.5,
+                 maxsteps: int = 10**6, check_every: int = 10, masses=None, skin: float = 0.3,
+                 stop_rule: str = "force", energy_rtol: float = 1e-3, window: int = 1000,
+                 b: float | None = None):
+        if b is not None:
+            damping = b
+        self.ftol = float(ftol)
+        self.dt = float(dt)
+        self.damping = float(damping)
+        self.maxsteps = int(maxsteps)
+        self.check_every = int(check_every)
+        self.masses = None if masses is None else np.asarray(masses, dtype=np.float64)
+        self.skin = float(skin)
+        self.stop_rule = str(stop_rule)
+        self.energy_rtol = float(energy_rtol)
+        self.window = int(window)
+        if not (np.isfinite(self.dt) and self.dt > 0):
+            raise InputError(f"dt must be positive, got {dt}")
+        if not (np.isfinite(self.damping) and self.damping >= 0):
+            raise InputError(f"damping must be >= 0, got {damping}")
+        if self.maxsteps < 0 or self.check_every < 1 or self.window < 1:
+            raise InputError("maxsteps must be >= 0, check_every and window >= 1")
+        if self.stop_rule not in STOP_RULES:
+            raise InputError(f"stop_rule must be one of {STOP_RULES}, got {stop_rule!r}")
+        if not self.energy_rtol > 0:
+            raise InputError(f"energy_rtol must be positive, got {energy_rtol}")
+
+    def minimize(self, net: Network) -> MinimizeResult:
+        t0 = time.perf_counter()
+        n = net.n
+        if self.masses is None:
+            m, mass_source = default_masses(net.diam), "current diameters"
+        else:
+            m, mass_source = check_masses(self.masses, n), "given"
+        inv_m = (1.0 / m)[:, None]
+        h = self.dt
+        hh = 0.5 * h
+        plist = mech.PairList(net, skin=self.skin)
+        damp = PairDamping(self.damping)
+        energy_rule = self.stop_rule == "energy_change"
+
+        pos = net.pos.copy()
+        v = np.zeros((n, 2))
+        E, F = mech.energy_forces(pos, net, plist)
+        damp.set_geometry(pos, net, plist)
+        fmax = mech.max_force(F)
+        history = [fmax]
+        E0 = E
+        e_limit = E0 + max(abs(E0), 1e-12)  # a dissipative system never exceeds its initial energy
+        e_pair_ref = E0 - _tether_energy(pos, net)
+        good = (pos.copy(), E, F.copy())  # last state that passed the energy check
+        rebuilds = 0
+        step = 0
+        stopped_by = None
+        message = ""
+        kinetic = 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            while fmax > self.ftol or not np.isfinite(fmax):
+                if not np.isfinite(fmax):
+                    stopped_by, message = "unstable", "non-finite forces"
+                    break
+                if step >= self.maxsteps:
+                    stopped_by = "maxsteps"
+                    message = f"no convergence in {self.maxsteps} MD steps (max|F| = {fmax:.3e})"
+                    break
+                step += 1
+                v += hh * (F + damp.forces(v)) * inv_m
+                pos += h * v
+                if not np.all(np.isfinite(pos)):
+                    stopped_by, message = "unstable", self._unstable_msg("positions became non-finite")
+                    break
+                if plist.update(pos):
+                    rebuilds += 1
+                E, F = mech.energy_forces(pos, net, plist)
+                damp.set_geometry(pos, net, plist)
+                v += hh * (F + damp.forces(v)) * inv_m
+                if not E <= e_limit:  # also catches NaN
+                    stopped_by = "unstable"
+                    message = self._unstable_msg(f"energy grew from {E0:.6g} to {E:.6g}")
+                    break
+                if step % self.check_every == 0:
+                    fmax = mech.max_force(F)
+                    history.append(fmax)
+                    kinetic = 0.5 * float(np.sum(m[:, None] * v * v))
+                    if not E + kinetic <= e_limit:
+                        stopped_by = "unstable"
+                        message = self._unstable_msg(f"total energy grew from {E0:.6g} to {E + kinetic:.6g}")
+                        break
+                    good = (pos.copy(), E, F.copy())
+                    if fmax <= self.ftol:
+                        break
+                if energy_rule and step % self.window == 0:
+                    e_pair = E - _tether_energy(pos, net)
+                    change = abs(e_pair - e_pair_ref)
+                    if change <= self.energy_rtol * abs(e_pair):
+                        fmax = mech.max_force(F)
+                        stopped_by = "energy_change"
+                        rel = change / abs(e_pair) if e_pair != 0 else 0.0
+                        message = (f"stopped by the energy-change rule: pair energy changed by "
+                                   f"{rel:.3e} (relative) <= {self.energy_rtol:g} over {self.window} steps; "
+                                   f"max|F| = {fmax:.3e} "
+                                   + ("<= ftol (force rule also met)" if fmax <= self.ftol
+                                      else f"> ftol = {self.ftol:.1e} (force rule not met)"))
+                        break
+                    e_pair_ref = e_pair
+        if stopped_by == "unstable":
+            # report the last checked state (finite, energy not above the start), never the blown-up one
+            pos, E, F = good
+            kinetic = float("nan")
+        else:
+            kinetic = 0.5 * float(np.sum(m[:, None] * v * v))
+        fmax = mech.max_force(F)
+        converged = bool(np.isfinite(fmax) and fmax <= self.ftol and stopped_by != "unstable")
+        if converged and stopped_by in (None, "maxsteps"):
+            message = "converged" if step else "already at equilibrium"
+            stopped_by = "force"
+        if history[-1] != fmax:
+            history.append(fmax)
+        stats = {"steps": step, "seconds": time.perf_counter() - t0, "kinetic_energy": kinetic,
+                 "stopped_by": stopped_by, "stop_rule": self.stop_rule, "dt": h,
+                 "damping": self.damping, "mass_source": mass_source,
+                 "pair_list_rebuilds": rebuilds}
+        return MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
+                              message, history, self.method, stats)
+
+    def _unstable_msg(self, what: str) -> str:
+        return (f"unstable integration: {what} (dt = {self.dt:g} is probably beyond the "
+                f"stability limit; see agf_net.solvers.md)")
