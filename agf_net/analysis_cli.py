@@ -145,11 +145,21 @@ def _table_header() -> str:
 
 
 # ----------------------------------------------------------------------------
+def _load(path):
+    """:func:`load_network`, with any stray ValueError/TypeError of a malformed file as InputError."""
+    try:
+        return load_network(path)
+    except InputError:
+        raise
+    except (ValueError, TypeError, KeyError) as exc:
+        raise InputError(f"{path}: malformed network file ({exc})") from None
+
+
 def analyze_network_file(path) -> dict:
     """Metrics of one network file with ``state`` (see :func:`snapshot_metrics`)."""
     from .analysis import snapshot_metrics
 
-    net = load_network(path)
+    net = _load(path)
     if net.state is None:
         raise InputError(f"{path}: no 'state' array: the constricted disks are unknown")
     return snapshot_metrics(net, include_components=True)
@@ -178,7 +188,7 @@ def analyze_run(run) -> dict:
     files = _snapshot_files(run)
     nets = []
     for f in files:
-        net = load_network(f)
+        net = _load(f)
         if net.state is None:
             raise InputError(f"{f}: no 'state' array: the constricted disks are unknown")
         nets.append(net)
@@ -257,9 +267,10 @@ def draw_analysis_figure(result: dict, path) -> None:
     def col(key):
         return [np.nan if s[key] is None else s[key] for s in snaps]
 
-    fig = Figure(figsize=(10, 7.5), layout="constrained")
+    fig = Figure(figsize=(10, 7.5))     # fixed margins: constrained layout doubles the cost
     FigureCanvasAgg(fig)
     ax = fig.subplots(2, 2)
+    fig.subplots_adjust(left=0.07, right=0.985, bottom=0.07, top=0.91, wspace=0.3, hspace=0.28)
     ev = result["events"]
     a = ax[0, 0]
     if ev["n"]:
@@ -280,11 +291,15 @@ def draw_analysis_figure(result: dict, path) -> None:
     a.legend(fontsize=8)
     a.set_title("constricted neighbours")
     a = ax[1, 0]
-    a.plot(n, col("mean_constricted_neighbors"), "o-", label="<z_c>")
-    a.plot(n, col("mean_cyclomatic"), "s-", label="<E - V + 1>")
-    a.plot(n, col("mean_linearity"), "^-", label="<diam / (V - 1)>")
+    a.plot(n, col("mean_constricted_neighbors"), "o-", label="<z_c> constricted nbrs")
+    a.plot(n, col("mean_linearity"), "^-", color="C2", label="<diam / (V - 1)> (V >= 3)")
     a.set_xlabel("n (constricted)")
-    a.legend(fontsize=8)
+    b = a.twinx()
+    b.plot(n, col("mean_cyclomatic"), "s--", color="C1", label="<E - V + 1> (right)")
+    b.set_ylabel("cyclomatic number per component")
+    h1, l1 = a.get_legend_handles_labels()
+    h2, l2 = b.get_legend_handles_labels()
+    a.legend(h1 + h2, l1 + l2, fontsize=8, loc="upper left")
     a.set_title("connectivity")
     a = ax[1, 1]
     a.plot(n, col("bond_order_cos2"), "o-", label="<cos 2 theta> cc bonds")

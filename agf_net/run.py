@@ -15,6 +15,7 @@ import numpy as np
 
 from . import mechanics as mech
 from .errors import ConvergenceError, InputError
+from .figures import population_extremes
 from .network import ACTIVE, CONSTRICTED, INACTIVE, Network, constrict
 from .protocol import constriction_probability, next_event
 from .solvers import make_solver
@@ -52,6 +53,7 @@ class RunResult:
     solver_stats: dict
     extremes: list = field(default_factory=list)  # per equilibrium: n, then min/max per population
     info: dict = field(default_factory=dict)
+    frames: list = field(default_factory=list)  # every equilibrium, if kept
 
     def summary(self) -> dict:
         return {
@@ -107,14 +109,6 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     return net, info
 
 
-def population_extremes(stress, state) -> dict:
-    out = {}
-    for code, name in ((ACTIVE, "active"), (CONSTRICTED, "constricted"), (INACTIVE, "inactive")):
-        s = stress[state == code]
-        out[name] = (float(s.min()), float(s.max())) if s.size else (math.nan, math.nan)
-    return out
-
-
 class Equilibrator:
     """Relaxes every state of a run with one reusable solver; never lets a non-equilibrium through."""
 
@@ -150,19 +144,21 @@ class Equilibrator:
         return out
 
 
-def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False) -> RunResult:
+def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False,
+                 keep_frames: bool = False) -> RunResult:
     """Run the constriction protocol from the (unrelaxed) network ``net`` with states.
 
     Observers are callables ``obs(kind, frame)`` with kind ``"equilibrium"``
     (every equilibrium, n = 0 included), ``"snapshot"`` (with ``frame.n`` set to
-    the snapshot's name) and ``"final"``.
+    the snapshot's name) and ``"final"``.  ``keep_frames`` keeps every
+    equilibrium in ``result.frames`` (for figures and movies).
     """
     ac, rn = scene["activity"], scene["run"]
     rng = np.random.default_rng(rn["seed"])
     eq = Equilibrator(rn["solver"], rn["ftol"])
     t0 = time.perf_counter()
     pending = [s for s in rn["snapshots"] if s <= rn["n_target"]]
-    events, snapshots, extremes = [], {}, []
+    events, snapshots, extremes, frames = [], {}, [], []
     steps = idle_total = 0
     bar = None
     if progress:
@@ -175,6 +171,8 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
         while True:
             net, stress = eq(net)
             frame = Frame(n, steps, net, stress)
+            if keep_frames:
+                frames.append(frame)
             extremes.append({"n": n, "step": steps, **population_extremes(stress, net.state)})
             for obs in observers:
                 obs("equilibrium", frame)
@@ -223,4 +221,4 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
         obs("final", final)
     seconds = {"protocol": time.perf_counter() - t0, "equilibria": eq.seconds}
     return RunResult(scene, events, snapshots, final, stop_reason, steps, idle_total, seconds,
-                     eq.stats(), extremes)
+                     eq.stats(), extremes, frames=frames)

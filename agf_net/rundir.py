@@ -85,14 +85,14 @@ def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, fi
         observers = [SnapshotWriter(tmp)]
         if scene["run"]["trajectory"]:
             observers.append(TrajectoryWriter(tmp / "trajectory.gsd", net.box))
-        result = run_protocol(net, scene, observers, progress=progress)
+        want_figures = scene["run"]["figures"] if figures is None else figures
+        result = run_protocol(net, scene, observers, progress=progress, keep_frames=want_figures)
         result.info.update(info)
         io.write_text(tmp / "scene.toml", to_toml(scene))
         io.write_text(tmp / "events.csv", io.events_csv(result.events))
         io.write_text(tmp / "stress_extremes.csv", extremes_csv(result.extremes))
         t_fig = time.perf_counter()
         figs = []
-        want_figures = scene["run"]["figures"] if figures is None else figures
         if want_figures:
             from .run_figures import run_figures
 

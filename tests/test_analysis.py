@@ -356,6 +356,12 @@ def test_cli_analyze_bad_input_exit_2(tmp_path, capsys):
     junk.write_text("not a zip")
     code, out, err = run_cli(["analyze", str(junk)], capsys)
     assert code == 2
+    odd = tmp_path / "oddbonds.npz"                   # bonds of shape (1, 3): malformed
+    ring = x_ring()
+    np.savez(odd, pos=ring.pos, diam=ring.diam, bonds=np.array([[0, 1, 2]]), box=ring.box.lengths,
+             state=ring.state)
+    code, out, err = run_cli(["analyze", str(odd)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
     code, out, err = run_cli(["analyze", str(tmp_path)], capsys)   # dir without snapshots
     assert code == 2 and "run directory" in err
 

@@ -79,6 +79,7 @@ from ..network import Network
 from .result import MinimizeResult
 
 STOP_RULES = ("force", "energy_change")
+_AXES = np.array([0, 1])
 
 
 def default_masses(diam: np.ndarray) -> np.ndarray:
@@ -114,7 +115,7 @@ class PairDamping:
 
     def __init__(self, b: float):
         self.b = float(b)
-        self.ii = self.jj = self.nvec = None
+        self.ii = self.jj = self.nvec = self._dof = None
         self.n = 0
 
     def set_geometry(self, pos, net: Network, plist: mech.PairList) -> None:
@@ -124,18 +125,18 @@ class PairDamping:
         self.ii = plist.i[on]
         self.jj = plist.j[on]
         self.n = net.n
+        # flat dof indices (2*i + axis) of the force on i, then on j: one bincount per evaluation
+        self._dof = np.concatenate([(2 * self.ii[:, None] + _AXES).ravel(),
+                                    (2 * self.jj[:, None] + _AXES).ravel()])
 
     def forces(self, v: np.ndarray) -> np.ndarray:
-        out = np.zeros((self.n, 2))
         if self.b == 0.0 or self.ii.size == 0:
-            return out
+            return np.zeros((self.n, 2))
         vij = v[self.ii] - v[self.jj]
         s = -self.b * np.einsum("ij,ij->i", vij, self.nvec)
-        f = s[:, None] * self.nvec  # force on i; j gets -f
-        for k in range(2):
-            out[:, k] = (np.bincount(self.ii, f[:, k], minlength=self.n)
-                         - np.bincount(self.jj, f[:, k], minlength=self.n))
-        return out
+        f = (s[:, None] * self.nvec).ravel()  # force on i; j gets -f
+        out = np.bincount(self._dof, np.concatenate([f, -f]), minlength=2 * self.n)
+        return out.reshape(self.n, 2)
 
 
 def dissipative_forces(pos, v, net: Network, plist: mech.PairList | None = None, b: float = 0.5):

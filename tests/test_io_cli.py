@@ -1,0 +1,109 @@
+"""Network files, validation, and the relax command's contract (exit codes, JSON, no partial output)."""
+import json
+
+import numpy as np
+import pytest
+
+from agf_net.cli import main
+from agf_net.io import load_network, save_network
+from agf_net.errors import InputError
+from agf_net.mechanics import particle_stress
+
+
+def write(tmp_path, name="in.npz", **arrays):
+    path = tmp_path / name
+    np.savez(path, **arrays)
+    return path
+
+
+def good_arrays(net):
+    return dict(pos=net.pos, diam=net.diam, bonds=net.bonds, box=net.box.lengths,
+                periodic=net.box.periodic)
+
+
+def run_cli(args, capsys):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_round_trip(tmp_path, net64):
+    path = tmp_path / "net.npz"
+    save_network(net64, path)
+    back = load_network(path)
+    np.testing.assert_array_equal(back.bonds, net64.bonds)
+    np.testing.assert_array_equal(back.diam, net64.diam)
+    np.testing.assert_allclose(net64.box.wrap(net64.pos), back.pos)
+    with np.load(path) as d:
+        assert d["bonds"].dtype == np.int64 and d["pos"].dtype == np.float64
+        assert np.all(d["pos"][:, 0] >= 0) and np.all(d["pos"][:, 0] < net64.box.lengths[0])
+        np.testing.assert_allclose(d["stress"], particle_stress(net64))
+
+
+def test_relax_command(tmp_path, capsys, net64):
+    src = write(tmp_path, **good_arrays(net64))
+    out = tmp_path / "out.npz"
+    code, stdout, err = run_cli(["relax", src, "--out", out], capsys)
+    assert code == 0, err
+    last = json.loads(stdout.strip().splitlines()[-1])
+    assert last["converged"] is True and last["max_force"] <= 1e-12
+    for key in ("iterations", "energy", "seconds"):
+        assert key in last
+    relaxed = load_network(out)
+    with np.load(out) as d:
+        np.testing.assert_allclose(d["stress"], particle_stress(relaxed), atol=1e-12)
+
+
+def _bad_cases(net):
+    g = good_arrays(net)
+    n = net.n
+    cases = {}
+    for key in ("pos", "diam", "bonds", "box"):
+        d = dict(g); d.pop(key); cases[f"missing {key}"] = (d, key)
+    d = dict(g); d["diam"] = net.diam[:-1]; cases["diam shape"] = (d, "diam")
+    d = dict(g); p = net.pos.copy(); p[3, 1] = np.nan; d["pos"] = p; cases["nan pos"] = (d, "NaN")
+    d = dict(g); p = net.pos.copy(); p[3, 0] = np.inf; d["pos"] = p; cases["inf pos"] = (d, "inf")
+    d = dict(g); b = net.bonds.copy(); b[0, 1] = n + 5; d["bonds"] = b; cases["bond range"] = (d, "range")
+    d = dict(g); b = net.bonds.copy(); b[0, 1] = b[0, 0]; d["bonds"] = b; cases["self bond"] = (d, "self")
+    d = dict(g); dd = net.diam.copy(); dd[2] = 0.0; d["diam"] = dd; cases["zero diam"] = (d, "diam")
+    d = dict(g); dd = net.diam.copy(); dd[2] = -1.0; d["diam"] = dd; cases["neg diam"] = (d, "diam")
+    d = dict(g); d["box"] = np.array([0.0, 5.0]); cases["zero box"] = (d, "box")
+    d = dict(g); d["box"] = np.array([-3.0, 5.0]); cases["neg box"] = (d, "box")
+    d = dict(g); d["box"] = np.array([3.0]); cases["box shape"] = (d, "box")
+    d = dict(g); d["pos"] = net.pos[:, :1]; cases["pos shape"] = (d, "pos")
+    d = dict(g); d["state"] = np.full(n, 7, np.int8); cases["bad state"] = (d, "state")
+    return cases
+
+
+def test_every_malformed_input_exit_2(tmp_path, capsys, net64):
+    for name, (arrays, word) in _bad_cases(net64).items():
+        src = write(tmp_path, name.replace(" ", "_") + ".npz", **arrays)
+        out = tmp_path / ("out_" + name.replace(" ", "_") + ".npz")
+        code, stdout, err = run_cli(["relax", src, "--out", out], capsys)
+        assert code == 2, name
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and "Traceback" not in err, (name, err)
+        assert word.lower() in lines[0].lower(), (name, lines[0])
+        assert not out.exists(), name
+        with pytest.raises(InputError):
+            load_network(src)
+
+
+def test_not_a_file_and_not_npz(tmp_path, capsys):
+    code, _, err = run_cli(["relax", tmp_path / "nope.npz", "--out", tmp_path / "o.npz"], capsys)
+    assert code == 2 and "no such file" in err
+    junk = tmp_path / "junk.npz"
+    junk.write_text("not a zip")
+    code, _, err = run_cli(["relax", junk, "--out", tmp_path / "o.npz"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli(["relax", junk, "--out", tmp_path / "o.npz", "--ftol", "-1"], capsys)
+    assert code == 2
+
+
+def test_non_convergence_exit_3(tmp_path, capsys, net64):
+    src = write(tmp_path, **good_arrays(net64))
+    out = tmp_path / "out.npz"
+    code, _, err = run_cli(["relax", src, "--out", out, "--method", "lbfgs", "--ftol", "1e-300"], capsys)
+    assert code == 3
+    assert "lbfgs" in err and "max|F|" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()

@@ -1,0 +1,103 @@
+"""Newton-Cholesky equilibria: convergence, zero modes, minimum, fallbacks, backends."""
+import os
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from agf_net import mechanics as mech
+from agf_net.network import ACTIVE, constrict
+from agf_net.solvers import relax
+from agf_net.solvers.linalg import HAVE_CHOLMOD
+from agf_net.solvers.newton import NewtonSolver
+
+
+@pytest.fixture(scope="module")
+def eq64(net64):
+    res = relax(net64, ftol=1e-12)
+    assert res.converged
+    return res
+
+
+def test_cholmod_is_the_path_in_ci():
+    if os.environ.get("CI"):
+        assert HAVE_CHOLMOD, "CI must exercise the CHOLMOD fast path"
+
+
+def test_equilibrium_is_minimum_with_two_zero_modes(eq64):
+    net = eq64.network
+    assert eq64.max_force <= 1e-12
+    H = mech.hessian(net).toarray()
+    w = sla.eigh(H, eigvals_only=True)
+    scale = np.abs(w).max()
+    assert w[0] > -1e-10 * scale, "negative eigenvalue at the equilibrium"
+    zero = np.sum(np.abs(w) < 1e-9 * scale)
+    assert zero == 2, f"expected exactly two translation zero modes, found {zero}"
+
+
+def test_relaxing_an_equilibrium_takes_at_most_one_iteration(eq64):
+    res = relax(eq64.network, ftol=1e-12)
+    assert res.converged and res.iterations <= 1
+
+
+def test_quadratic_convergence_visible(eq64):
+    net = eq64.network
+    i = np.flatnonzero(net.state == ACTIVE)[0] if net.state is not None else 0
+    res = NewtonSolver(ftol=1e-13, chord=False).minimize(constrict(net, [i], 0.9))
+    h = np.array(res.history)
+    assert res.converged
+    # somewhere the residual drops at least quadratically: f_{k+1} <= C f_k^2 with C of order 10
+    ratios = [h[k + 1] / h[k] ** 2 for k in range(len(h) - 1) if h[k] < 1e-2 and h[k + 1] > 1e-15]
+    assert ratios and min(ratios) < 100.0, h
+
+
+def test_constriction_changes_rest_lengths_and_is_balanced(eq64):
+    net = eq64.network
+    i = int(np.argmax(np.bincount(net.bonds.ravel(), minlength=net.n)))
+    c = constrict(net, [i], 0.6)
+    assert c.diam[i] == pytest.approx(0.6 * net.diam[i])
+    E0, F0 = mech.net_energy_forces(c)
+    assert mech.max_force(F0) > 0.05  # a 0.6 constriction is not a small perturbation
+    res = relax(c)
+    assert res.converged and res.max_force <= 1e-12 and res.energy < E0
+    np.testing.assert_allclose(mech.net_energy_forces(res.network)[1].sum(axis=0), 0, atol=1e-12)
+
+
+@pytest.mark.skipif(not HAVE_CHOLMOD, reason="needs scikit-sparse")
+def test_scipy_fallback_agrees_with_cholmod(eq64):
+    net = eq64.network
+    c = constrict(net, [3, 10], 0.6)
+    a = NewtonSolver(backend="cholmod").minimize(c)
+    b = NewtonSolver(backend="scipy").minimize(c)
+    assert a.converged and b.converged
+    u = a.network.pos - b.network.pos
+    u -= u.mean(axis=0)
+    assert np.abs(u).max() < 1e-9
+    np.testing.assert_allclose(mech.particle_stress(a.network), mech.particle_stress(b.network), atol=1e-10)
+
+
+def test_non_convergence_is_reported(eq64):
+    c = constrict(eq64.network, [5], 0.6)
+    res = NewtonSolver(ftol=1e-12, maxiter=1).minimize(c)
+    assert not res.converged and "no convergence" in res.message and res.max_force > 1e-12
+
+
+def test_indefinite_start_is_shifted_and_recorded(eq64):
+    """A strongly compressed state (all disks grown 30%) is far from convex: shifts are used."""
+    from dataclasses import replace
+    grown = replace(eq64.network, diam=eq64.network.diam * 1.3)
+    res = NewtonSolver(ftol=1e-10, maxiter=300).minimize(grown)
+    assert res.converged
+    assert len(res.stats["shifts"]) > 0
+    assert all(s["shift"] > 0 for s in res.stats["shifts"])
+
+
+def test_tethered_network_is_not_pinned(eq64):
+    from dataclasses import replace
+    net = eq64.network
+    k = np.zeros(net.n); k[:5] = 0.05
+    t = replace(net, tether_anchor=net.pos.copy(), tether_k=k)
+    res = relax(constrict(t, [20], 0.6))
+    assert res.converged and res.stats["pinned_dofs"] == []
+    H = mech.hessian(res.network).toarray()
+    assert sla.eigh(H, eigvals_only=True)[0] > 0  # tethers remove the zero modes

@@ -1,0 +1,166 @@
+"""The AGF run: scenes, protocol loop, run directory, reproducibility, refused scenes."""
+import json
+
+import numpy as np
+import pytest
+
+from agf_net import mechanics as mech
+from agf_net.cli import main
+from agf_net.errors import InputError
+from agf_net.io import load_network, read_events
+from agf_net.network import ACTIVE, CONSTRICTED
+from agf_net.run import run_protocol
+from agf_net.scene import load_scene
+
+SMALL = {"packing": {"n": 64, "seed": 7}, "run": {"n_target": 8, "snapshots": [2, 5]}}
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "r"
+    code = main(["run", "--out", str(out), "--particles", "64", "--packing-seed", "7", "--n-target", "8",
+                 "--snapshots", "2,5", "--quiet"])
+    assert code == 0
+    return out
+
+
+def test_run_directory_contents(small_run):
+    for name in ("scene.toml", "events.csv", "summary.json", "trajectory.gsd", "snapshots/n000.npz",
+                 "snapshots/n002.npz", "snapshots/n005.npz", "figures/configurations.png"):
+        assert (small_run / name).is_file(), name
+    summary = json.loads((small_run / "summary.json").read_text())
+    assert summary["stop_reason"] == "n_target reached" and summary["n"] >= 8
+    assert (small_run / f"snapshots/n{summary['n']:03d}.npz").is_file()
+    ev = read_events(small_run / "events.csv")
+    assert ev["n"][-1] == summary["n"] and len(ev["n"]) == summary["n"]
+    assert np.all(np.diff(ev["step"]) >= 0) and ev["step"][-1] == summary["steps"]
+    assert len(set(ev["particle"].tolist())) == len(ev["particle"])  # nobody constricts twice
+    assert not list(small_run.parent.glob("*.partial-*"))
+
+
+def test_snapshots_are_equilibria_with_consistent_stress(small_run):
+    ev = read_events(small_run / "events.csv")
+    for path in sorted((small_run / "snapshots").glob("n*.npz")):
+        net = load_network(path)
+        _, F = mech.net_energy_forces(net)
+        assert mech.max_force(F) <= 1e-11, path.name
+        with np.load(path) as d:
+            np.testing.assert_allclose(d["stress"], mech.particle_stress(net), atol=1e-12)
+            n_here = int(np.sum(d["state"] == CONSTRICTED))
+        name_n = int(path.stem[1:])
+        assert n_here >= name_n
+        # the constricted set is exactly the first n_here events
+        assert set(np.flatnonzero(net.state == CONSTRICTED)) == set(ev["particle"][:n_here].tolist())
+
+
+def test_events_record_stress_of_the_equilibrium_drawn_from(small_run):
+    ev = read_events(small_run / "events.csv")
+    snap0 = load_network(small_run / "snapshots/n000.npz")
+    first = ev["n"] == ev["n"][0]
+    with np.load(small_run / "snapshots/n000.npz") as d:
+        s0 = d["stress"]
+    np.testing.assert_allclose(ev["stress"][first], s0[ev["particle"][first]], rtol=1e-12)
+    active = snap0.state == ACTIVE
+    assert ev["stress_max"][0] == pytest.approx(np.max(s0[active]))  # beta > 0: max tensile
+
+
+def test_gsd_trajectory_readable(small_run):
+    import gsd.hoomd
+
+    with gsd.hoomd.open(str(small_run / "trajectory.gsd"), "r") as traj:
+        summary = json.loads((small_run / "summary.json").read_text())
+        assert len(traj) == summary["equilibria"]
+        f = traj[-1]
+        assert f.particles.types == ["inactive", "active", "constricted"]
+        assert np.sum(f.particles.typeid == 2) == summary["n"]
+        assert "particles/stress" in f.log
+
+
+def test_same_seeds_same_results_bit_for_bit(net64):
+    from dataclasses import replace
+
+    scene = load_scene(overrides=SMALL)
+    L = net64.box.lengths[1]
+    state = np.where((net64.pos[:, 1] > 0.25 * L) & (net64.pos[:, 1] < 0.75 * L), 1, 0).astype(np.int8)
+    net = replace(net64, state=state)
+    a = run_protocol(net, scene)
+    b = run_protocol(net, scene)
+    assert [(e.step, e.particle, e.stress) for e in a.events] == [(e.step, e.particle, e.stress) for e in b.events]
+    assert np.array_equal(a.final.network.pos, b.final.network.pos)
+    c = run_protocol(net, load_scene(overrides={**SMALL, "run": {**SMALL["run"], "seed": 99}}))
+    assert [e.particle for e in c.events] != [e.particle for e in a.events]
+
+
+def test_stop_rule_sigma_max_nonpositive(net64):
+    """All active disks compressed and beta > 0: the paper's normalisation vanishes, the run stops."""
+    from dataclasses import replace
+
+    scene = load_scene(overrides={**SMALL, "activity": {"beta": 1e4}})
+    # one active disk among inactive ones, squeezed: its stress is compressive
+    net = replace(net64, diam=net64.diam * 1.05, state=np.zeros(net64.n, np.int8))
+    state = net.state.copy(); state[0] = ACTIVE
+    net = replace(net, state=state)
+    r = run_protocol(net, scene)
+    if r.final.stress[0] <= 0:
+        assert r.stop_reason == "sigma_max^A <= 0" and r.final.n == 0
+    else:  # the single disk is under tension: it constricts, then no active disk is left
+        assert r.stop_reason in ("no active disks left", "n_target reached")
+
+
+REFUSED = [
+    ("[packing]\nnope = 1\n", "packing.nope"),
+    ("[nosection]\na = 1\n", "nosection"),
+    ("[packing]\nn = \"many\"\n", "packing.n"),
+    ("[activity]\nbeta = nan\n", "activity.beta"),
+    ("[activity]\nalpha = inf\n", "activity.alpha"),
+    ("[activity]\nconstriction_factor = 1.0\n", "constriction_factor"),
+    ("[activity]\nconstriction_factor = 0.0\n", "constriction_factor"),
+    ("[activity]\np = 2\n", "activity.p"),
+    ("[activity]\np = -3\n", "activity.p"),
+    ("[activity]\nalpha = 0.0\n", "activity.alpha"),
+    ("[activity]\nstripe = [0.6, 0.4]\n", "activity.stripe"),
+    ("[activity]\nstripe = [0.5, 1.5]\n", "activity.stripe"),
+    ("[packing]\nn = 8\n", "packing.n"),
+    ("[run]\nn_target = 0\n", "run.n_target"),
+    ("[run]\nsolver = \"magic\"\n", "run.solver"),
+    ("this is = = not toml\n", "TOML"),
+]
+
+
+@pytest.mark.parametrize("text,word", REFUSED)
+def test_refused_scenes(tmp_path, capsys, text, word):
+    scene = tmp_path / "scene.toml"
+    scene.write_text(text)
+    out = tmp_path / "out"
+    code = main(["run", str(scene), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and word in err
+    assert not out.exists() and not list(tmp_path.glob("out.partial-*"))
+
+
+def test_refused_missing_scene_and_too_large_target(tmp_path, capsys):
+    code = main(["run", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"), "--quiet"])
+    assert code == 2 and "does not exist" in capsys.readouterr().err
+    code = main(["run", "--particles", "64", "--packing-seed", "7", "--n-target", "1000",
+                 "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "run.n_target" in err and not (tmp_path / "o").exists()
+    assert not list(tmp_path.glob("o.partial-*"))
+
+
+def test_negative_beta_flag(tmp_path, capsys):
+    scene = load_scene(overrides={"activity": {"beta": -1e4}})
+    assert scene["activity"]["beta"] == -1e4
+    from agf_net.run_cli import overrides_from_args
+    from agf_net.cli import build_parser, _load_extra_commands
+
+    _load_extra_commands()
+    args = build_parser().parse_args(["run", "--beta=-1e4", "--out", "x"])
+    assert overrides_from_args(args)["activity"]["beta"] == -1e4
+
+
+def test_resolved_scene_reruns_identically(small_run, tmp_path):
+    out = tmp_path / "again"
+    assert main(["run", str(small_run / "scene.toml"), "--out", str(out), "--quiet", "--no-figures"]) == 0
+    assert (out / "events.csv").read_text() == (small_run / "events.csv").read_text()
