@@ -45,9 +45,9 @@ def network_from_arrays(arrays: dict) -> Network:
     if bonds.size and not np.issubdtype(bonds.dtype, np.integer):
         if not np.all(np.isfinite(bonds)) or np.any(bonds != np.round(bonds)):
             raise InputError("bonds must be integer indices")
-    bonds = bonds.astype(np.int64).reshape(-1, 2) if bonds.size else np.zeros((0, 2), np.int64)
-    if bonds.size and bonds.shape[1] != 2:
-        raise InputError(f"bonds must have shape (M, 2), got {arrays['bonds'].shape}")
+    if bonds.size and (bonds.ndim != 2 or bonds.shape[1] != 2):
+        raise InputError(f"bonds must have shape (M, 2), got {bonds.shape}")
+    bonds = bonds.astype(np.int64) if bonds.size else np.zeros((0, 2), np.int64)
     if box_len.shape != (2,):
         raise InputError(f"box must have shape (2,), got {box_len.shape}")
     if not np.all(np.isfinite(box_len)) or np.any(box_len <= 0):
@@ -55,6 +55,9 @@ def network_from_arrays(arrays: dict) -> Network:
     periodic = np.asarray(arrays.get("periodic", [True, False]))
     if periodic.shape != (2,):
         raise InputError(f"periodic must have shape (2,), got {periodic.shape}")
+    if periodic.dtype != bool and not (np.issubdtype(periodic.dtype, np.integer)
+                                       and np.all(np.isin(periodic, (0, 1)))):
+        raise InputError(f"periodic must be two booleans, got {periodic.tolist()}")
     box = Box(box_len, periodic.astype(bool))
     state = arrays.get("state")
     anchor, k = arrays.get("tether_anchor"), arrays.get("tether_k")

@@ -72,6 +72,9 @@ def _bad_cases(net):
     d = dict(g); d["box"] = np.array([3.0]); cases["box shape"] = (d, "box")
     d = dict(g); d["pos"] = net.pos[:, :1]; cases["pos shape"] = (d, "pos")
     d = dict(g); d["state"] = np.full(n, 7, np.int8); cases["bad state"] = (d, "state")
+    d = dict(g); d["bonds"] = np.array([[0, 1, 2], [3, 4, 5]]); cases["bonds shape"] = (d, "bonds")
+    d = dict(g); d["bonds"] = np.array([[0, 1, 2]]); cases["bonds shape 1x3"] = (d, "bonds")
+    d = dict(g); d["periodic"] = np.array(["a", "b"]); cases["periodic type"] = (d, "periodic")
     return cases
 
 
