@@ -42,6 +42,7 @@ class Box:
         periodic.setflags(write=False)
         object.__setattr__(self, "lengths", lengths)
         object.__setattr__(self, "periodic", periodic)
+        object.__setattr__(self, "_periodic_axes", tuple(int(k) for k in np.flatnonzero(periodic)))
 
     # ------------------------------------------------------------------
     @property
@@ -55,8 +56,13 @@ class Box:
         return 2
 
     def minimum_image(self, dr: np.ndarray) -> np.ndarray:
-        """Map displacements ``(..., 2)`` to their minimum image."""
-        return dr - self.image_shift(dr) * self.lengths
+        """Map displacements ``(..., 2)`` to their minimum image (a new array)."""
+        out = np.array(dr, dtype=np.float64, copy=True)
+        for k in self._periodic_axes:
+            L = self.lengths[k]
+            col = out[..., k]
+            col -= L * np.rint(col * (1.0 / L))
+        return out
 
     def image_shift(self, dr: np.ndarray) -> np.ndarray:
         """Integer image counts ``(..., 2)`` with ``minimum_image(dr) = dr - shift * L``."""

@@ -68,7 +68,7 @@ class PairList:
 
 def _geometry(pos, net: Network, plist: PairList):
     dr = net.box.minimum_image(pos[plist.j] - pos[plist.i])
-    r = np.sqrt(np.einsum("ij,ij->i", dr, dr))
+    r = np.hypot(dr[:, 0], dr[:, 1])
     dij = 0.5 * (net.diam[plist.i] + net.diam[plist.j])
     on = plist.bonded | (r < dij)
     return dr, r, dij, on
@@ -96,10 +96,10 @@ def energy_forces(pos, net: Network, plist: PairList):
     e, de, _ = pairlaw.harmonic(r, dij)
     fvec = (de / r)[:, None] * dr  # force on i (dE/dx_i = -de * n)
     n = net.n
-    ii, jj = plist.i[on], plist.j[on]
+    idx = np.concatenate([plist.i[on], plist.j[on]])
     forces = np.empty((n, 2))
     for k in range(2):
-        forces[:, k] = np.bincount(ii, fvec[:, k], minlength=n) - np.bincount(jj, fvec[:, k], minlength=n)
+        forces[:, k] = np.bincount(idx, np.concatenate([fvec[:, k], -fvec[:, k]]), minlength=n)
     total = float(np.sum(e))
     if net.has_tethers:
         u = _tether_disp(pos, net)
@@ -116,13 +116,16 @@ def max_force(forces: np.ndarray) -> float:
 def pair_stiffness(pos, net: Network, plist: PairList):
     """2x2 stiffness blocks ``K_p = V'' n n^T + (V'/r)(I - n n^T)`` (P, 2, 2), zero where off."""
     dr, r, dij, on = _geometry(pos, net, plist)
+    K = np.zeros((len(r), 2, 2))
+    dr, r, dij = dr[on], r[on], dij[on]
     _, de, d2e = pairlaw.harmonic(r, dij)
-    rs = np.where(r > 0, r, 1.0)
-    nvec = dr / rs[:, None]
-    nn = nvec[:, :, None] * nvec[:, None, :]
-    t = (de / rs)[:, None, None]
-    K = d2e[:, None, None] * nn + t * (np.eye(2)[None] - nn)
-    K[~on] = 0.0
+    t = de / r
+    a = (d2e - t) / (r * r)
+    kxy = a * dr[:, 0] * dr[:, 1]
+    K[on, 0, 0] = a * dr[:, 0] ** 2 + t
+    K[on, 0, 1] = kxy
+    K[on, 1, 0] = kxy
+    K[on, 1, 1] = a * dr[:, 1] ** 2 + t
     return K
 
 
@@ -183,6 +186,7 @@ class HessianPattern:
         colcount = np.bincount(uniq // self.nred, minlength=self.nred)
         self.indptr = np.concatenate([[0], np.cumsum(colcount)]).astype(np.int32)
         self.ndof = ndof
+        self._matrix = None
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """Matrix from pair blocks ``K`` (P,2,2) and an extra diagonal (2N,) (tethers)."""
@@ -191,7 +195,12 @@ class HessianPattern:
         d = np.zeros(self.ndof) if diag_extra is None else diag_extra
         vals = np.concatenate([vals, d])
         data = np.bincount(self.inv, weights=vals[self.entry_ok], minlength=self.nnz)
-        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.nred, self.nred))
+        if self._matrix is None:
+            self._matrix = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.nred, self.nred))
+            self._matrix.has_sorted_indices = True
+        else:
+            self._matrix.data[:] = data  # same pattern: overwrite in place, no validation
+        return self._matrix
 
 
 def tether_diagonal(net: Network) -> np.ndarray | None:

@@ -54,6 +54,7 @@ class SPDSolver:
         self.lower_only = backend == "cholmod"
         self._key = None
         self._factor = None
+        self._valid = False
         self.n_analyze = 0
         self.n_factor = 0
         self.n_solve = 0
@@ -66,22 +67,34 @@ class SPDSolver:
                 self._factor = _cholmod.analyze(H, mode="auto")
                 self._key = key
                 self.n_analyze += 1
+            self._valid = False
             try:
                 self._factor.cholesky_inplace(H, beta=shift)
             except _cholmod.CholmodNotPositiveDefiniteError as exc:
+                self._valid = False  # the numeric factor is not usable; the analysis still is
                 raise NotPositiveDefinite(str(exc)) from None
+            self._valid = True
             return
         A = H if shift == 0.0 else H + shift * sp.identity(H.shape[0], format="csc")
         try:
             lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options={"SymmetricMode": True})
         except RuntimeError as exc:  # exactly singular
+            self._factor = None
             raise NotPositiveDefinite(str(exc)) from None
         piv = lu.U.diagonal()
         if not np.all(np.isfinite(piv)) or np.any(piv <= 0):
+            self._factor = None
             raise NotPositiveDefinite("a pivot is not positive")
         self._factor = lu
+        self._key = key
+        self._valid = True
         self.n_analyze += 1
+
+    @property
+    def key(self):
+        """Pattern key of the current factorisation (None if there is none)."""
+        return self._key if self._factor is not None and self._valid else None
 
     def solve(self, b: np.ndarray) -> np.ndarray:
         self.n_solve += 1

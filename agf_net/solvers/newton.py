@@ -71,6 +71,8 @@ class NewtonSolver:
         self._extra_keys = np.zeros(0, np.int64)
         self.contact_margin = float(contact_margin)
         self.chord = bool(chord)
+        self.warm_start = True
+        self._last_shifted = False
         self.chord_ratio = float(chord_ratio)
 
     @property
@@ -155,8 +157,12 @@ class NewtonSolver:
         it = 0
         floor = self.shift_floor
         shift = floor
-        reuse = False  # use the previous factorisation (a chord step)
         pat = self._pattern
+        # start with a chord step on the previous equilibrium's factorisation when it is still valid
+        # (same pattern and pinning): after a local change such as one constriction it is an
+        # excellent preconditioner; a poor step simply triggers a fresh factorisation.
+        reuse = (self.chord and self.warm_start and pat is not None and pat.fixed == fixed
+                 and self.linear.key == self._pattern_id and not self._last_shifted)
         while fmax > self.ftol:
             if not np.isfinite(fmax):
                 message = "non-finite forces"
@@ -165,6 +171,8 @@ class NewtonSolver:
                 message = f"no convergence in {self.maxiter} Newton iterations (max|F| = {fmax:.3e})"
                 break
             it += 1
+            if reuse and (pat is not self._pattern or self.linear.key != self._pattern_id):
+                reuse = False
             if reuse:
                 g = -F.ravel()[pat.keep]
                 step = self.linear.solve(-g)
@@ -218,6 +226,7 @@ class NewtonSolver:
             history.append(fmax)
             # chord steps while the last step contracted the residual strongly and no shift is active
             reuse = self.chord and alpha == 1.0 and contraction < self.chord_ratio and shift <= floor
+            self._last_shifted = shift > 0
             shift = max(floor, 0.1 * shift)  # relax the shift after success
             if shift < 1e-14:
                 shift = floor

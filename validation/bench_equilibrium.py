@@ -1,0 +1,128 @@
+"""Benchmark: one equilibrium after constricting one active disk (factor 0.6).
+
+For each N: the median time of a Newton equilibrium (to max|F| <= 1e-12) over
+several constrictions of different active disks from the same relaxed network,
+next to the cost floor measured in the same run on the same Hessian: one
+CHOLMOD numeric factorisation (symbolic analysis reused), one symbolic
+analysis, one Hessian assembly, and one energy+forces evaluation.
+
+Usage::
+
+    .venv/bin/python validation/bench_equilibrium.py [--sizes 512,5000,50000] [--repeats 7]
+
+Prints a table and writes ``validation/bench_equilibrium.csv``.  Packings are
+cached in ``validation/_work/`` (not committed).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from agf_net import mechanics as mech  # noqa: E402
+from agf_net.io import load_network, save_network  # noqa: E402
+from agf_net.network import ACTIVE, constrict  # noqa: E402
+from agf_net.run import initial_network  # noqa: E402
+from agf_net.scene import load_scene  # noqa: E402
+from agf_net.solvers.linalg import HAVE_CHOLMOD  # noqa: E402
+from agf_net.solvers.newton import NewtonSolver  # noqa: E402
+
+
+def relaxed_network(n: int, seed: int = 1):
+    work = HERE / "_work"
+    work.mkdir(exist_ok=True)
+    path = work / f"relaxed_n{n}_seed{seed}.npz"
+    if path.is_file():
+        return load_network(path), None
+    t0 = time.perf_counter()
+    scene = load_scene(overrides={"packing": {"n": n, "seed": seed}})
+    net, info = initial_network(scene)
+    res = NewtonSolver(ftol=1e-12, maxiter=200).minimize(net)
+    assert res.converged, res.message
+    save_network(res.network, path)
+    return res.network, time.perf_counter() - t0
+
+
+def timed(fn, repeats):
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def bench(n: int, repeats: int, rng: np.random.Generator):
+    net, t_make = relaxed_network(n)
+    active = np.flatnonzero(net.state == ACTIVE)
+    picks = rng.choice(active, size=repeats, replace=False)
+    solver = NewtonSolver(ftol=1e-12)
+    solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
+    times, iters, facs, fmax = [], [], [], []
+    for i in picks:
+        c = constrict(net, [int(i)], 0.6)
+        t0 = time.perf_counter()
+        res = solver.minimize(c)
+        times.append(time.perf_counter() - t0)
+        assert res.converged, res.message
+        iters.append(res.iterations)
+        facs.append(res.stats["factorizations"])
+        fmax.append(res.max_force)
+    # cost floor on the Hessian of the last equilibrium
+    pos = res.network.pos
+    plist = solver.pair_list
+    K = mech.pair_stiffness(pos, res.network, plist)
+    fixed = solver._fixed_dofs(res.network, pos, plist)
+    H, pat = solver._hessian(pos, res.network, plist, fixed)
+    t_assembly = timed(lambda: solver._hessian(pos, res.network, plist, fixed), repeats)
+    t_forces = timed(lambda: mech.energy_forces(pos, res.network, plist), repeats)
+    row = {"N": n, "bonds": net.n_bonds, "dofs": H.shape[0], "nnz_lower": H.nnz,
+           "equilibrium_ms": 1e3 * statistics.median(times),
+           "iterations": statistics.median(iters), "factorizations": statistics.median(facs),
+           "max_force": max(fmax), "assembly_ms": 1e3 * t_assembly, "forces_ms": 1e3 * t_forces}
+    if HAVE_CHOLMOD:
+        from sksparse import cholmod
+
+        f = cholmod.analyze(H)
+        row["analyze_ms"] = 1e3 * timed(lambda: cholmod.analyze(H), max(3, repeats // 2))
+        row["factor_ms"] = 1e3 * timed(lambda: f.cholesky_inplace(H), repeats)
+        b = np.ones(H.shape[0])
+        row["solve_ms"] = 1e3 * timed(lambda: f(b), repeats)
+        row["factorization_equivalents"] = row["equilibrium_ms"] / row["factor_ms"]
+    row["packing_and_relax_s"] = t_make
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="512,5000,50000")
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--out", default=str(HERE / "bench_equilibrium.csv"))
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(0)
+    rows = []
+    cols = ["N", "dofs", "equilibrium_ms", "iterations", "factorizations", "max_force", "factor_ms",
+            "analyze_ms", "solve_ms", "assembly_ms", "forces_ms", "factorization_equivalents"]
+    print(" ".join(f"{c:>14s}" for c in cols))
+    for n in [int(s) for s in args.sizes.split(",")]:
+        row = bench(n, args.repeats, rng)
+        rows.append(row)
+        print(" ".join(f"{row.get(c, float('nan')):>14.4g}" for c in cols), flush=True)
+    keys = list(rows[0])
+    with open(args.out, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
