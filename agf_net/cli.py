@@ -114,7 +114,8 @@ def extra_command(name):
 def _load_extra_commands():
     import importlib
 
-    for mod in ("agf_net.run_cli", "agf_net.analysis_cli", "agf_net.check_cli", "agf_net.sweep"):
+    for mod in ("agf_net.run_cli", "agf_net.reproduce", "agf_net.analysis_cli", "agf_net.check_cli",
+                "agf_net.sweep"):
         try:
             importlib.import_module(mod)
         except ModuleNotFoundError as exc:

@@ -72,22 +72,31 @@ def commit_dir(tmp: Path, out: Path) -> None:
     tmp.rename(out)
 
 
-def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, figures=None):
-    """Run ``scene`` and write its run directory at ``out``; return (RunResult, summary dict)."""
+def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, figures=None,
+            initial=None, keep_frames=None):
+    """Run ``scene`` and write its run directory at ``out``; return (RunResult, summary dict).
+
+    ``initial`` = (network, info) skips making the initial network (several runs
+    on one packing); ``keep_frames`` keeps every equilibrium in the result
+    (default: when figures are drawn).
+    """
     from .run import initial_network, run_protocol
 
     t_start = time.perf_counter()
     out = Path(out)
     tmp = prepare_dir(out, overwrite)
     try:
-        net, info = initial_network(scene)
+        net, info = initial_network(scene) if initial is None else initial
         t_setup = time.perf_counter() - t_start
         observers = [SnapshotWriter(tmp)]
         if scene["run"]["trajectory"]:
             observers.append(TrajectoryWriter(tmp / "trajectory.gsd", net.box))
         want_figures = scene["run"]["figures"] if figures is None else figures
-        result = run_protocol(net, scene, observers, progress=progress, keep_frames=want_figures)
+        keep = want_figures if keep_frames is None else keep_frames
+        result = run_protocol(net, scene, observers, progress=progress, keep_frames=keep)
         result.info.update(info)
+        if initial is not None:
+            result.info["seconds_packing_shared"] = result.info.pop("seconds_packing", 0.0)
         io.write_text(tmp / "scene.toml", to_toml(scene))
         io.write_text(tmp / "events.csv", io.events_csv(result.events))
         io.write_text(tmp / "stress_extremes.csv", extremes_csv(result.extremes))

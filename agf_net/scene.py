@@ -16,13 +16,20 @@ Keys (type, default)
     cut the strip ``|y - y0| <= h`` of the source (periodic x, free y).
 [network]
     bond_cutoff (float, 1.1) bonds for ``r <= cutoff * d_ij``;
-    boundary (str, "periodic-x") or "periodic-xy".
+    boundary (str, "periodic-x") or "periodic-xy";
+    tether_width (float, 0.0): disks within this distance of the strip's top or
+    bottom edge (by the first relaxed positions) are tethered to those
+    positions with stiffness tether_k (float, 0.0), as in the authors' 2021 code.
 [activity]
     stripe (two floats, [0.25, 0.75]) active band as fractions of L, by the
     initial (packing) position; constriction_factor (float, 0.6); alpha (1.0);
     p (odd int, 3); beta (float, 1e4); probability (str, "paper" = Eq. 7, or
     "floored" = the authors' 2021 code); stress_scale (float, 0.464676666):
-    fixed normalisation of the floored variant; floor (float, 1.0) its cut.
+    fixed normalisation of the floored variant; floor (float, 1.0) its cut;
+    active_half_width (float, nan): if set, the active disks are those with
+    ``|y - y0| <= active_half_width`` (y0 the strip centre) instead of the
+    stripe fractions; active_by (str, "initial" or "relaxed"): which positions
+    decide the active band (the authors' code uses the first relaxed ones).
 [run]
     n_target (int, 100); snapshots (ints, [25, 50, 100]); seed (int, 0)
     constriction randomness; solver (str, "newton"); ftol (float, 1e-12);
@@ -41,15 +48,18 @@ from .errors import InputError
 DEFAULTS = {
     "packing": {"n": 512, "size_ratio": 1.1, "fraction_small": 0.5, "seed": 1, "source": "",
                 "strip_center": math.nan, "strip_half_width": math.nan},
-    "network": {"bond_cutoff": 1.1, "boundary": "periodic-x"},
+    "network": {"bond_cutoff": 1.1, "boundary": "periodic-x", "tether_width": 0.0, "tether_k": 0.0},
     "activity": {"stripe": [0.25, 0.75], "constriction_factor": 0.6, "alpha": 1.0, "p": 3,
-                 "beta": 1e4, "probability": "paper", "stress_scale": 0.464676666, "floor": 1.0},
+                 "beta": 1e4, "probability": "paper", "stress_scale": 0.464676666, "floor": 1.0,
+                 "active_half_width": math.nan, "active_by": "initial"},
     "run": {"n_target": 100, "snapshots": [25, 50, 100], "seed": 0, "solver": "newton",
             "ftol": 1e-12, "max_steps": 10**9, "trajectory": True, "figures": True},
 }
-NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width")}
+NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width"),
+          ("activity", "active_half_width")}
 CHOICES = {("network", "boundary"): ("periodic-x", "periodic-xy"),
-           ("activity", "probability"): ("paper", "floored")}
+           ("activity", "probability"): ("paper", "floored"),
+           ("activity", "active_by"): ("initial", "relaxed")}
 
 
 def default_scene() -> dict:
@@ -120,6 +130,12 @@ def validate(scene: dict) -> dict:
         raise InputError("'packing.strip_center' and 'packing.strip_half_width' go together")
     if math.isfinite(pk["strip_half_width"]) and pk["strip_half_width"] <= 0:
         raise InputError(f"'packing.strip_half_width' must be positive, got {pk['strip_half_width']}")
+    if nw["tether_width"] < 0 or nw["tether_k"] < 0:
+        raise InputError("'network.tether_width' and 'network.tether_k' must be >= 0")
+    if (nw["tether_width"] > 0) != (nw["tether_k"] > 0):
+        raise InputError("'network.tether_width' and 'network.tether_k' must both be set (> 0) or both 0")
+    if math.isfinite(ac["active_half_width"]) and ac["active_half_width"] <= 0:
+        raise InputError(f"'activity.active_half_width' must be positive, got {ac['active_half_width']}")
     if not 1.0 <= nw["bond_cutoff"] < 2.0:
         raise InputError(f"'network.bond_cutoff' must be in [1, 2), got {nw['bond_cutoff']}")
     stripe = ac["stripe"]

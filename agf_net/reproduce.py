@@ -1,0 +1,152 @@
+"""``agf-net reproduce``: the paper's scenes (Sec. IV) and all of its figures, one command.
+
+Five runs on one packing (N = 512, seed 1): beta = 1e4, 10, 0, -10, -1e4, each
+to n = 141 (Fig. 4) or until the stop rule, with snapshots at n = 25, 50, 75,
+100, 141.  Writes one run directory per beta, the figures of Figs. 3, 4, 5, 7,
+8 and 9 and Movies 1 and 2 as GIFs, and ``report.md`` with what was run and
+how long it took.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from . import figures as F
+from .cli import EXIT_OK, extra_command, print_json
+from .io import write_text
+
+BETAS = (1e4, 10.0, 0.0, -10.0, -1e4)
+SNAPS = [25, 50, 75, 100, 141]
+MOVIE_FRAMES = 48  # frames per GIF (evenly subsampled; first and last kept)
+
+
+def _frame_at(result, n):
+    """The first equilibrium with at least n constricted (None if never reached)."""
+    for fr in result.frames:
+        if fr.n >= n:
+            return fr
+    return None
+
+
+def _table(result):
+    import numpy as np
+
+    n_values = np.array([row["n"] for row in result.extremes])
+    table = {pop: (np.array([row[pop][0] for row in result.extremes]),
+                   np.array([row[pop][1] for row in result.extremes])) for pop in F.POPULATIONS}
+    return n_values, table
+
+
+def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) -> dict:
+    from .rundir import execute
+    from .run import initial_network
+    from .scene import load_scene, merge
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = merge(load_scene(), overrides or {})
+    base = merge(base, {"run": {"n_target": 141, "snapshots": SNAPS, "figures": False}})
+    base = load_scene(overrides=base)  # validate
+    initial = initial_network(base)
+    t_setup = time.perf_counter() - t0
+    results, timings = {}, {}
+    for beta in BETAS:
+        scene = load_scene(overrides=merge(base, {"activity": {"beta": beta}}))
+        t = time.perf_counter()
+        res, summary = execute(scene, out / f"beta_{beta:g}", overwrite=overwrite, progress=progress,
+                               figures=False, initial=initial, keep_frames=True)
+        results[beta] = res
+        timings[beta] = (time.perf_counter() - t, summary)
+    t_runs = time.perf_counter() - t0 - t_setup
+    figdir = out / "figures"
+    figdir.mkdir(exist_ok=True)
+    tf = time.perf_counter()
+    rows = []
+    for beta in BETAS:
+        row = []
+        for n in (25, 50, 100):
+            fr = _frame_at(results[beta], n)
+            if fr is not None:
+                row.append((F.n_label(n), fr.network))
+        rows.append((F.beta_label(beta), row))
+    F.configuration_grid(rows, out=figdir / "fig3_configurations.png")
+    rows4 = []
+    for beta in BETAS:
+        fr = _frame_at(results[beta], 141) or results[beta].final
+        rows4.append((F.beta_label(beta), [(F.n_label(fr.n), fr.network)]))
+    F.configuration_grid(rows4, out=figdir / "fig4_configurations_n141.png")
+    maps = []
+    for beta in (1e4, -1e4):
+        fr = _frame_at(results[beta], 100) or results[beta].final
+        maps.append((f"{F.beta_label(beta)}, n = {fr.n}", fr.network, fr.stress))
+    F.stress_map(maps, out=figdir / "fig5_stress_maps.png")
+    for beta, name, pressure in ((1e4, "fig7_sorted_stress.png", False),
+                                 (-1e4, "fig8_sorted_pressure.png", True)):
+        series = []
+        for n in (0, 25, 50, 75, 100):
+            fr = _frame_at(results[beta], n)
+            if fr is not None:
+                series.append((n, fr.stress, fr.network.state))
+        F.sorted_stress(series, pressure=pressure, out=figdir / name)
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4))
+    axes = fig.subplots(1, 2)
+    for ax, beta, pressure in ((axes[0], 1e4, False), (axes[1], -1e4, True)):
+        n_values, table = _table(results[beta])
+        F.stress_extremes(n_values, table, pressure=pressure, ax=ax)
+        ax.set_title(f"({'a' if beta > 0 else 'b'}) {F.beta_label(beta)}")
+    fig.tight_layout()
+    fig.savefig(figdir / "fig9_stress_extremes.png", dpi=150)
+    if movies:
+        for k, beta in enumerate(BETAS):
+            frames = [(fr.network, fr.stress) for fr in results[beta].frames]
+            F.animate_run(frames, figdir / f"movie1{'abcde'[k]}_beta_{beta:g}.gif", mode="state",
+                          max_frames=MOVIE_FRAMES, dpi=64)
+        for k, beta in enumerate((1e4, -1e4)):
+            frames = [(fr.network, fr.stress) for fr in results[beta].frames]
+            F.animate_run(frames, figdir / f"movie2{'ab'[k]}_beta_{beta:g}.gif", mode="stress",
+                          max_frames=MOVIE_FRAMES, dpi=64)
+    t_fig = time.perf_counter() - tf
+    total = time.perf_counter() - t0
+    lines = ["# agf-net reproduce", "",
+             f"Packing: N = {initial[1]['n_disks']}, phi = {initial[1].get('phi', float('nan')):.4f}, "
+             f"{initial[1]['n_bonds']} bonds, {initial[1]['n_active_initial']} active disks initially "
+             f"(the paper: 258).", "",
+             "| beta | stop reason | n reached | steps (idle) | equilibria | run s | ms / equilibrium |",
+             "|---|---|---|---|---|---|---|"]
+    for beta in BETAS:
+        sec, s = timings[beta]
+        lines.append(f"| {beta:g} | {s['stop_reason']} | {s['n']} | {s['steps']} ({s['idle_steps']}) | "
+                     f"{s['equilibria']} | {sec:.2f} | {s['ms_per_equilibrium_step']:.2f} |")
+    lines += ["", f"Set-up (packing + bonds): {t_setup:.1f} s; runs: {t_runs:.1f} s; figures and movies: "
+              f"{t_fig:.1f} s; total {total:.1f} s.", "",
+              "Figures: " + ", ".join(sorted(p.name for p in figdir.iterdir())), ""]
+    write_text(out / "report.md", "\n".join(lines))
+    return {"seconds": total, "seconds_setup": t_setup, "seconds_runs": t_runs, "seconds_figures": t_fig,
+            "runs": {f"{b:g}": {"n": timings[b][1]["n"], "stop_reason": timings[b][1]["stop_reason"]}
+                     for b in BETAS}, "out": str(out)}
+
+
+def cmd_reproduce(args) -> int:
+    from .run_cli import overrides_from_args
+
+    summary = reproduce(args.out, overrides_from_args(args), progress=not args.quiet,
+                        movies=not args.no_movies, overwrite=args.overwrite)
+    print((Path(args.out) / "report.md").read_text())
+    print_json(summary)
+    return EXIT_OK
+
+
+@extra_command("reproduce")
+def register(sub):
+    from .run_cli import add_scene_flags
+
+    p = sub.add_parser("reproduce", help="the paper's five scenes and all its figures")
+    p.add_argument("--out", required=True)
+    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--no-movies", dest="no_movies", action="store_true")
+    add_scene_flags(p)
+    p.set_defaults(func=cmd_reproduce)
