@@ -1,0 +1,29 @@
+"""``agf-net check STATE.npz``: an external equilibrium against the Newton equilibrium."""
+from __future__ import annotations
+
+from .cli import EXIT_OK, _positive_float, extra_command, print_json
+
+
+def cmd_check(args) -> int:
+    from .check import check_equilibrium
+    from .io import load_network
+
+    net = load_network(args.state)
+    r = check_equilibrium(net, ftol=args.ftol, top=args.top)
+    print(f"{args.state}: max|F| = {r['max_force_input']:.3e} as given; Newton equilibrium in "
+          f"{r['newton_iterations']} iterations moves disks by up to {r['max_displacement']:.3e} "
+          f"(rms {r['rms_displacement']:.3e}); stress differs by up to {r['max_stress_diff']:.3e} "
+          f"(rms {r['rms_stress_diff']:.3e}); top-{r['top_k']} tensile active disks "
+          f"{'unchanged' if r['top_tensile_same'] else 'reordered'}, compressive "
+          f"{'unchanged' if r['top_compressive_same'] else 'reordered'}: {r['verdict']}")
+    print_json(r)
+    return EXIT_OK
+
+
+@extra_command("check")
+def register(sub):
+    p = sub.add_parser("check", help="cross-check an externally computed equilibrium")
+    p.add_argument("state")
+    p.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12)
+    p.add_argument("--top", type=int, default=10, help="size of the tensile/compressive ranking compared")
+    p.set_defaults(func=cmd_check)

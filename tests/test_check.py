@@ -1,0 +1,51 @@
+"""agf-net check on an exact equilibrium, on a perturbed one, and on bad input."""
+import json
+
+import numpy as np
+
+from agf_net.cli import main
+from agf_net.io import save_network
+from agf_net.solvers import relax
+
+
+def run(args, capsys):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_check_exact_and_perturbed(tmp_path, capsys, net64):
+    from dataclasses import replace
+    L = net64.box.lengths[1]
+    state = np.where((net64.pos[:, 1] > 0.25 * L) & (net64.pos[:, 1] < 0.75 * L), 1, 0).astype(np.int8)
+    eq = relax(replace(net64, state=state)).network
+    exact = tmp_path / "exact.npz"
+    save_network(eq, exact)
+    code, out, err = run(["check", exact], capsys)
+    assert code == 0, err
+    r = json.loads(out.strip().splitlines()[-1])
+    assert r["max_force_input"] <= 1e-11 and r["max_displacement"] < 1e-9
+    assert r["verdict"] == "equilibrium"
+    # a rigidly translated equilibrium is still one: translation is removed
+    shifted = tmp_path / "shifted.npz"
+    save_network(eq.with_positions(eq.pos + np.array([0.3, 0.7])), shifted)
+    r = json.loads(run(["check", shifted], capsys)[1].strip().splitlines()[-1])
+    assert r["max_displacement"] < 1e-9 and r["verdict"] == "equilibrium"
+    # perturbed: residual forces, a displacement of the size of the perturbation, stress changes
+    rng = np.random.default_rng(1)
+    pert = eq.with_positions(eq.pos + rng.normal(0, 0.02, eq.pos.shape))
+    ppath = tmp_path / "pert.npz"
+    save_network(pert, ppath)
+    r = json.loads(run(["check", ppath], capsys)[1].strip().splitlines()[-1])
+    assert r["max_force_input"] > 1e-3
+    assert 0.005 < r["max_displacement"] < 0.2
+    assert r["max_stress_diff"] > 1e-3 and r["verdict"].startswith("not an equilibrium")
+    for key in ("max_force_input", "max_displacement", "max_stress_diff", "rms_stress_diff", "verdict"):
+        assert key in r
+
+
+def test_check_bad_input(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    np.savez(bad, pos=np.zeros((3, 2)))
+    code, out, err = run(["check", bad], capsys)
+    assert code == 2 and "missing required key" in err and len(err.strip().splitlines()) == 1
