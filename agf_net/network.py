@@ -62,7 +62,10 @@ class Network:
         return self.tether_k is not None and bool(np.any(self.tether_k > 0))
 
     def with_positions(self, pos: np.ndarray) -> "Network":
-        return replace(self, pos=np.asarray(pos, dtype=np.float64))
+        pos = np.ascontiguousarray(pos, dtype=np.float64)
+        if pos.shape != self.pos.shape:
+            raise InputError(f"positions must have shape {self.pos.shape}, got {pos.shape}")
+        return _derived(self, pos=pos)
 
     def bond_images(self) -> np.ndarray:
         """(M, 2) integer image shift of each bond: ``x_j - x_i + shift*L`` is the bond vector.
@@ -73,6 +76,18 @@ class Network:
         i, j = self.bonds.T
         raw = self.pos[j] - self.pos[i]
         return (-self.box.image_shift(raw)).astype(np.int64)
+
+
+def _derived(net: Network, **changes) -> Network:
+    """A copy of a validated network with fields replaced by values of known-good shape.
+
+    Skips :func:`validate` (O(M log M) bond checks) on the hot path of a run:
+    positions from a solver, diameters scaled by a factor in (0, 1).
+    """
+    new = object.__new__(Network)
+    for f in ("pos", "diam", "bonds", "box", "state", "tether_anchor", "tether_k", "meta"):
+        object.__setattr__(new, f, changes.get(f, getattr(net, f)))
+    return new
 
 
 def _fail(msg: str):
@@ -168,13 +183,15 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
 
 def constrict(net: Network, idx, factor: float) -> Network:
     """Return a copy where disks ``idx`` have diameter ``factor * d`` and state constricted."""
+    if not 0.0 < factor:
+        raise InputError(f"constriction factor must be positive, got {factor}")
     diam = net.diam.copy()
     diam[idx] *= factor
     state = None
     if net.state is not None:
         state = net.state.copy()
         state[idx] = CONSTRICTED
-    return replace(net, diam=diam, state=state)
+    return _derived(net, diam=diam, state=state)
 
 
 def bonded_neighbors(net: Network):

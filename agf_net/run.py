@@ -110,37 +110,85 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
 
 
 class Equilibrator:
-    """Relaxes every state of a run with one reusable solver; never lets a non-equilibrium through."""
+    """Relaxes every state of a run with one reusable solver.
+
+    Exact methods (newton, fire, md, lbfgs) must reach ``max_i |F_i| <= ftol``:
+    otherwise :class:`ConvergenceError` (a run never proceeds from a state that
+    is not an equilibrium).  The approximate linear-response variants
+    (``"linear"``: one Newton step per state; ``"linear-elastic"``: superposed
+    loads on the reference network) are not checked against ``ftol``; their
+    residual ``max_i |F_i|`` in the full model is recorded instead.
+    """
 
     def __init__(self, method: str, ftol: float):
         self.method = method
         self.ftol = ftol
-        self.solver = make_solver(method, ftol=ftol)
+        self.elastic = None
+        self._plist = None
+        if method == "linear-elastic":
+            self.solver = make_solver("newton", ftol=ftol)
+        else:
+            self.solver = make_solver(method, ftol=ftol)
+        self.approximate = method == "linear-elastic" or getattr(self.solver, "approximate", False)
         self.count = 0
         self.iterations = 0
         self.seconds = 0.0
         self.fallbacks = []
+        self.residuals = []
 
     def __call__(self, net: Network) -> tuple[Network, np.ndarray]:
         t0 = time.perf_counter()
-        res = self.solver.minimize(net)
         self.count += 1
+        if self.elastic is not None:
+            from .solvers.linear import LinearElasticNetwork  # noqa: F401
+
+            pos = self.elastic.respond(net.diam)
+            out = net.with_positions(pos)
+            stress = self.elastic.stress(net.diam)
+            self.seconds += time.perf_counter() - t0
+            # diagnostic: residual of the full nonlinear model at the linear-elastic state (O(N))
+            if self._plist is None:
+                self._plist = mech.PairList(out)
+            self._plist.update(out.pos)
+            self.residuals.append(mech.max_force(mech.energy_forces(out.pos, out, self._plist)[1]))
+            return out, stress
+        exact_needed = not self.approximate or self.count == 1  # the reference state is always exact
+        solver = self.solver if not (self.approximate and self.count == 1) else self._exact()
+        res = solver.minimize(net)
         self.iterations += res.iterations
-        if not res.converged:
-            raise ConvergenceError(f"{self.method}: {res.message} (equilibrium {self.count}, "
+        if not res.converged and exact_needed:
+            raise ConvergenceError(f"{res.method}: {res.message} (equilibrium {self.count}, "
                                    f"max|F| = {res.max_force:.3e} after {res.iterations} iterations)", res)
-        plist = getattr(self.solver, "pair_list", None)
+        plist = getattr(solver, "pair_list", None)
         stress = mech.particle_stress(res.network, plist=plist)
+        if self.method == "linear-elastic":
+            from .solvers.linear import LinearElasticNetwork
+
+            self.elastic = LinearElasticNetwork(res.network)
         self.seconds += time.perf_counter() - t0
+        if self.approximate and self.count > 1:
+            self.residuals.append(res.max_force)
         return res.network, stress
+
+    def _exact(self):
+        if self.method == "linear-elastic":
+            return self.solver
+        if not hasattr(self, "_exact_solver"):
+            self._exact_solver = make_solver("newton", ftol=self.ftol)
+        return self._exact_solver
 
     def stats(self) -> dict:
         out = {"method": self.method, "ftol": self.ftol, "equilibria": self.count,
                "iterations": self.iterations, "seconds": self.seconds,
                "mean_iterations": self.iterations / max(self.count, 1), "fallbacks": self.fallbacks}
+        if self.approximate and self.residuals:
+            out["residual_max_force_max"] = float(np.max(self.residuals))
+            out["residual_max_force_median"] = float(np.median(self.residuals))
         lin = getattr(self.solver, "linear", None)
         if lin is not None:
             out.update(lin.stats())
+        if self.elastic is not None:
+            out["elastic_solves"] = self.elastic.solves
         return out
 
 

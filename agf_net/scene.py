@@ -169,8 +169,9 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'run.max_steps' must be >= 1, got {rn['max_steps']}")
     from .solvers import METHODS
 
-    if rn["solver"] not in METHODS:
-        raise InputError(f"'run.solver' must be one of {', '.join(sorted(METHODS))}, got {rn['solver']!r}")
+    run_solvers = sorted(set(METHODS) | {"linear-elastic"})
+    if rn["solver"] not in run_solvers:
+        raise InputError(f"'run.solver' must be one of {', '.join(run_solvers)}, got {rn['solver']!r}")
     return scene
 
 

@@ -8,11 +8,12 @@ from __future__ import annotations
 from ..errors import ConvergenceError, InputError
 from .fire import FIRESolver
 from .lbfgs import LBFGSSolver
+from .linear import OneStepSolver
 from .md import DampedMDSolver
 from .newton import NewtonSolver
 from .result import MinimizeResult
 
-METHODS = {"newton": NewtonSolver, "lbfgs": LBFGSSolver, "fire": FIRESolver, "md": DampedMDSolver}
+METHODS = {"newton": NewtonSolver, "lbfgs": LBFGSSolver, "linear": OneStepSolver, "fire": FIRESolver, "md": DampedMDSolver}
 
 
 def register(name, cls):

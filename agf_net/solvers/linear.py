@@ -1,0 +1,161 @@
+"""Linear-response variants of the equilibrium (cheaper, approximate).
+
+``OneStepSolver`` (method ``"linear"``)
+    One Newton step from the given state: the linear response of the current
+    state to its residual forces.  Neglects everything beyond first order in
+    the displacement (geometric nonlinearity of the 0.6 constriction, contacts
+    opening or closing during the step).  ``converged`` is honest: True only if
+    the step happens to reach ``max_i |F_i| <= ftol``.
+
+``LinearElasticNetwork`` (run solver ``"linear-elastic"``)
+    Springs linearised about the reference equilibrium before any constriction:
+    ``H0 u = f(d)``, with ``H0`` the Hessian at the reference (one Cholesky
+    factorisation for the whole run) and the load ``f`` the force imbalance that
+    each constriction creates at the reference positions.  Loads superpose:
+    constricting disk i adds ``H0^{-1} f_i`` to the displacement (one
+    triangular-solve pair, then O(N)).  Neglects: geometric nonlinearity (bond
+    directions and lengths enter only to first order), the coupling of two
+    constricted ends of one bond (each end's load is computed with the other at
+    its reference size), and any change of the contact set (contacts of the
+    reference are kept, new ones are ignored).  Stresses are from the
+    linearised pair distances ``r = r0 + n0 . (u_j - u_i)``.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import mechanics as mech
+from .. import pair as pairlaw
+from ..network import Network
+from .linalg import SPDSolver
+from .newton import NewtonSolver
+from .result import MinimizeResult
+
+
+class OneStepSolver(NewtonSolver):
+    """Exactly one (unshifted if possible) Newton step, no line search."""
+
+    method = "linear"
+    approximate = True
+
+    def __init__(self, ftol: float = 1e-12, backend: str = "auto", **kw):
+        super().__init__(ftol=ftol, maxiter=1, backend=backend, chord=False, **kw)
+
+    def minimize(self, net: Network) -> MinimizeResult:
+        t0 = time.perf_counter()
+        plist = self._pair_list(net)
+        pos = net.pos.copy()
+        fixed = self._fixed_dofs(net, pos, plist)
+        _, F = mech.energy_forces(pos, net, plist)
+        f0 = mech.max_force(F)
+        stats = {"shifts": [], "pinned_dofs": list(fixed), "residual_before": f0}
+        if f0 > self.ftol:
+            H, pat = self._hessian(pos, net, plist, fixed)
+            g = -F.ravel()[pat.keep]
+            step, _ = self._newton_step(H, g, pat, 0.0, stats)
+            if step is not None:
+                full = np.zeros(2 * net.n)
+                full[pat.keep] = step
+                pos = pos + full.reshape(-1, 2)
+                plist.update(pos)
+        E, F = mech.energy_forces(pos, net, plist)
+        fmax = mech.max_force(F)
+        stats["seconds"] = time.perf_counter() - t0
+        ok = fmax <= self.ftol
+        return MinimizeResult(net.with_positions(pos), E, fmax, 1 if f0 > self.ftol else 0, ok,
+                              "converged" if ok else "one linear-response step (approximate)",
+                              [f0, fmax], self.method, stats)
+
+
+class LinearElasticNetwork:
+    """The linear-elastic network of a reference equilibrium; constrictions as superposed loads.
+
+    Parameters
+    ----------
+    reference : Network
+        An equilibrium (max|F| small) with the reference diameters.
+    backend : str
+        Linear-algebra backend (one factorisation).
+    """
+
+    def __init__(self, reference: Network, backend: str = "auto"):
+        t0 = time.perf_counter()
+        self.ref = reference
+        plist = mech.PairList(reference)
+        _, r, dij, on = mech._geometry(reference.pos, reference, plist)
+        self.i = plist.i[on]
+        self.j = plist.j[on]
+        dr = reference.box.minimum_image(reference.pos[self.j] - reference.pos[self.i])
+        self.r0 = np.hypot(dr[:, 0], dr[:, 1])
+        self.n0 = dr / self.r0[:, None]
+        self.bonded = plist.bonded[on]
+        # frozen pair list: exactly the interacting pairs of the reference
+        self._plist = plist
+        self._on = on
+        K = mech.pair_stiffness(reference.pos, reference, plist)[on]
+        fixed = () if reference.has_tethers else self._pin(reference)
+        pat = mech.HessianPattern(self.i, self.j, reference.n, fixed, lower=True)
+        self.linear = SPDSolver(backend)
+        if not self.linear.lower_only:
+            pat = mech.HessianPattern(self.i, self.j, reference.n, fixed, lower=False)
+        H = pat.assemble(K, mech.tether_diagonal(reference))
+        self.linear.factorize(H, key=0)
+        self.keep = pat.keep
+        self.u = np.zeros_like(reference.pos)
+        self.applied = reference.diam.copy()  # diameters whose loads are in u
+        self.d0 = reference.diam.copy()
+        # pairs of each disk, for local load evaluation
+        self._pairs_of = [[] for _ in range(reference.n)]
+        for p, (a, b) in enumerate(zip(self.i, self.j)):
+            self._pairs_of[a].append(p)
+            self._pairs_of[b].append(p)
+        self.solves = 0
+        self.seconds_setup = time.perf_counter() - t0
+
+    @staticmethod
+    def _pin(net):
+        deg = np.bincount(net.bonds.ravel(), minlength=net.n)
+        p = int(np.argmax(deg))
+        return (2 * p, 2 * p + 1)
+
+    def _pair_force(self, p, diam):
+        """Force on i of pairs ``p`` at the reference positions with diameters ``diam``: (P, 2)."""
+        dij = 0.5 * (diam[self.i[p]] + diam[self.j[p]])
+        _, de, _ = pairlaw.harmonic(self.r0[p], dij)
+        return de[:, None] * self.n0[p]
+
+    def load(self, k: int, new_diam: float) -> np.ndarray:
+        """Force imbalance (N, 2) at the reference positions when disk k alone takes ``new_diam``."""
+        p = np.asarray(self._pairs_of[k], dtype=np.int64)
+        d1 = self.d0.copy()
+        d1[k] = new_diam
+        df = self._pair_force(p, d1) - self._pair_force(p, self.d0)
+        f = np.zeros_like(self.u)
+        np.add.at(f, self.i[p], df)
+        np.add.at(f, self.j[p], -df)
+        return f
+
+    def respond(self, diam: np.ndarray) -> np.ndarray:
+        """Positions (N, 2) of the linear-elastic network with diameters ``diam`` (superposition)."""
+        changed = np.flatnonzero(diam != self.applied)
+        for k in changed:
+            if self.applied[k] != self.d0[k]:
+                raise ValueError("a disk's diameter changed twice: superposition of one load per disk")
+            f = self.load(int(k), float(diam[k]))
+            du = np.zeros(2 * self.ref.n)
+            du[self.keep] = self.linear.solve(f.ravel()[self.keep])
+            self.solves += 1
+            self.u += du.reshape(-1, 2)
+            self.applied[k] = diam[k]
+        return self.ref.pos + self.u
+
+    def stress(self, diam: np.ndarray) -> np.ndarray:
+        """Particle stress from the linearised pair distances with diameters ``diam``."""
+        du = self.u[self.j] - self.u[self.i]
+        r = self.r0 + np.einsum("ij,ij->i", self.n0, du)
+        dij = 0.5 * (diam[self.i] + diam[self.j])
+        s = pairlaw.strain(r, dij)
+        n = self.ref.n
+        return np.bincount(self.i, s, minlength=n) + np.bincount(self.j, s, minlength=n)
