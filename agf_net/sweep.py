@@ -1,0 +1,238 @@
+"""``agf-net sweep SWEEP.toml``: ensembles of runs on ``dask.distributed``.
+
+Sweep file::
+
+    [sweep]
+    metrics_n = [25, 50, 75, 100, 125, 141]   # snapshot n values measured in every run
+
+    [base]                                    # scene overrides common to every run
+    run = { n_target = 141 }
+
+    [grid]                                    # every combination of these scene keys
+    "packing.seed" = [1, 2, 3]
+    "run.seed" = [0]
+    "activity.beta" = [1e4, 10, 0, -10, -1e4]
+
+One Dask task per packing (its runs share the packing, made once); each run's
+rows are written atomically to ``OUT/runs/<run_id>.json`` as soon as the run
+ends, so a killed sweep loses at most the runs in flight, and a rerun skips the
+runs already there.  ``OUT/table.csv`` (one row per run and measured snapshot:
+parameters, metrics, n*, stop reason, timings; pandas reads it) is rewritten
+atomically at the end.
+"""
+from __future__ import annotations
+
+import copy
+import csv
+import hashlib
+import io as _io
+import itertools
+import json
+import math
+import time
+import tomllib
+from pathlib import Path
+
+from .cli import EXIT_OK, extra_command, print_json
+from .errors import InputError
+
+
+def load_sweep(path) -> dict:
+    from .scene import load_scene, merge
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"sweep file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"sweep file {path} is not valid TOML: {str(exc).splitlines()[0]}") from None
+    unknown = set(data) - {"sweep", "base", "grid"}
+    if unknown:
+        raise InputError(f"unknown sweep section [{sorted(unknown)[0]}]; known: sweep, base, grid")
+    opts = data.get("sweep", {})
+    bad = set(opts) - {"metrics_n"}
+    if bad:
+        raise InputError(f"unknown key 'sweep.{sorted(bad)[0]}'")
+    metrics_n = opts.get("metrics_n", [25, 50, 75, 100, 125, 141])
+    if not (isinstance(metrics_n, list) and all(isinstance(v, int) and v >= 0 for v in metrics_n)):
+        raise InputError("'sweep.metrics_n' must be a list of non-negative integers")
+    base = data.get("base", {})
+    load_scene(overrides=base)  # validate early
+    grid = data.get("grid", {})
+    axes = []
+    for key, values in grid.items():
+        if key.count(".") != 1:
+            raise InputError(f"grid key {key!r} must be 'section.key'")
+        if not isinstance(values, list) or not values:
+            raise InputError(f"grid '{key}' must be a non-empty list")
+        axes.append((key, values))
+    runs = []
+    for combo in itertools.product(*[v for _, v in axes]) if axes else [()]:
+        over = copy.deepcopy(base)
+        params = {}
+        for (key, _), value in zip(axes, combo):
+            sec, k = key.split(".")
+            over = merge(load_scene(overrides=over), {sec: {k: value}})
+            params[key] = value
+        scene = load_scene(overrides=over)
+        runs.append({"id": run_id(scene), "params": params, "scene": scene})
+    return {"metrics_n": sorted(set(metrics_n)), "runs": runs, "axes": [k for k, _ in axes]}
+
+
+def run_id(scene: dict) -> str:
+    from .scene import to_toml
+
+    return hashlib.sha1(to_toml(scene).encode()).hexdigest()[:12]
+
+
+def packing_key(scene: dict) -> str:
+    pk, nw = scene["packing"], scene["network"]
+    return json.dumps([pk, nw["bond_cutoff"], nw["boundary"], nw["tether_width"], nw["tether_k"],
+                       scene["activity"]["stripe"], scene["activity"]["active_half_width"],
+                       scene["activity"]["active_by"]], sort_keys=True, default=str)
+
+
+def measure_run(result, net0, metrics_n) -> list:
+    """Rows of one run: the snapshot metrics at each requested n, plus n*."""
+    from .analysis import percolation_onset, snapshot_metrics
+
+    onset = percolation_onset(net0, [e.particle for e in result.events], [e.n for e in result.events])
+    rows = []
+    for n in metrics_n:
+        fr = next((f for f in result.frames if f.n >= n), None)
+        if fr is None:
+            continue
+        m = snapshot_metrics(fr.network)
+        flat = {k: v for k, v in m.items() if isinstance(v, (int, float, bool, str)) or v is None}
+        rows.append({"n_requested": n, **flat})
+    common = {"n_star": onset["n_star"], "stop_reason": result.stop_reason, "n_final": result.final.n,
+              "steps": result.steps, "idle_steps": result.idle_steps,
+              "seconds_protocol": result.seconds["protocol"],
+              "equilibria": result.solver_stats["equilibria"]}
+    return [{**common, **r} for r in rows]
+
+
+def run_group(runs: list, metrics_n: list, out: str) -> list:
+    """Dask task: the runs that share one packing; each run's rows written atomically."""
+    from .io import write_json
+    from .run import initial_network, run_protocol
+
+    out = Path(out)
+    done = []
+    initial = None
+    for item in runs:
+        path = out / "runs" / f"{item['id']}.json"
+        if path.is_file():
+            done.append(item["id"])
+            continue
+        t0 = time.perf_counter()
+        if initial is None:
+            initial = initial_network(item["scene"])
+            t_pack = time.perf_counter() - t0
+        else:
+            t_pack = 0.0
+        result = run_protocol(initial[0], item["scene"], keep_frames=True)
+        rows = measure_run(result, result.frames[0].network, metrics_n)
+        for r in rows:
+            r.update({"run_id": item["id"], **item["params"], "seconds_packing": t_pack,
+                      "seconds_run": time.perf_counter() - t0})
+        write_json(path, {"run_id": item["id"], "params": item["params"], "rows": rows})
+        done.append(item["id"])
+    return done
+
+
+def collect(out: Path, runs: list) -> list:
+    rows = []
+    for item in runs:
+        path = out / "runs" / f"{item['id']}.json"
+        if path.is_file():
+            rows.extend(json.loads(path.read_text())["rows"])
+    return rows
+
+
+def table_csv(rows: list, first=()) -> str:
+    keys = list(first)
+    for r in rows:
+        for k in r:
+            if k not in keys:
+                keys.append(k)
+    buf = _io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys, extrasaction="ignore")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if v is None or (isinstance(v, float) and math.isnan(v)) else v)
+                    for k, v in r.items()})
+    return buf.getvalue()
+
+
+def sweep(path, out, scheduler=None, workers=None, progress=True) -> dict:
+    """Run a sweep file on Dask; return a summary dict."""
+    from .io import write_text
+
+    spec = load_sweep(path)
+    out = Path(out)
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    groups = {}
+    for item in spec["runs"]:
+        groups.setdefault(packing_key(item["scene"]), []).append(item)
+    todo = {k: [r for r in g if not (out / "runs" / f"{r['id']}.json").is_file()] for k, g in groups.items()}
+    todo = {k: g for k, g in todo.items() if g}
+    n_todo = sum(len(g) for g in todo.values())
+    t0 = time.perf_counter()
+    if n_todo:
+        from dask.distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            import os
+
+            nw = workers or os.cpu_count() or 1
+            cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
+            client = Client(cluster)
+        try:
+            futures = {client.submit(run_group, g, spec["metrics_n"], str(out), pure=False): len(g)
+                       for g in todo.values()}
+            bar = None
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=n_todo, desc="sweep", unit="run")
+            for fut in as_completed(futures):
+                fut.result()  # re-raise a worker's error here
+                if bar is not None:
+                    bar.update(futures[fut])
+            if bar is not None:
+                bar.close()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    rows = collect(out, spec["runs"])
+    first = ["run_id", *spec["axes"], "n_requested", "n_constricted"]
+    write_text(out / "table.csv", table_csv(rows, first))
+    return {"runs": len(spec["runs"]), "ran": n_todo, "skipped": len(spec["runs"]) - n_todo,
+            "rows": len(rows), "seconds": time.perf_counter() - t0, "table": str(out / "table.csv")}
+
+
+def cmd_sweep(args) -> int:
+    summary = sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
+                    progress=not args.quiet)
+    print(f"{summary['runs']} runs ({summary['ran']} run now, {summary['skipped']} already done), "
+          f"{summary['rows']} rows -> {summary['table']} in {summary['seconds']:.1f} s")
+    print_json(summary)
+    return EXIT_OK
+
+
+@extra_command("sweep")
+def register(sub):
+    p = sub.add_parser("sweep", help="an ensemble of runs on dask.distributed")
+    p.add_argument("sweep", help="sweep TOML file")
+    p.add_argument("--out", required=True, help="sweep directory (resumable)")
+    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
+    p.add_argument("--workers", type=int, default=None, help="local workers (default: one per core)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_sweep)

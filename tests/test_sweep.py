@@ -1,0 +1,72 @@
+"""Dask sweeps: grid expansion, one table, resumability, bad sweep files."""
+import csv
+import json
+
+import pytest
+
+from agf_net.cli import main
+from agf_net.errors import InputError
+from agf_net.sweep import load_sweep
+
+SWEEP = """
+[sweep]
+metrics_n = [3, 6]
+[base]
+packing = { n = 64 }
+run = { n_target = 6 }
+[grid]
+"packing.seed" = [7]
+"activity.beta" = [1e4, -1e4]
+"run.seed" = [0, 1]
+"""
+
+
+def test_grid_expansion(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP)
+    spec = load_sweep(p)
+    assert len(spec["runs"]) == 4 and len({r["id"] for r in spec["runs"]}) == 4
+    assert {(r["params"]["activity.beta"], r["params"]["run.seed"]) for r in spec["runs"]} == \
+        {(1e4, 0), (1e4, 1), (-1e4, 0), (-1e4, 1)}
+
+
+def test_sweep_runs_and_resumes(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP)
+    out = tmp_path / "out"
+    assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    first = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert first["ran"] == 4 and first["rows"] == 8
+    with open(out / "table.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 8 and {r["n_requested"] for r in rows} == {"3", "6"}
+    for key in ("run_id", "activity.beta", "n_constricted", "n_star", "stop_reason", "seconds_run",
+                "mean_constricted_neighbors"):
+        assert key in rows[0]
+    # a killed sweep: one run's file is missing; a rerun runs just that one
+    victim = sorted((out / "runs").glob("*.json"))[0]
+    victim.unlink()
+    assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    second = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert second["ran"] == 1 and second["skipped"] == 3 and second["rows"] == 8
+    with open(out / "table.csv") as fh:
+        again = list(csv.DictReader(fh))
+    key = lambda r: (r["run_id"], r["n_requested"])
+    strip = lambda r: {k: v for k, v in r.items() if not k.startswith("seconds")}
+    assert sorted(map(strip, again), key=key) == sorted(map(strip, rows), key=key)  # same numbers
+
+
+@pytest.mark.parametrize("text,word", [
+    ("[grid]\n\"activity.beta\" = 3\n", "activity.beta"),
+    ("[grid]\n\"beta\" = [1]\n", "section.key"),
+    ("[grid]\n\"activity.nope\" = [1]\n", "activity.nope"),
+    ("[bogus]\n", "bogus"),
+    ("[sweep]\nmetrics_n = \"x\"\n", "metrics_n"),
+])
+def test_bad_sweep_files(tmp_path, capsys, text, word):
+    p = tmp_path / "s.toml"
+    p.write_text(text)
+    with pytest.raises(InputError, match=word):
+        load_sweep(p)
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o")]) == 2
+    assert word in capsys.readouterr().err
