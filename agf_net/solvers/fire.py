@@ -19,7 +19,8 @@ Two variants:
     The original FIRE of Bitzek et al., Phys. Rev. Lett. 97, 170201 (2006):
     the mixing is applied to the current velocity before the MD step; on
     ``P <= 0`` the time step is multiplied by ``f_dec``, ``alpha`` is reset and
-    ``v <- 0`` (no backstep, no initial delay, no ``dt_min``, no halt).
+    ``v <- 0`` (no backstep, no initial delay, no ``dt_min``, no halt; the
+    first step, taken from rest, does not count as uphill).
     Defaults ``n_delay`` (Bitzek's ``N_min``) = 5, ``alpha_start=0.1``.
     The MD integrator is the semi-implicit Euler one too (Bitzek et al. leave it
     open; Guénolé et al. show it is the better choice).
@@ -178,7 +179,7 @@ class FIRESolver:
                             if plist.update(pos):
                                 stats["pair_list_rebuilds"] += 1
                             E, F = mech.energy_forces(pos, net, plist)
-                    else:
+                    elif np.any(v):  # FIRE 1.0; at rest (the first step) there is nothing to freeze
                         dt *= self.f_dec
                         alpha = self.alpha_start
                     v = np.zeros_like(v)

@@ -11,8 +11,15 @@ dissipative (resistance) force of Eq. (C.5)
 acting on every bonded pair and on every overlapping non-bonded pair
 (``r_ij < d_ij``), i.e. exactly the pairs that carry a conservative force.  It
 obeys Newton's third law, so the total momentum ``sum_i m_i v_i`` stays zero
-(runs start from rest).  Tethers are conservative only: a disk whose only
-interaction is its tether is not damped.
+(runs start from rest) when there are no tethers.
+
+Tethers are conservative only (as in the authors' 2021 program).  Pair damping
+cannot damp a rigid translation, so the collective oscillation of a tethered
+network against its tethers (frequency ``~ sqrt(sum k_tether / sum m)``) is
+damped only through the network's deformation, and MD then converges to a
+tight ``ftol`` very slowly (10^5-10^6 steps for a 64-disk network).  The
+optional ``tether_damping`` adds a drag ``-c v_i`` on tethered disks, which
+damps that mode without changing the equilibrium.
 
 Units and masses
 ----------------
@@ -38,19 +45,35 @@ start::
 
 (one conservative force evaluation and two cheap dissipative ones per step;
 the pair geometry of the second is reused by the next step's first half-kick).
+The authors' 2021 Fortran program uses another explicit variant (both
+accelerations with the dissipative force at ``v(t)``); the variant here has the
+larger stability region when damping is strong.  The fixed point, where
+``v = 0`` and ``F = 0``, is the same.
 
 Stability limit
 ---------------
-For a normal mode of angular frequency ``omega`` and damping rate ``gamma`` the
-scheme is stable for ``h omega < 2`` and ``h gamma <~ 4`` (computed from its
-amplification matrix).  Here ``omega_max^2 = lambda_max(M^-1 H)``, which is
-below ``~9 k_max / m_min`` with ``k_ij = eps / d_ij^2`` (so ``omega_max ~ 3``
-for unconstricted networks and up to ~5 once disks are constricted to 0.6 d),
-and ``gamma_max = b lambda_max(M^-1 L)`` with ``L`` the contact Laplacian of the
-``n n^T`` blocks (``gamma_max <~ 9 b / m_min``).  In practice ``h <~ 0.3`` is
-stable; the default ``h = 0.01`` is the authors' value and far inside the limit.
-A step beyond the limit is detected (non-finite or growing total energy, which
-a dissipative system cannot have) and reported as ``converged=False``.
+For a normal mode of angular frequency ``omega`` and damping rate ``gamma``
+(``x'' = -omega^2 x - gamma x'``) the scheme's amplification matrix is stable
+for ``h omega < 2`` without damping, ``h omega < 1.82`` for any damping up to
+``gamma ~ 2 omega``, and ``h gamma < 4`` for stronger damping.  Here
+``omega_max^2 = lambda_max(M^-1 H)`` (``H`` the Hessian), which is below
+``~9 k_max / m_min`` with ``k_ij = eps / d_ij^2``: ``omega_max`` is about 2.5-3
+for the paper's networks and grows when constricted disks touch (``k = 2.8``
+for two disks at 0.6 d); ``gamma_max ~ b lambda_max(M^-1 L)`` with ``L`` the
+contact Laplacian of the ``n n^T`` blocks (``<~ 9 b / m_min``).  So
+``h <~ 0.5`` is stable for ``b = 0.5``; the default ``h = 0.01`` is the
+authors' value and far inside the limit.
+A step beyond the limit is detected and reported as ``converged=False`` with an
+"unstable integration" message, the last checked (finite) state being returned:
+the potential energy after every step and the total energy ``E + K`` at every
+check must stay below twice the lowest total energy seen at a check (plus
+1e-12 of the initial energy).  A dissipative system never gains energy, and for
+harmonic modes velocity Verlet's on-step energy stays within a factor
+``1 / (1 - (h omega / 2)^2)`` of its non-increasing shadow energy, so the guard
+cannot fire for ``h omega_max <= sqrt(2)`` in the harmonic regime; beyond the limit the energy grows
+(or saturates in a noisy state several times above its low point) and the
+guard fires within a few hundred steps.  A step just below the limit that
+never converges is reported by ``maxsteps``.
 
 Stopping rules
 --------------
@@ -61,7 +84,8 @@ steps), the one convergence measure of agf-net.
 ``stop_rule="energy_change"``: the rule of the authors' 2021 Fortran program,
 stop when the pair energy (tethers excluded) changed by at most
 ``energy_rtol`` relative to its current value over the last ``window`` steps
-(compared at multiples of ``window``).  The force test is still applied and
+(compared at multiples of ``window``; as in that program, whose reference
+energy starts at 0, the first comparison is at ``2 window``).  The force test is still applied and
 stops the run too if it is met first.  ``converged`` is always
 ``max_i |F_i| <= ftol`` at the final state, and ``message`` says which rule
 stopped the run: an energy-change stop generally leaves ``converged=False``
@@ -80,6 +104,7 @@ from .result import MinimizeResult
 
 STOP_RULES = ("force", "energy_change")
 _AXES = np.array([0, 1])
+ENERGY_GUARD = 2.0  # instability: total energy above this multiple of the lowest one seen
 
 
 def default_masses(diam: np.ndarray) -> np.ndarray:
@@ -110,11 +135,13 @@ class PairDamping:
 
     :meth:`set_geometry` stores the unit vectors of the pairs that carry a force
     (bonded, or non-bonded with ``r < d_ij``) at one configuration; :meth:`forces`
-    then maps any velocity field to the dissipative forces (N, 2).
+    then maps any velocity field to the dissipative forces (N, 2).  ``drag`` (N,)
+    adds an optional absolute drag ``-drag_i v_i`` (used for tethered disks).
     """
 
-    def __init__(self, b: float):
+    def __init__(self, b: float, drag: np.ndarray | None = None):
         self.b = float(b)
+        self.drag = None if drag is None or not np.any(drag) else np.asarray(drag, dtype=np.float64)[:, None]
         self.ii = self.jj = self.nvec = self._dof = None
         self.n = 0
 
@@ -131,12 +158,15 @@ class PairDamping:
 
     def forces(self, v: np.ndarray) -> np.ndarray:
         if self.b == 0.0 or self.ii.size == 0:
-            return np.zeros((self.n, 2))
-        vij = v[self.ii] - v[self.jj]
-        s = -self.b * np.einsum("ij,ij->i", vij, self.nvec)
-        f = (s[:, None] * self.nvec).ravel()  # force on i; j gets -f
-        out = np.bincount(self._dof, np.concatenate([f, -f]), minlength=2 * self.n)
-        return out.reshape(self.n, 2)
+            out = np.zeros((self.n, 2))
+        else:
+            vij = v[self.ii] - v[self.jj]
+            s = -self.b * np.einsum("ij,ij->i", vij, self.nvec)
+            f = (s[:, None] * self.nvec).ravel()  # force on i; j gets -f
+            out = np.bincount(self._dof, np.concatenate([f, -f]), minlength=2 * self.n).reshape(self.n, 2)
+        if self.drag is not None:
+            out -= self.drag * v
+        return out
 
 
 def dissipative_forces(pos, v, net: Network, plist: mech.PairList | None = None, b: float = 0.5):
@@ -172,11 +202,20 @@ class DampedMDSolver:
     masses : (N,) array or None
         Disk masses; ``None`` derives them from the current diameters
         (:func:`default_masses`), correct only for unconstricted networks.
+    tether_damping : float
+        Drag ``-c v_i`` on every tethered disk (default 0: the paper's and the 2021
+        program's dynamics, where tethers are undamped; see the module notes).
     skin : float
         Verlet skin of the candidate pair list.
     stop_rule : {"force", "energy_change"}
     energy_rtol, window : float, int
         Parameters of ``stop_rule="energy_change"``.
+
+    The result's ``iterations`` is the number of MD steps, its ``history`` holds
+    ``max_i |F_i|`` at the start and at every check, and ``stats`` has ``steps``,
+    ``seconds``, ``kinetic_energy`` (final; NaN after an instability),
+    ``stopped_by`` (``"force"``, ``"energy_change"``, ``"maxsteps"`` or
+    ``"unstable"``), ``pair_list_rebuilds`` and the parameters used.
     """
 
     method = "md"
@@ -184,12 +223,13 @@ class DampedMDSolver:
     def __init__(self, ftol: float = 1e-12, dt: float = 0.01, damping: float = 0.5,
                  maxsteps: int = 10**6, check_every: int = 10, masses=None, skin: float = 0.3,
                  stop_rule: str = "force", energy_rtol: float = 1e-3, window: int = 1000,
-                 b: float | None = None):
+                 tether_damping: float = 0.0, b: float | None = None):
         if b is not None:
             damping = b
         self.ftol = float(ftol)
         self.dt = float(dt)
         self.damping = float(damping)
+        self.tether_damping = float(tether_damping)
         self.maxsteps = int(maxsteps)
         self.check_every = int(check_every)
         self.masses = None if masses is None else np.asarray(masses, dtype=np.float64)
@@ -201,6 +241,8 @@ class DampedMDSolver:
             raise InputError(f"dt must be positive, got {dt}")
         if not (np.isfinite(self.damping) and self.damping >= 0):
             raise InputError(f"damping must be >= 0, got {damping}")
+        if not (np.isfinite(self.tether_damping) and self.tether_damping >= 0):
+            raise InputError(f"tether_damping must be >= 0, got {tether_damping}")
         if self.maxsteps < 0 or self.check_every < 1 or self.window < 1:
             raise InputError("maxsteps must be >= 0, check_every and window >= 1")
         if self.stop_rule not in STOP_RULES:
@@ -219,7 +261,8 @@ class DampedMDSolver:
         h = self.dt
         hh = 0.5 * h
         plist = mech.PairList(net, skin=self.skin)
-        damp = PairDamping(self.damping)
+        drag = self.tether_damping * (net.tether_k > 0) if net.has_tethers else None
+        damp = PairDamping(self.damping, drag)
         energy_rule = self.stop_rule == "energy_change"
 
         pos = net.pos.copy()
@@ -229,8 +272,11 @@ class DampedMDSolver:
         fmax = mech.max_force(F)
         history = [fmax]
         E0 = E
-        e_limit = E0 + max(abs(E0), 1e-12)  # a dissipative system never exceeds its initial energy
-        e_pair_ref = E0 - _tether_energy(pos, net)
+        # energy guard: a dissipative system never gains energy; see "Stability limit" above
+        e_floor = 1e-12 * abs(E0) + 1e-300
+        e_low = E0  # lowest total energy seen at a check
+        e_limit = ENERGY_GUARD * e_low + e_floor
+        e_pair_ref = None  # as in the 2021 program, the first comparison is at 2 * window
         good = (pos.copy(), E, F.copy())  # last state that passed the energy check
         rebuilds = 0
         step = 0
@@ -259,7 +305,7 @@ class DampedMDSolver:
                 v += hh * (F + damp.forces(v)) * inv_m
                 if not E <= e_limit:  # also catches NaN
                     stopped_by = "unstable"
-                    message = self._unstable_msg(f"energy grew from {E0:.6g} to {E:.6g}")
+                    message = self._unstable_msg(f"energy grew from {e_low:.6g} to {E:.6g}")
                     break
                 if step % self.check_every == 0:
                     fmax = mech.max_force(F)
@@ -267,14 +313,17 @@ class DampedMDSolver:
                     kinetic = 0.5 * float(np.sum(m[:, None] * v * v))
                     if not E + kinetic <= e_limit:
                         stopped_by = "unstable"
-                        message = self._unstable_msg(f"total energy grew from {E0:.6g} to {E + kinetic:.6g}")
+                        message = self._unstable_msg(f"total energy grew from {e_low:.6g} to {E + kinetic:.6g}")
                         break
+                    if E + kinetic < e_low:
+                        e_low = E + kinetic
+                        e_limit = ENERGY_GUARD * e_low + e_floor
                     good = (pos.copy(), E, F.copy())
                     if fmax <= self.ftol:
                         break
                 if energy_rule and step % self.window == 0:
                     e_pair = E - _tether_energy(pos, net)
-                    change = abs(e_pair - e_pair_ref)
+                    change = abs(e_pair - e_pair_ref) if e_pair_ref is not None else np.inf
                     if change <= self.energy_rtol * abs(e_pair):
                         fmax = mech.max_force(F)
                         stopped_by = "energy_change"
