@@ -41,9 +41,17 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
         raise ConvergenceError(f"newton did not converge from the given state: {res.message}", res)
     eq = res.network
     u = net.box.minimum_image(eq.pos - net.pos)
+    # dangling disks (fewer than two interacting partners) have floppy zero modes: their position at
+    # the minimum is not unique, so they are left out of the displacement (their stress is unique)
+    plist = mech.PairList(eq)
+    _, _, _, on = mech._geometry(eq.pos, eq, plist)
+    degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
+    rigid = degree >= 2
     if not net.has_tethers:
-        u = u - u.mean(axis=0)
-    du = np.sqrt(np.einsum("ij,ij->i", u, u))
+        u = u - u.mean(axis=0)  # INTERFACES.md: the plain mean is removed
+    du_all = np.sqrt(np.einsum("ij,ij->i", u, u))
+    ur = u - (u[rigid].mean(axis=0) if not net.has_tethers else 0.0)
+    du = np.sqrt(np.einsum("ij,ij->i", ur, ur))[rigid]
     s_in = mech.particle_stress(net)
     s_eq = mech.particle_stress(eq)
     ds = s_in - s_eq
@@ -56,8 +64,9 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     out = {
         "n": net.n,
         "max_force_input": f_in,
-        "max_displacement": float(du.max()),
-        "rms_displacement": float(np.sqrt(np.mean(du**2))),
+        "max_displacement": float(du_all.max()),
+        "rms_displacement": float(np.sqrt(np.mean(du_all**2))),
+        "max_displacement_rigid": float(du.max()) if du.size else 0.0,
         "max_stress_diff": float(np.abs(ds).max()),
         "rms_stress_diff": float(np.sqrt(np.mean(ds**2))),
         "top_k": int(k),
@@ -68,6 +77,7 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
         "newton_iterations": res.iterations,
         "newton_max_force": res.max_force,
         "tethered": net.has_tethers,
+        "dangling_disks": int(np.sum(~rigid)),
     }
     out["verdict"] = verdict(out)
     return out

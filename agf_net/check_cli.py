@@ -12,7 +12,8 @@ def cmd_check(args) -> int:
     r = check_equilibrium(net, ftol=args.ftol, top=args.top)
     print(f"{args.state}: max|F| = {r['max_force_input']:.3e} as given; Newton equilibrium in "
           f"{r['newton_iterations']} iterations moves disks by up to {r['max_displacement']:.3e} "
-          f"(rms {r['rms_displacement']:.3e}); stress differs by up to {r['max_stress_diff']:.3e} "
+          f"(rms {r['rms_displacement']:.3e}; {r['max_displacement_rigid']:.3e} without the "
+          f"{r['dangling_disks']} dangling disks); stress differs by up to {r['max_stress_diff']:.3e} "
           f"(rms {r['rms_stress_diff']:.3e}); top-{r['top_k']} tensile active disks "
           f"{'unchanged' if r['top_tensile_same'] else 'reordered'}, compressive "
           f"{'unchanged' if r['top_compressive_same'] else 'reordered'}: {r['verdict']}")
