@@ -120,15 +120,16 @@ class Equilibrator:
     residual ``max_i |F_i|`` in the full model is recorded instead.
     """
 
-    def __init__(self, method: str, ftol: float):
+    def __init__(self, method: str, ftol: float, options: dict | None = None):
         self.method = method
         self.ftol = ftol
         self.elastic = None
         self._plist = None
+        options = options or {}
         if method == "linear-elastic":
-            self.solver = make_solver("newton", ftol=ftol)
+            self.solver = make_solver("newton", ftol=ftol, **options)
         else:
-            self.solver = make_solver(method, ftol=ftol)
+            self.solver = make_solver(method, ftol=ftol, **options)
         self.approximate = method == "linear-elastic" or getattr(self.solver, "approximate", False)
         self.count = 0
         self.iterations = 0
@@ -156,10 +157,13 @@ class Equilibrator:
         solver = self.solver if not (self.approximate and self.count == 1) else self._exact()
         res = solver.minimize(net)
         self.iterations += res.iterations
+        plist = getattr(solver, "pair_list", None)
+        if not res.converged and exact_needed:
+            res = self._fallback(net, res)
+            plist = None  # the solver's pair list belongs to the failed attempt
         if not res.converged and exact_needed:
             raise ConvergenceError(f"{res.method}: {res.message} (equilibrium {self.count}, "
                                    f"max|F| = {res.max_force:.3e} after {res.iterations} iterations)", res)
-        plist = getattr(solver, "pair_list", None)
         stress = mech.particle_stress(res.network, plist=plist)
         if self.method == "linear-elastic":
             from .solvers.linear import LinearElasticNetwork
@@ -169,6 +173,30 @@ class Equilibrator:
         if self.approximate and self.count > 1:
             self.residuals.append(res.max_force)
         return res.network, stress
+
+    def _fallback(self, net: Network, failed):
+        """A robust alternative when the primary method fails: FIRE to 1e-6, then a fresh Newton.
+
+        Recorded in ``fallbacks`` (and so in the run's summary).  The caller still
+        refuses the state unless it converged to ``ftol``.
+        """
+        from .solvers.fire import FIRESolver
+        from .solvers.newton import NewtonSolver
+
+        t0 = time.perf_counter()
+        start = failed.network if np.isfinite(failed.max_force) else net
+        fire = FIRESolver(ftol=max(self.ftol, 1e-6)).minimize(start)
+        base = fire.network if np.isfinite(fire.max_force) else net
+        res = NewtonSolver(ftol=self.ftol, maxiter=500, max_step=0.1).minimize(base)
+        self.fallbacks.append({"equilibrium": self.count, "method": failed.method,
+                               "failure": failed.message, "residual": float(failed.max_force),
+                               "fallback": "fire(1e-6) + newton", "fire_steps": fire.iterations,
+                               "newton_iterations": res.iterations, "converged": bool(res.converged),
+                               "seconds": time.perf_counter() - t0})
+        self.iterations += fire.iterations + res.iterations
+        if res.converged:
+            res.message += " (after fallback)"
+        return res
 
     def _exact(self):
         if self.method == "linear-elastic":

@@ -164,3 +164,32 @@ def test_resolved_scene_reruns_identically(small_run, tmp_path):
     out = tmp_path / "again"
     assert main(["run", str(small_run / "scene.toml"), "--out", str(out), "--quiet", "--no-figures"]) == 0
     assert (out / "events.csv").read_text() == (small_run / "events.csv").read_text()
+
+
+def test_fallback_is_used_recorded_and_exact(net64):
+    """Newton limited to one iteration fails; the run falls back, records it, and stays exact."""
+    from dataclasses import replace
+    from agf_net.run import Equilibrator
+
+    L = net64.box.lengths[1]
+    state = np.where((net64.pos[:, 1] > 0.25 * L) & (net64.pos[:, 1] < 0.75 * L), 1, 0).astype(np.int8)
+    net = replace(net64, state=state)
+    eq = Equilibrator("newton", 1e-12, options={"maxiter": 1})
+    out, stress = eq(net)
+    assert len(eq.fallbacks) == 1 and eq.fallbacks[0]["converged"]
+    assert "no convergence" in eq.fallbacks[0]["failure"]
+    _, F = mech.net_energy_forces(out)
+    assert mech.max_force(F) <= 1e-12
+    np.testing.assert_allclose(stress, mech.particle_stress(out), atol=1e-13)
+    assert eq.stats()["fallbacks"][0]["fallback"].startswith("fire")
+
+
+def test_failed_fallback_raises(net64):
+    from agf_net.errors import ConvergenceError
+    from agf_net.run import Equilibrator
+    from dataclasses import replace
+
+    eq = Equilibrator("newton", 1e-300, options={"maxiter": 1})  # unreachable tolerance
+    with pytest.raises(ConvergenceError):
+        eq(replace(net64, state=np.zeros(net64.n, np.int8)))
+    assert eq.fallbacks and not eq.fallbacks[0]["converged"]
