@@ -37,12 +37,11 @@ import numpy as np
 
 from .cli import EXIT_OK, extra_command, print_json
 from .errors import InputError
-from .io import atomic_write, load_network
+from .io import atomic_write, load_network, read_events
 from .network import CONSTRICTED
 
 HEADLINE = ("n_constricted", "n_components", "largest", "percolates", "mean_constricted_neighbors")
 SNAPSHOT_RE = re.compile(r"^n(\d{3,})\.npz$")
-EVENT_COLUMNS = ("step", "n", "particle", "stress", "stress_max")
 
 
 # ----------------------------------------------------------------------------
@@ -64,57 +63,6 @@ def register(sub):
 
 
 # ----------------------------------------------------------------------------
-def read_events(path) -> dict:
-    """Parse ``events.csv`` (header ``step,n,particle,stress,stress_max``).
-
-    Returns
-    -------
-    dict of lists: ``step``, ``n``, ``particle`` (int) and ``stress``,
-    ``stress_max`` (float, None where the column is absent).
-
-    Raises
-    ------
-    InputError
-        Missing file or columns, non-numeric values, decreasing ``step`` or ``n``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: no such file (a run directory needs events.csv)")
-    try:
-        with open(path, newline="") as fh:
-            reader = csv.reader(fh)
-            header = next(reader, None)
-            if header is None:
-                raise InputError(f"{path}: empty file, expected header {','.join(EVENT_COLUMNS)}")
-            header = [h.strip() for h in header]
-            missing = [c for c in ("step", "n", "particle") if c not in header]
-            if missing:
-                raise InputError(f"{path}: missing column(s) {', '.join(missing)} "
-                                 f"(header {','.join(header)})")
-            col = {c: header.index(c) for c in EVENT_COLUMNS if c in header}
-            out = {c: [] for c in EVENT_COLUMNS}
-            for lineno, row in enumerate(reader, start=2):
-                if not row or all(not f.strip() for f in row):
-                    continue
-                if len(row) != len(header):
-                    raise InputError(f"{path}: line {lineno} has {len(row)} fields, "
-                                     f"header has {len(header)}")
-                try:
-                    for c in ("step", "n", "particle"):
-                        out[c].append(int(row[col[c]]))
-                    for c in ("stress", "stress_max"):
-                        out[c].append(float(row[col[c]]) if c in col else None)
-                except ValueError:
-                    raise InputError(f"{path}: line {lineno}: non-numeric value") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: unreadable ({exc.__class__.__name__})") from None
-    for c in ("step", "n"):
-        v = out[c]
-        if any(b < a for a, b in zip(v, v[1:])):
-            raise InputError(f"{path}: column '{c}' decreases")
-    return out
-
-
 def _fmt(v, spec):
     if v is None:
         return "-"

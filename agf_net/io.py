@@ -1,6 +1,7 @@
 """Network files (``.npz``) as specified in INTERFACES.md; atomic writes."""
 from __future__ import annotations
 
+import csv
 import os
 import tempfile
 import zipfile
@@ -116,7 +117,8 @@ def save_network(net: Network, path, stress=None) -> None:
 
 # ----------------------------------------------------------------------------
 # run directories
-EVENTS_HEADER = "step,n,particle,stress,stress_max"
+EVENT_COLUMNS = ("step", "n", "particle", "stress", "stress_max")
+EVENTS_HEADER = ",".join(EVENT_COLUMNS)
 
 
 def write_text(path, text: str) -> None:
@@ -141,26 +143,55 @@ def events_csv(events) -> str:
     return "\n".join(lines) + "\n"
 
 
-def read_events(path):
-    """Read ``events.csv``: a dict of numpy arrays keyed by the header names."""
+def read_events(path) -> dict:
+    """Parse ``events.csv`` (header ``step,n,particle,stress,stress_max``).
+
+    Returns
+    -------
+    dict of lists: ``step``, ``n``, ``particle`` (int) and ``stress``,
+    ``stress_max`` (float, None where the column is absent).
+
+    Raises
+    ------
+    InputError
+        Missing file or columns, non-numeric values, decreasing ``step`` or ``n``.
+    """
     path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file (a run directory needs events.csv)")
     try:
-        text = path.read_text().splitlines()
-    except OSError:
-        raise InputError(f"{path}: cannot read") from None
-    if not text or text[0].strip() != EVENTS_HEADER:
-        raise InputError(f"{path}: header must be '{EVENTS_HEADER}'")
-    rows = [ln.split(",") for ln in text[1:] if ln.strip()]
-    if any(len(r) != 5 for r in rows):
-        raise InputError(f"{path}: every row needs 5 fields")
-    try:
-        cols = list(zip(*rows)) if rows else [(), (), (), (), ()]
-        return {"step": np.array(cols[0], dtype=np.int64), "n": np.array(cols[1], dtype=np.int64),
-                "particle": np.array(cols[2], dtype=np.int64),
-                "stress": np.array(cols[3], dtype=np.float64),
-                "stress_max": np.array(cols[4], dtype=np.float64)}
-    except ValueError:
-        raise InputError(f"{path}: malformed number") from None
+        with open(path, newline="") as fh:
+            reader = csv.reader(fh)
+            header = next(reader, None)
+            if header is None:
+                raise InputError(f"{path}: empty file, expected header {','.join(EVENT_COLUMNS)}")
+            header = [h.strip() for h in header]
+            missing = [c for c in ("step", "n", "particle") if c not in header]
+            if missing:
+                raise InputError(f"{path}: missing column(s) {', '.join(missing)} "
+                                 f"(header {','.join(header)})")
+            col = {c: header.index(c) for c in EVENT_COLUMNS if c in header}
+            out = {c: [] for c in EVENT_COLUMNS}
+            for lineno, row in enumerate(reader, start=2):
+                if not row or all(not f.strip() for f in row):
+                    continue
+                if len(row) != len(header):
+                    raise InputError(f"{path}: line {lineno} has {len(row)} fields, "
+                                     f"header has {len(header)}")
+                try:
+                    for c in ("step", "n", "particle"):
+                        out[c].append(int(row[col[c]]))
+                    for c in ("stress", "stress_max"):
+                        out[c].append(float(row[col[c]]) if c in col else None)
+                except ValueError:
+                    raise InputError(f"{path}: line {lineno}: non-numeric value") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: unreadable ({exc.__class__.__name__})") from None
+    for c in ("step", "n"):
+        v = out[c]
+        if any(b < a for a, b in zip(v, v[1:])):
+            raise InputError(f"{path}: column '{c}' decreases")
+    return out
 
 
 def snapshot_name(n: int) -> str:

@@ -7,7 +7,12 @@ import pytest
 from agf_net import mechanics as mech
 from agf_net.cli import main
 from agf_net.errors import InputError
-from agf_net.io import load_network, read_events
+from agf_net.io import load_network
+from agf_net.io import read_events as _read_events
+
+
+def read_events(path):
+    return {k: np.asarray(v) for k, v in _read_events(path).items()}
 from agf_net.network import ACTIVE, CONSTRICTED
 from agf_net.run import run_protocol
 from agf_net.scene import load_scene
