@@ -175,18 +175,23 @@ def validate(scene: dict) -> dict:
     return scene
 
 
+def read_toml(path, kind: str = "scene") -> dict:
+    """Parse a TOML file; InputError (one line) if it is missing or not TOML."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{kind} file {path} does not exist")
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{kind} file {path} is not valid TOML: {str(exc).splitlines()[0]}") from None
+
+
 def load_scene(path=None, overrides: dict | None = None) -> dict:
     """Defaults, then the file at ``path`` (if any), then ``overrides``; validated."""
     scene = default_scene()
     if path is not None:
         path = Path(path)
-        if not path.is_file():
-            raise InputError(f"scene file {path} does not exist")
-        try:
-            data = tomllib.loads(path.read_text())
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(f"scene file {path} is not valid TOML: {str(exc).splitlines()[0]}") from None
-        scene = merge(scene, data)
+        scene = merge(scene, read_toml(path, "scene"))
         src = scene["packing"]["source"]
         if src and not Path(src).is_absolute():  # relative to the scene file
             scene["packing"]["source"] = str((path.parent / src).resolve())

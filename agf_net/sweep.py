@@ -30,7 +30,6 @@ import itertools
 import json
 import math
 import time
-import tomllib
 from pathlib import Path
 
 from .cli import EXIT_OK, extra_command, print_json
@@ -38,15 +37,9 @@ from .errors import InputError
 
 
 def load_sweep(path) -> dict:
-    from .scene import load_scene, merge
+    from .scene import load_scene, merge, read_toml
 
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"sweep file {path} does not exist")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"sweep file {path} is not valid TOML: {str(exc).splitlines()[0]}") from None
+    data = read_toml(path, "sweep")
     unknown = set(data) - {"sweep", "base", "grid"}
     if unknown:
         raise InputError(f"unknown sweep section [{sorted(unknown)[0]}]; known: sweep, base, grid")
