@@ -53,6 +53,7 @@ class PairList:
         self.bonded[: len(self.bonds)] = True
         self.ref_pos = np.array(pos, dtype=np.float64, copy=True)
         self.epoch += 1
+        self._geom = None
 
     def update(self, pos: np.ndarray, diam: np.ndarray | None = None) -> bool:
         """Rebuild if needed; return True when the pair set (and so the pattern) changed."""
@@ -67,11 +68,24 @@ class PairList:
 
 
 def _geometry(pos, net: Network, plist: PairList):
+    """Pair vectors, distances, contact distances and the interacting mask.
+
+    The last result is cached on the pair list, keyed on the identity of the
+    position and diameter arrays and the list's epoch (a solver evaluates forces
+    and then the Hessian at the same positions).  Callers must not modify
+    ``pos`` in place between calls.
+    """
+    key = (id(pos), id(net.diam), plist.epoch)
+    cache = plist._geom
+    if cache is not None and cache[0] == key and cache[1] is pos and cache[2] is net.diam:
+        return cache[3]
     dr = net.box.minimum_image(pos[plist.j] - pos[plist.i])
     r = np.hypot(dr[:, 0], dr[:, 1])
     dij = 0.5 * (net.diam[plist.i] + net.diam[plist.j])
     on = plist.bonded | (r < dij)
-    return dr, r, dij, on
+    out = (dr, r, dij, on)
+    plist._geom = (key, pos, net.diam, out)
+    return out
 
 
 def _tether_disp(pos, net: Network):

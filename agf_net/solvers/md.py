@@ -294,7 +294,7 @@ class DampedMDSolver:
                     break
                 step += 1
                 v += hh * (F + damp.forces(v)) * inv_m
-                pos += h * v
+                pos = pos + h * v  # new array: mechanics caches geometry by array identity
                 if not np.all(np.isfinite(pos)):
                     stopped_by, message = "unstable", self._unstable_msg("positions became non-finite")
                     break
