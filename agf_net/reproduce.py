@@ -37,6 +37,35 @@ def _table(result):
     return n_values, table
 
 
+def _movie(path, frames, mode):
+    F.animate_run(frames, path, mode=mode, max_frames=MOVIE_FRAMES, dpi=64)
+    return str(path)
+
+
+def _movies(jobs, results):
+    """Render the GIFs in a pool of processes (one per core): they dominate the figure time."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    def frames_of(beta):
+        frs = results[beta].frames
+        if len(frs) > MOVIE_FRAMES:  # subsample before sending to the workers
+            keep = sorted(set(int(round(x)) for x in
+                              [i * (len(frs) - 1) / (MOVIE_FRAMES - 1) for i in range(MOVIE_FRAMES)]))
+            frs = [frs[i] for i in keep]
+        return [(fr.network, fr.stress) for fr in frs]
+
+    workers = min(len(jobs), os.cpu_count() or 1)
+    if workers <= 1:
+        for path, beta, mode in jobs:
+            _movie(path, frames_of(beta), mode)
+        return
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(_movie, path, frames_of(beta), mode) for path, beta, mode in jobs]
+        for f in futures:
+            f.result()
+
+
 def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) -> dict:
     from .rundir import execute
     from .run import initial_network
@@ -100,14 +129,10 @@ def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) 
     fig.tight_layout()
     fig.savefig(figdir / "fig9_stress_extremes.png", dpi=150)
     if movies:
-        for k, beta in enumerate(BETAS):
-            frames = [(fr.network, fr.stress) for fr in results[beta].frames]
-            F.animate_run(frames, figdir / f"movie1{'abcde'[k]}_beta_{beta:g}.gif", mode="state",
-                          max_frames=MOVIE_FRAMES, dpi=64)
-        for k, beta in enumerate((1e4, -1e4)):
-            frames = [(fr.network, fr.stress) for fr in results[beta].frames]
-            F.animate_run(frames, figdir / f"movie2{'ab'[k]}_beta_{beta:g}.gif", mode="stress",
-                          max_frames=MOVIE_FRAMES, dpi=64)
+        jobs = [(figdir / f"movie1{'abcde'[k]}_beta_{beta:g}.gif", beta, "state") for k, beta in enumerate(BETAS)]
+        jobs += [(figdir / f"movie2{'ab'[k]}_beta_{beta:g}.gif", beta, "stress")
+                 for k, beta in enumerate((1e4, -1e4))]
+        _movies(jobs, results)
     t_fig = time.perf_counter() - tf
     total = time.perf_counter() - t0
     lines = ["# agf-net reproduce", "",
