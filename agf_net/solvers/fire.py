@@ -140,7 +140,7 @@ class FIRESolver:
         message = ""
         step = 0
         with np.errstate(over="ignore", invalid="ignore"):
-            while fmax > self.ftol:
+            while not fmax <= self.ftol:  # also entered (and stopped) for NaN
                 if not np.isfinite(fmax) or not np.isfinite(E):
                     message = "non-finite energy or forces"
                     break

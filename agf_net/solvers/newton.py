@@ -153,7 +153,7 @@ class NewtonSolver:
         stats = {"shifts": [], "line_search_backtracks": 0, "pinned_dofs": list(fixed),
                  "unshifted_last": None, "pair_list_rebuilds": 0, "chord_steps": 0}
         nfac0 = self.linear.n_factor
-        message = "converged"
+        message = ""
         it = 0
         floor = self.shift_floor
         shift = floor
@@ -163,7 +163,7 @@ class NewtonSolver:
         # excellent preconditioner; a poor step simply triggers a fresh factorisation.
         reuse = (self.chord and self.warm_start and pat is not None and pat.fixed == fixed
                  and self.linear.key == self._pattern_id and not self._last_shifted)
-        while fmax > self.ftol:
+        while not fmax <= self.ftol:  # also entered (and stopped) for NaN
             if not np.isfinite(fmax):
                 message = "non-finite forces"
                 break
