@@ -101,3 +101,30 @@ def test_tethered_network_is_not_pinned(eq64):
     assert res.converged and res.stats["pinned_dofs"] == []
     H = mech.hessian(res.network).toarray()
     assert sla.eigh(H, eigvals_only=True)[0] > 0  # tethers remove the zero modes
+
+
+def test_importable_and_correct_without_cholmod(eq64, monkeypatch):
+    """With scikit-sparse hidden, the package imports, warns once, and Newton still converges."""
+    import importlib
+    import sys
+    import warnings
+
+    import agf_net.solvers.linalg as linalg
+
+    monkeypatch.setitem(sys.modules, "sksparse", None)
+    monkeypatch.setitem(sys.modules, "sksparse.cholmod", None)
+    try:
+        fresh = importlib.reload(linalg)
+        assert not fresh.HAVE_CHOLMOD and fresh.default_backend() == "scipy"
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            solver = fresh.SPDSolver("auto")
+        assert solver.backend == "scipy"
+        assert any("SuperLU" in str(w.message) for w in caught)
+        with pytest.raises(ValueError):
+            fresh.SPDSolver("cholmod")
+    finally:
+        monkeypatch.undo()
+        importlib.reload(linalg)
+    res = NewtonSolver(backend="scipy").minimize(constrict(eq64.network, [7], 0.6))
+    assert res.converged and res.stats["backend"] == "scipy"
