@@ -191,24 +191,30 @@ class HessianPattern:
         ok = (rr >= 0) & (cc >= 0)
         if lower:
             ok &= rr >= cc
-        self.entry_ok = ok
         key = cc[ok] * self.nred + rr[ok]
         uniq, inv = np.unique(key, return_inverse=True)
-        self.inv = inv.ravel()
+        inv = inv.ravel()
         self.nnz = len(uniq)
         self.indices = (uniq % self.nred).astype(np.int32)
         colcount = np.bincount(uniq // self.nred, minlength=self.nred)
         self.indptr = np.concatenate([[0], np.cumsum(colcount)]).astype(np.int32)
         self.ndof = ndof
         self._matrix = None
+        # scatter operator: data = S @ [K.ravel(), diag_extra]; each kept entry of the 16 per pair
+        # is +-K[p, a, b], so S has one +-1 per kept entry
+        npair = len(i)
+        src_pair = np.repeat(np.arange(npair), 16)
+        src_ab = np.tile(np.arange(4), 4 * npair)  # (a, b) index within the 2x2 block
+        sign = np.tile(np.repeat([1.0, 1.0, -1.0, -1.0], 4), npair)
+        src = np.concatenate([4 * src_pair + src_ab, 4 * npair + diag])
+        sign = np.concatenate([sign, np.ones(ndof)])
+        self._scatter = sp.csr_matrix((sign[ok], (inv, src[ok])), shape=(self.nnz, 4 * npair + ndof))
+        self._zero_diag = np.zeros(ndof)
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """Matrix from pair blocks ``K`` (P,2,2) and an extra diagonal (2N,) (tethers)."""
-        kf = K.reshape(len(K), 4)
-        vals = np.concatenate([kf, kf, -kf, -kf], axis=1).ravel()
-        d = np.zeros(self.ndof) if diag_extra is None else diag_extra
-        vals = np.concatenate([vals, d])
-        data = np.bincount(self.inv, weights=vals[self.entry_ok], minlength=self.nnz)
+        d = self._zero_diag if diag_extra is None else diag_extra
+        data = self._scatter @ np.concatenate([K.ravel(), d])
         if self._matrix is None:
             self._matrix = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.nred, self.nred))
             self._matrix.has_sorted_indices = True

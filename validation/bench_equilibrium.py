@@ -1,7 +1,8 @@
 """Benchmark: one equilibrium after constricting one active disk (factor 0.6).
 
 For each N: the median time of a Newton equilibrium (to max|F| <= 1e-12) over
-several constrictions of different active disks from the same relaxed network,
+a sequence of constrictions of different active disks (each from the previous
+equilibrium, as in a run),
 next to the cost floor measured in the same run on the same Hessian: one
 CHOLMOD numeric factorisation (symbolic analysis reused), one symbolic
 analysis, one Hessian assembly, and one energy+forces evaluation.
@@ -65,10 +66,11 @@ def bench(n: int, repeats: int, rng: np.random.Generator):
     active = np.flatnonzero(net.state == ACTIVE)
     picks = rng.choice(active, size=repeats, replace=False)
     solver = NewtonSolver(ftol=1e-12)
-    solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
+    res = solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
     times, iters, facs, fmax = [], [], [], []
     for i in picks:
-        c = constrict(net, [int(i)], 0.6)
+        # as in a run: constrict one more disk of the current equilibrium, then re-equilibrate
+        c = constrict(res.network, [int(i)], 0.6)
         t0 = time.perf_counter()
         res = solver.minimize(c)
         times.append(time.perf_counter() - t0)

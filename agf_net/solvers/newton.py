@@ -110,7 +110,7 @@ class NewtonSolver:
         non-bonded contact appears, not when the candidate list is rebuilt.
         """
         K = mech.pair_stiffness(pos, net, plist)
-        nb = np.flatnonzero(~plist.bonded & np.any(K != 0.0, axis=(1, 2)))
+        nb = np.flatnonzero(~plist.bonded & mech._geometry(pos, net, plist)[3])
         keys = plist.i[nb] * net.n + plist.j[nb]
         pat = self._pattern
         if pat is not None and pat.fixed == fixed:
