@@ -86,7 +86,7 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     if pk["source"]:
         from .sources import network_from_source
 
-        net, info = network_from_source(scene)
+        net, info = network_from_source(scene, first_relaxation=pk["first_relaxation"])
     else:
         packing = jammed_packing(pk["n"], np.random.default_rng(pk["seed"]), ratio=pk["size_ratio"],
                                  fraction_small=pk["fraction_small"], progress=progress)
@@ -231,7 +231,13 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
     """
     ac, rn = scene["activity"], scene["run"]
     rng = np.random.default_rng(rn["seed"])
-    eq = Equilibrator(rn["solver"], rn["ftol"])
+    options = {}
+    if rn["solver"] == "md":  # the paper's masses: from the initial diameters, unchanged by constriction
+        from .solvers.md import default_masses
+
+        initial_diam = np.where(net.state == CONSTRICTED, net.diam / ac["constriction_factor"], net.diam)
+        options["masses"] = default_masses(initial_diam)
+    eq = Equilibrator(rn["solver"], rn["ftol"], options)
     t0 = time.perf_counter()
     pending = [s for s in rn["snapshots"] if s <= rn["n_target"]]
     events, snapshots, extremes, frames = [], {}, [], []

@@ -13,7 +13,10 @@ Keys (type, default)
     seed (int, 1) packing seed; source (str, "") a network ``.npz`` or an
     initial-configuration ``.npz`` (``pos``, ``diam``, ``box``) to use instead
     of generating a packing; strip_center, strip_half_width (float, nan):
-    cut the strip ``|y - y0| <= h`` of the source (periodic x, free y).
+    cut the strip ``|y - y0| <= h`` of the source (periodic x, free y);
+    first_relaxation (str, "newton", or "authors-md": the 2021 program's loose
+    damped MD) for the first relaxation of a source that needs one
+    (see :mod:`agf_net.sources`).
 [network]
     bond_cutoff (float, 1.1) bonds for ``r <= cutoff * d_ij``;
     boundary (str, "periodic-x") or "periodic-xy";
@@ -47,7 +50,7 @@ from .errors import InputError
 
 DEFAULTS = {
     "packing": {"n": 512, "size_ratio": 1.1, "fraction_small": 0.5, "seed": 1, "source": "",
-                "strip_center": math.nan, "strip_half_width": math.nan},
+                "strip_center": math.nan, "strip_half_width": math.nan, "first_relaxation": "newton"},
     "network": {"bond_cutoff": 1.1, "boundary": "periodic-x", "tether_width": 0.0, "tether_k": 0.0},
     "activity": {"stripe": [0.25, 0.75], "constriction_factor": 0.6, "alpha": 1.0, "p": 3,
                  "beta": 1e4, "probability": "paper", "stress_scale": 0.464676666, "floor": 1.0,
@@ -59,7 +62,8 @@ NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width"),
           ("activity", "active_half_width")}
 CHOICES = {("network", "boundary"): ("periodic-x", "periodic-xy"),
            ("activity", "probability"): ("paper", "floored"),
-           ("activity", "active_by"): ("initial", "relaxed")}
+           ("activity", "active_by"): ("initial", "relaxed"),
+           ("packing", "first_relaxation"): ("newton", "authors-md")}
 
 
 def default_scene() -> dict:
@@ -130,6 +134,13 @@ def validate(scene: dict) -> dict:
         raise InputError("'packing.strip_center' and 'packing.strip_half_width' go together")
     if math.isfinite(pk["strip_half_width"]) and pk["strip_half_width"] <= 0:
         raise InputError(f"'packing.strip_half_width' must be positive, got {pk['strip_half_width']}")
+    if not pk["source"]:
+        for sec, key, unset in (("packing", "strip_center", math.isnan(pk["strip_center"])),
+                                ("network", "tether_width", nw["tether_width"] == 0),
+                                ("activity", "active_half_width", math.isnan(ac["active_half_width"])),
+                                ("activity", "active_by", ac["active_by"] == "initial")):
+            if not unset:
+                raise InputError(f"'{sec}.{key}' needs 'packing.source' (a strip cut from a file)")
     if nw["tether_width"] < 0 or nw["tether_k"] < 0:
         raise InputError("'network.tether_width' and 'network.tether_k' must be >= 0")
     if (nw["tether_width"] > 0) != (nw["tether_k"] > 0):

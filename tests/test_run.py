@@ -129,6 +129,8 @@ REFUSED = [
     ("[run]\nn_target = 0\n", "run.n_target"),
     ("[run]\nsolver = \"magic\"\n", "run.solver"),
     ("this is = = not toml\n", "TOML"),
+    ("[network]\ntether_width = 1.0\ntether_k = 0.03\n", "packing.source"),
+    ("[packing]\nfirst_relaxation = \"slow\"\n", "packing.first_relaxation"),
 ]
 
 
