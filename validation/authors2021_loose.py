@@ -129,10 +129,12 @@ def run_arm(net, scene, solver: str, seed: int, n_target: int):
     sc["run"].update({"solver": solver, "seed": seed, "n_target": n_target, "snapshots": []})
     events = []
     prev = [None]
+    last = [None]
 
     def observer(kind, frame):  # events from the states, so that a cut run keeps them
         if kind != "equilibrium":
             return
+        last[0] = frame.network
         con = frame.network.state == CONSTRICTED
         if prev[0] is not None:
             events.extend((frame.step, int(i)) for i in np.flatnonzero(con & ~prev[0]))
@@ -144,7 +146,18 @@ def run_arm(net, scene, solver: str, seed: int, n_target: int):
         run_protocol(net, sc, observers=[observer])
     except TimeLimit:
         cut = True
-    return events, time.perf_counter() - t0, cut
+    return events, time.perf_counter() - t0, cut, last[0]
+
+
+CHAIN_KEYS = ("mean_constricted_neighbors", "frac_neighbors_3plus", "largest_fraction", "n_components",
+              "mean_asphericity", "bond_order_cos2")
+
+
+def chain_stats(net) -> dict:
+    from agf_net.analysis import snapshot_metrics
+
+    m = snapshot_metrics(net)
+    return {k: m.get(k) for k in CHAIN_KEYS}
 
 
 def compare(ev_a, ev_b):
@@ -215,10 +228,10 @@ def main(argv=None) -> int:
         if time.perf_counter() > DEADLINE:
             print(f"time limit reached before seed {seed}", flush=True)
             break
-        ev_e, sec_e, _ = run_arm(net, scene, "newton", seed, args.n_target)
+        ev_e, sec_e, _, last_e = run_arm(net, scene, "newton", seed, args.n_target)
         print(f"seed {seed}: exact arm n = {len(ev_e)} in {sec_e:.1f} s", flush=True)
         exact_sets[seed] = {p for _, p in ev_e}
-        ev_l, sec_l, cut = run_arm(net, scene, "md-energy", seed, args.n_target)
+        ev_l, sec_l, cut, last_l = run_arm(net, scene, "md-energy", seed, args.n_target)
         print(f"seed {seed}: loose arm n = {len(ev_l)} in {sec_l:.1f} s ({len(LOG)} MD relaxations)"
               + (" -- cut by the time limit" if cut else ""), flush=True)
         if not LOG:
@@ -246,6 +259,10 @@ def main(argv=None) -> int:
              "max_disp_to_exact_median": float(np.nanmedian(disp)), "max_disp_to_exact_max": float(np.nanmax(disp)),
              "max_dsigma_median": float(np.nanmedian(dsig)), "max_dsigma_max": float(np.nanmax(dsig)),
              "top10_same_order_fraction": float(same_order.mean()), "top10_same_set_fraction": float(same_set.mean())}
+        for k, v in chain_stats(last_e).items():
+            s[f"exact_{k}"] = v
+        for k, v in chain_stats(last_l).items():
+            s[f"loose_{k}"] = v
         summaries.append(s)
         print(json.dumps(s), flush=True)
         append_csv(states_csv, [{"seed": seed, "state": k, **r} for k, r in enumerate(LOG)], fresh)
@@ -296,6 +313,31 @@ def write_md(path: Path, summaries, info, ref_diff, args, base=()):
     if base:
         L += ["Baseline, exact runs with different seeds (unrelated sequences): "
               + "; ".join(f"seeds {a}/{b}: {c} common (Jaccard {j:.2f})" for a, b, c, j in base) + ".", ""]
+    if summaries and "exact_mean_constricted_neighbors" in summaries[0]:
+        L += ["## Chain statistics at the end of each arm", "",
+              "| statistic | exact: mean ± sd over seeds | loose: mean ± sd | mean of (loose - exact) |",
+              "|---|---|---|---|"]
+        verdicts = []
+        for k in CHAIN_KEYS:
+            e = np.array([s[f"exact_{k}"] for s in summaries if s.get(f"exact_{k}") is not None], float)
+            lo = np.array([s[f"loose_{k}"] for s in summaries if s.get(f"loose_{k}") is not None], float)
+            if e.size == 0 or lo.size != e.size:
+                continue
+            sd_e = e.std(ddof=1) if e.size > 1 else float("nan")
+            sd_l = lo.std(ddof=1) if lo.size > 1 else float("nan")
+            d = float(np.mean(lo - e))
+            L.append(f"| `{k}` | {e.mean():.3f} ± {sd_e:.3f} | {lo.mean():.3f} ± {sd_l:.3f} | {d:+.3f} |")
+            if np.isfinite(sd_e):
+                verdicts.append((k, abs(d) > 2 * max(sd_e, sd_l)))
+        beyond = [k for k, b in verdicts if b]
+        L += ["", "Verdict: " + ("the loose and exact arms differ beyond twice the seed-to-seed spread in "
+                                + ", ".join(f"`{k}`" for k in beyond) if beyond else
+                                "no chain statistic differs between the loose and exact arms by more than twice "
+                                "its seed-to-seed spread")
+              + f" ({len(summaries)} seeds). The constriction *sequences* part within the first events, so the "
+              "loose program does not reproduce the exact model's individual realisations; whether its "
+              "ensemble statistics (the published conclusions rest on such patterns) agree is what this table "
+              "tests.", ""]
     path.write_text("\n".join(L) + "\n")
 
 
