@@ -55,6 +55,7 @@ class SPDSolver:
         self._key = None
         self._factor = None
         self._valid = False
+        self._simplicial = False
         self.n_analyze = 0
         self.n_factor = 0
         self.n_solve = 0
@@ -68,6 +69,7 @@ class SPDSolver:
                 # unknowns (measured at 1e3 and 4e3: 20-25%); supernodal (BLAS) beyond
                 mode = "simplicial" if H.shape[0] < 50000 else "supernodal"
                 self._factor = _cholmod.analyze(H, mode=mode)
+                self._simplicial = mode == "simplicial"
                 self._key = key
                 self.n_analyze += 1
             self._valid = False
@@ -76,6 +78,12 @@ class SPDSolver:
             except _cholmod.CholmodNotPositiveDefiniteError as exc:
                 self._valid = False  # the numeric factor is not usable; the analysis still is
                 raise NotPositiveDefinite(str(exc)) from None
+            if self._simplicial:
+                # simplicial CHOLMOD computes LDL^T, which succeeds for indefinite matrices: the
+                # signs of D are the inertia (Sylvester), so positive definite iff all D > 0
+                d = self._factor.D()
+                if not (np.all(np.isfinite(d)) and np.all(d > 0)):
+                    raise NotPositiveDefinite(f"LDL^T pivot {float(np.min(d)):.3e} is not positive")
             self._valid = True
             return
         A = H if shift == 0.0 else H + shift * sp.identity(H.shape[0], format="csc")
