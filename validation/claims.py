@@ -170,8 +170,8 @@ def report(rows, path: Path, seconds: float | None, packings: int):
             L.append(f"| {n} | " + " | ".join(cells) + " |")
         L.append("")
     # claims
-    def cmp(beta, key, n, sense):
-        a, b = series(rows, beta, n, key), series(rows, 0.0, n, key)
+    def cmp(beta, key, n, sense, ref=0.0):
+        a, b = series(rows, beta, n, key), series(rows, ref, n, key)
         ma, ha, _ = mean_ci(a)
         mb, hb, _ = mean_ci(b)
         p = welch(a, b)
@@ -195,14 +195,27 @@ def report(rows, path: Path, seconds: float | None, packings: int):
         ("... and more disks with >= 3 constricted neighbours",
          [(-1e4, "frac_neighbors_3plus", n, ">") for n in (50, 100)]),
     ]
+    claims += [
+        ("Chains vs clusters directly: beta = 1e4 has a smaller fraction of constricted disks with >= 3 "
+         "constricted neighbours than beta = -1e4", [(1e4, "frac_neighbors_3plus", n, "<", -1e4) for n in (50, 100)]),
+        ("... and more elongated components than beta = -1e4",
+         [(1e4, "mean_asphericity", n, ">", -1e4) for n in (50, 100)]),
+    ]
     for text, tests in claims:
         parts, verdicts = [], []
-        for beta, key, n, sense in tests:
-            ok, ma, mb, p = cmp(beta, key, n, sense)
+        for test in tests:
+            beta, key, n, sense = test[:4]
+            ref = test[4] if len(test) > 4 else 0.0
+            ok, ma, mb, p = cmp(beta, key, n, sense, ref)
             verdicts.append(ok)
             parts.append(f"n={n}: {ma:.3f} vs {mb:.3f} (p = {p:.2g})")
         v = "**holds**" if all(verdicts) else ("**partly**" if any(verdicts) else "**not seen**")
         L.append(f"- {text}: {v} — " + "; ".join(parts))
+    L += ["", "Reading: the constricted disks of tensile-feedback runs are *more* connected than those of the "
+          "uncorrelated process (beta = 0 leaves many isolated constricted disks), so \"fewer constricted "
+          "neighbours than beta = 0\" is not what chains look like here; what distinguishes chains is shape "
+          "and orientation (elongated, x-aligned components) and, against the compressive-feedback clusters, "
+          "fewer branch points (>= 3 constricted neighbours).", ""]
     # beta = -10 close to 0 early, different later
     early = cmp(-10.0, "mean_constricted_neighbors", 25, ">")
     late = cmp(-10.0, "mean_constricted_neighbors", 141, ">")
