@@ -103,28 +103,37 @@ def test_tethered_network_is_not_pinned(eq64):
     assert sla.eigh(H, eigvals_only=True)[0] > 0  # tethers remove the zero modes
 
 
-def test_importable_and_correct_without_cholmod(eq64, monkeypatch):
-    """With scikit-sparse hidden, the package imports, warns once, and Newton still converges."""
-    import importlib
+def test_importable_and_correct_without_cholmod():
+    """With scikit-sparse hidden (in a fresh interpreter), agf_net imports, warns, and Newton converges."""
+    import subprocess
     import sys
-    import warnings
 
-    import agf_net.solvers.linalg as linalg
-
-    monkeypatch.setitem(sys.modules, "sksparse", None)
-    monkeypatch.setitem(sys.modules, "sksparse.cholmod", None)
-    try:
-        fresh = importlib.reload(linalg)
-        assert not fresh.HAVE_CHOLMOD and fresh.default_backend() == "scipy"
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always")
-            solver = fresh.SPDSolver("auto")
-        assert solver.backend == "scipy"
-        assert any("SuperLU" in str(w.message) for w in caught)
-        with pytest.raises(ValueError):
-            fresh.SPDSolver("cholmod")
-    finally:
-        monkeypatch.undo()
-        importlib.reload(linalg)
-    res = NewtonSolver(backend="scipy").minimize(constrict(eq64.network, [7], 0.6))
-    assert res.converged and res.stats["backend"] == "scipy"
+    code = """
+import sys, warnings
+sys.modules['sksparse'] = None
+sys.modules['sksparse.cholmod'] = None
+import numpy as np
+import agf_net.solvers.linalg as linalg
+assert not linalg.HAVE_CHOLMOD and linalg.default_backend() == 'scipy'
+from conftest import random_network
+from agf_net.solvers.newton import NewtonSolver
+from agf_net.network import constrict
+with warnings.catch_warnings(record=True) as caught:
+    warnings.simplefilter('always')
+    s = NewtonSolver()
+assert any('SuperLU' in str(w.message) for w in caught)
+net = random_network(30, seed=4, L=(7.0, 7.0), overlap_frac=0.9)
+res = s.minimize(constrict(net, [3], 0.6))
+assert res.stats['backend'] == 'scipy', res.stats
+assert res.converged, res.message
+try:
+    linalg.SPDSolver('cholmod')
+    raise SystemExit('cholmod backend accepted without scikit-sparse')
+except ValueError:
+    pass
+print('ok')
+"""
+    import os
+    here = os.path.dirname(__file__)
+    out = subprocess.run([sys.executable, "-c", code], cwd=here, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
