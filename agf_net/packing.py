@@ -1,31 +1,119 @@
 """Jammed bidisperse disk packings (paper, Appendix C.1; Gao, Blawzdziewicz & O'Hern 2006).
 
-Disks are placed at random in a periodic square box and the packing fraction is
-bisected: at each trial ``phi`` the configuration is rescaled affinely and the
-purely repulsive energy is minimised: L-BFGS removes the large overlaps (to max|F| <= 1e-6),
-then Newton with Cholesky solves, shifted where rattlers make the Hessian
-singular, converges to max|F| <= 1e-13.  A state is *jammed* when its minimised
-energy per disk is above ``e_low``, and the search stops when it lies in the
-window ``[e_low, e_high]`` (defaults 1e-14 and 2e-14, in units of eps: mean
-overlaps of order 1e-7 diameters), or when the bracket on phi is below round-off.
+Protocol of :func:`jammed_packing`
+----------------------------------
+Disks are placed uniformly at random in a periodic square box at packing
+fraction ``phi_start`` (default 0.85, just above jamming) and the purely
+repulsive harmonic energy ``E = sum (eps/2) (1 - r_ij/d_ij)^2`` (overlapping
+pairs only) is minimised.  The box is then rescaled affinely (positions in
+units of the box length are kept) and the energy re-minimised at a sequence of
+trial packing fractions, each started from the last *stable jammed* trial,
+until a mechanically stable minimum has its energy per disk in the window
+
+    ``e_low <= E/N <= e_high``   (defaults ``1e-14`` and ``2e-14`` eps),
+
+i.e. mean overlaps of about ``1.5e-7`` diameters and a pressure of about
+``1e-7``: a packing just above jamming.
+
+Choosing the trials.  Instead of bisecting ``phi`` (about 20 minimisations),
+each trial uses the jamming scaling of harmonic packings,
+``E/N ~ (phi - phi_J)^2``.  One stable minimum at ``phi`` is enough to
+estimate the distance to jamming: under affine compression
+``dE/dphi = W / (2 phi)`` with the contact virial ``W = sum_ij r_ij f_ij``
+(:func:`contact_virial`), hence ``phi - phi_J = 2E / (dE/dphi) = 4 phi E / W``
+(:func:`distance_to_jamming`).  The next trial is
+``phi_J + (phi - phi_J) sqrt(e_aim / (E/N))`` with ``e_aim = sqrt(e_low e_high)``
+(the reduction of ``phi - phi_J`` limited to ``max_ratio``, compression to 4x).
+Far above jamming the estimate is off by a few per cent of ``phi - phi_J``
+(usually on the jammed side); near the window it is within ~1 %, so a run
+typically needs 3-5 minimisations.  A trial that unjams (``E/N < e_zero =
+1e-4 e_low``) is followed by one half way between it and the last jammed
+trial (from that trial's positions); if the first state is not jammed, ``phi``
+is raised by ``dphi`` until it is.  A trial whose end state is not certified
+stable is minimised again from where it stopped.
+
+Each minimisation.  (1) L-BFGS (:class:`~agf_net.solvers.lbfgs.LBFGSSolver`)
+to ``max|F| <= lbfgs_rel * sqrt(2 e)``, ``e`` the energy per disk expected at
+the trial (``1e-5`` absolute for the first one); below ``1e-2 e_low`` it
+continues to ``max|F| <= 3e-3 sqrt(2 e_low)`` to tell an unjammed state
+(no Newton is then run) from a barely jammed one.  Compressions of a stable
+state skip L-BFGS.  (2) :class:`~agf_net.solvers.newton.NewtonSolver`
+(CHOLMOD; ``shift_floor`` for rattlers) to
+``max|F| <= newton_rel * sqrt(2 E/N)``, a tolerance kept above the round-off of
+its energy line search.  (3) :func:`polish`: Newton steps on the same Hessian
+(one disk pinned, CHOLMOD), accepted on the decrease of ``sum |F_i|^2`` --
+forces are accurate to round-off, whereas at ``E/N ~ 1e-14`` the energy's
+round-off (``~ eps sum |1 - r/d|``) exceeds the last Newton decreases -- to
+``max|F| <= ftol``.  Up to three rounds of (2)+(3), each with a 100x tighter
+Newton tolerance.  The polish also certifies the minimum: the Cholesky
+factorisation of the pinned Hessian plus ``shift_floor * I`` must succeed at
+the final positions, i.e. no eigenvalue is below ``-shift_floor`` (rattlers
+give exact zeros).
+
+Convergence.  ``Packing.converged`` is true when ``E/N`` is in the window,
+``max|F| <= ftol`` at the returned (wrapped) positions, and the stability
+certificate holds.  ``ftol`` defaults to ``max(1e-13, 4e-15 L)``
+(:func:`default_ftol`): forces are computed from absolute positions, so their
+round-off grows with the box length ``L`` (about ``1e-14`` at ``L ~ 23``,
+``N = 512``).
+
+Cost.  Dominated by the minimisations next to jamming, where L-BFGS needs
+thousands of iterations and Newton, whose Hessian is indefinite wherever a
+disk has only one or two contacts, needs tens to hundreds of shifted steps.
+Measured on a loaded 2-core machine (``validation/bench_packing.py``):
+N = 512 in 5-10 s (3-4 minimisations).
+
+Reproducibility.  The only randomness is ``rng.random((n, 2))``; the
+minimisers are deterministic and run with single-threaded BLAS
+(:func:`single_threaded_blas`), so the same seed gives the same packing bit
+for bit on a given machine and library build.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import mechanics as mech
 from .box import Box
 from .errors import InputError
 from .network import Network
 from .solvers.lbfgs import LBFGSSolver
+from .solvers.linalg import NotPositiveDefinite, SPDSolver
 from .solvers.newton import NewtonSolver
 
 
 @dataclass
 class Packing:
+    """A jammed packing (fully periodic square box).
+
+    Attributes
+    ----------
+    pos : (N, 2) positions in ``[0, L)``;  diam : (N,);  box : :class:`Box` (periodic x and y)
+    phi : float
+        Packing fraction.
+    energy_per_disk : float
+        ``E/N`` at ``pos`` (units of eps).
+    minimizations : int
+        Trial packing fractions minimised.
+    seconds : float
+    converged : bool
+        In the energy window, ``max_force <= ftol`` and ``stable``.
+    max_force : float
+        ``max_i |F_i|`` at ``pos``.
+    stable : bool
+        The pinned Hessian plus ``shift_floor * I`` is positive definite at ``pos``.
+    ftol : float
+        Force tolerance used.
+    trials : list of dict
+        One entry per minimisation: ``phi``, ``energy_per_disk``, ``max_force``,
+        ``kind`` ("jammed": certified minimum; "unjammed"; "unstable": not certified),
+        ``seconds`` and iteration counts.
+    """
+
     pos: np.ndarray
     diam: np.ndarray
     box: Box
@@ -34,6 +122,14 @@ class Packing:
     minimizations: int
     seconds: float
     converged: bool
+    max_force: float = math.nan
+    stable: bool = False
+    ftol: float = math.nan
+    trials: list = field(default_factory=list)
+
+    @property
+    def n(self) -> int:
+        return len(self.diam)
 
     def network(self, cutoff: float = 1.1, periodic=(True, False)) -> Network:
         """The bonded network of this packing: bonds for ``r_ij <= cutoff * d_ij``.
@@ -47,6 +143,10 @@ class Packing:
         box = Box(self.box.lengths, periodic)
         return Network(self.pos, self.diam, build_bonds(self.pos, self.diam, box, cutoff), box)
 
+    def repulsive_network(self) -> Network:
+        """The packing itself as a network without bonds in its fully periodic box."""
+        return Network(self.pos, self.diam, np.zeros((0, 2), np.int64), self.box)
+
 
 def bidisperse_diameters(n: int, ratio: float = 1.1, fraction_small: float = 0.5) -> np.ndarray:
     """First ``round(n * fraction_small)`` disks of diameter 1, the rest ``ratio``."""
@@ -58,69 +158,355 @@ def box_length(diam: np.ndarray, phi: float) -> float:
     return math.sqrt(float(np.sum(np.pi * diam**2 / 4.0)) / phi)
 
 
+def default_ftol(L: float) -> float:
+    """Force tolerance for a box of length ``L``: ``max(1e-13, 4e-15 L)`` (round-off grows with L)."""
+    return max(1e-13, 4e-15 * float(L))
+
+
+# ----------------------------------------------------------------------------
+# single-threaded BLAS
+_BLAS_HANDLES = None
+
+
+def _openblas_handles():
+    """(get, set) thread-count functions of the OpenBLAS copies bundled with NumPy and SciPy."""
+    global _BLAS_HANDLES
+    if _BLAS_HANDLES is not None:
+        return _BLAS_HANDLES
+    handles = []
+    try:
+        import ctypes
+        import glob
+        import os
+
+        import scipy
+
+        for mod in (np, scipy):
+            libdir = os.path.join(os.path.dirname(os.path.dirname(mod.__file__)), mod.__name__ + ".libs")
+            for path in sorted(glob.glob(os.path.join(libdir, "*openblas*"))):
+                lib = ctypes.CDLL(path)
+                for get_name, set_name in (("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                                           ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                                           ("openblas_get_num_threads", "openblas_set_num_threads")):
+                    get, set_ = getattr(lib, get_name, None), getattr(lib, set_name, None)
+                    if get is not None and set_ is not None:
+                        get.restype = ctypes.c_int
+                        set_.argtypes = [ctypes.c_int]
+                        handles.append((get, set_))
+                        break
+    except Exception:  # pragma: no cover - other platforms / builds
+        handles = []
+    _BLAS_HANDLES = handles
+    return handles
+
+
+@contextlib.contextmanager
+def single_threaded_blas():
+    """Run the block with one BLAS thread (restored afterwards).
+
+    SciPy's L-BFGS-B does many small BLAS calls per iteration; with OpenBLAS'
+    default threading they cost several times more on a loaded 2-core machine
+    (measured: 5x for N = 512) than on one thread, and single-threaded BLAS also
+    makes the results independent of the thread count.  Uses ``threadpoolctl``
+    when it is installed, else the thread-count functions of the OpenBLAS
+    copies bundled with the NumPy/SciPy wheels; a no-op where neither exists.
+    The setting is process-wide while the block runs.
+    """
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        threadpool_limits = None
+    if threadpool_limits is not None:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+        return
+    handles = _openblas_handles()
+    old = []
+    for get, set_ in handles:
+        old.append(int(get()))
+        set_(1)
+    try:
+        yield
+    finally:
+        for (get, set_), k in zip(handles, old):
+            set_(max(k, 1))
+
+
+# ----------------------------------------------------------------------------
+def contact_virial(net: Network, plist: mech.PairList | None = None) -> float:
+    """``W = sum over overlapping pairs of r_ij f_ij`` with ``f_ij = -V'(r_ij) = (1 - r/d)/d``."""
+    plist = mech.PairList(net, skin=0.1) if plist is None else plist
+    _, r, dij, on = mech._geometry(net.pos, net, plist)
+    r, dij = r[on], dij[on]
+    return float(np.sum(r * (1.0 - r / dij) / dij))
+
+
+def distance_to_jamming(phi: float, energy: float, virial: float) -> float:
+    """``phi - phi_J`` from the harmonic scaling ``E ~ (phi - phi_J)^2``: ``4 phi E / W``."""
+    return 4.0 * phi * energy / virial if virial > 0 else 0.0
+
+
+def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int = 30):
+    """Newton steps accepted on the decrease of ``|F|``; returns ``(net, E, max|F|, stable, iterations)``.
+
+    Same Hessian as :class:`NewtonSolver` (one disk pinned, ``+ shift_floor * I``
+    for rattlers), factorised with CHOLMOD.  Meant for the last digits from a
+    state that is already near a minimum: it stops when a step does not lower
+    ``sum |F_i|^2`` (round-off) or the Hessian is not positive definite.
+    ``stable`` reports whether the factorisation of ``H + shift_floor * I``
+    succeeded at the returned positions (no eigenvalue below ``-shift_floor``).
+    """
+    n = net.n
+    plist = mech.PairList(net, skin=0.1)
+    pos = net.pos.copy()
+    E, F = mech.energy_forces(pos, net, plist)
+    fmax = mech.max_force(F)
+    lin = SPDSolver("auto")
+    pat, on_prev, key = None, None, 0
+    stable, it = False, 0
+    while True:
+        K = mech.pair_stiffness(pos, net, plist)
+        on = np.flatnonzero(K.reshape(len(K), 4).any(axis=1))
+        if pat is None or not np.array_equal(on, on_prev):
+            if len(on) == 0:  # no contact at all: nothing to factorise
+                stable = True
+                break
+            deg = np.bincount(plist.pairs[on].ravel(), minlength=n)
+            p = int(np.argmax(deg))
+            pat = mech.HessianPattern(plist.i[on], plist.j[on], n, (2 * p, 2 * p + 1),
+                                      lower=lin.lower_only)
+            on_prev, key = on, key + 1
+        H = pat.assemble(K[on])
+        try:
+            lin.factorize(H, key, shift_floor)
+            stable = True
+        except NotPositiveDefinite:
+            stable = False
+            break
+        if fmax <= ftol or it >= maxiter:
+            break
+        step = np.zeros(2 * n)
+        step[pat.keep] = lin.solve(F.ravel()[pat.keep])
+        step = step.reshape(n, 2)
+        f2 = float(np.sum(F * F))
+        alpha, accepted = 1.0, False
+        for _ in range(12):
+            trial = pos + alpha * step
+            plist.update(trial)
+            Et, Ft = mech.energy_forces(trial, net, plist)
+            if float(np.sum(Ft * Ft)) < f2:
+                accepted = True
+                break
+            alpha *= 0.5
+        if not accepted:
+            break
+        pos, E, F = trial, Et, Ft
+        fmax = mech.max_force(F)
+        it += 1
+    return net.with_positions(pos), float(E), float(fmax), bool(stable), it
+
+
+# ----------------------------------------------------------------------------
+def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
+    """One trial: L-BFGS, then Newton + polish if jammed.  Returns a dict."""
+    t0 = time.perf_counter()
+    n = len(diam)
+    L = box_length(diam, phi)
+    box = Box([L, L], [True, True])
+    net = Network(unit * L, diam, np.zeros((0, 2), np.int64), box)
+    f_lbfgs = opts["lbfgs_quench"] if e_hint is None else max(opts["lbfgs_rel"] * math.sqrt(2.0 * e_hint), 1e-10)
+    out = {"phi": phi, "L": L, "box": box, "lbfgs_iterations": 0, "newton_iterations": 0,
+           "polish_iterations": 0, "stable": False}
+    if compress:
+        # compressing a stable jammed state cannot unjam it: Newton directly
+        r1 = NewtonSolver(ftol=f_lbfgs, maxiter=opts["newton_maxiter"], max_step=0.25,
+                          shift_floor=opts["shift_floor"]).minimize(net)
+        out["newton_iterations"] += r1.iterations
+    else:
+        r1 = LBFGSSolver(ftol=f_lbfgs, maxiter=opts["lbfgs_maxiter"]).minimize(net)
+        out["lbfgs_iterations"] += r1.iterations
+    e = r1.energy / n
+    if opts["e_zero"] <= e < opts["e_check"] and not compress:
+        # too little energy to tell a barely jammed state from an unjammed one: relax further
+        r1 = LBFGSSolver(ftol=opts["lbfgs_check"], maxiter=opts["lbfgs_maxiter"]).minimize(r1.network)
+        out["lbfgs_iterations"] += r1.iterations
+        e = r1.energy / n
+    cur = r1.network
+    fmax = r1.max_force
+    stable = False
+    if e >= opts["e_zero"]:
+        for k in range(opts["newton_rounds"]):
+            f_newton = max(ftol, opts["newton_rel"] * 1e-2**k * math.sqrt(2.0 * max(e, opts["e_zero"])))
+            r2 = NewtonSolver(ftol=f_newton, maxiter=opts["newton_maxiter"], max_step=0.25,
+                              shift_floor=opts["shift_floor"]).minimize(cur)
+            out["newton_iterations"] += r2.iterations
+            cur = r2.network
+            if not r2.converged and r2.max_force > 1e3 * f_newton:
+                # Newton is stuck in a rearrangement (shifted, damped steps): let L-BFGS move on
+                r3 = LBFGSSolver(ftol=max(1e-10, 1e-2 * r2.max_force),
+                                 maxiter=opts["lbfgs_maxiter"]).minimize(cur)
+                out["lbfgs_iterations"] += r3.iterations
+                cur = r3.network
+                e = r3.energy / n
+                if e < opts["e_zero"]:
+                    break
+            cur = cur.with_positions(box.wrap(cur.pos))
+            cur, E, fmax, stable, its = polish(cur, ftol, opts["shift_floor"])
+            out["polish_iterations"] += its
+            e = E / n
+            if (stable and fmax <= ftol) or e < opts["e_zero"]:
+                break
+        out["stable"] = stable
+    pos = box.wrap(cur.pos)
+    final = cur.with_positions(pos)
+    plist = mech.PairList(final, skin=0.1)
+    E, F = mech.energy_forces(pos, final, plist)
+    out.update(unit=pos / L, pos=pos, energy_per_disk=E / n, max_force=mech.max_force(F),
+               virial=contact_virial(final, plist), seconds=time.perf_counter() - t0)
+    if out["energy_per_disk"] < opts["e_zero"]:
+        out["kind"] = "unjammed"
+    elif out["stable"] and out["max_force"] <= ftol:
+        out["kind"] = "jammed"
+    else:
+        out["kind"] = "unstable"  # not a certified minimum (indefinite or not converged)
+    return out
+
+
 def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: float = 1.1,
-                   fraction_small: float = 0.5, phi_start: float = 0.80, dphi: float = 0.01,
-                   e_low: float = 1e-14, e_high: float = 2e-14, max_minimizations: int = 80,
-                   progress=None) -> Packing:
-    """A just-jammed packing of ``n`` disks in a fully periodic square box.
+                   fraction_small: float = 0.5, phi_start: float = 0.85, dphi: float = 0.005,
+                   e_low: float = 1e-14, e_high: float = 2e-14, max_minimizations: int = 40,
+                   ftol: float | None = None, progress=None, shift_floor: float = 1e-10,
+                   lbfgs_rel: float = 1.0, newton_rel: float = 1e-4, max_ratio: float = 1e4) -> Packing:
+    """A just-jammed, mechanically stable packing of ``n`` disks in a fully periodic square box.
+
+    See the module docstring for the protocol.
 
     Parameters
     ----------
     n : int
         Number of disks (>= 16).
     rng : numpy.random.Generator
-        Source of the random initial positions (same seed, same packing).
+        Source of the random initial positions (same seed, same packing, bit for bit).
     ratio, fraction_small : float
         Diameter ratio and fraction of small disks.
-    phi_start, dphi : float
-        First trial packing fraction and initial compression step.
+    phi_start : float
+        Packing fraction of the first minimisation (random positions); it should be
+        above jamming (``phi_J ~ 0.84-0.85`` here), else ``phi`` is raised by ``dphi``.
+    dphi : float
+        Compression step while the first state is not jammed.
     e_low, e_high : float
-        Window of the residual energy per disk that counts as just jammed.
+        Window of the residual energy per disk (units of eps) of the returned packing.
+    max_minimizations : int
+        Largest number of trial packing fractions.
+    ftol : float or None
+        Tolerance on ``max_i |F_i|`` of the returned packing; default :func:`default_ftol`.
+    progress : callable or None
+        Called after every minimisation as ``progress(count, phi, energy_per_disk)``.
+    shift_floor : float
+        Diagonal shift of the Newton Hessians (rattlers); also the stability margin.
+    lbfgs_rel : float
+        L-BFGS stops at ``max|F| <= lbfgs_rel * sqrt(2 e)`` (``e``: expected ``E/N``).
+    newton_rel : float
+        NewtonSolver stops at ``max|F| <= newton_rel * sqrt(2 E/N)`` before the polish.
+    max_ratio : float
+        Largest reduction of ``phi - phi_J`` in one trial.
 
     Returns
     -------
     Packing
-        ``pos`` (n, 2) in ``[0, L)``, ``diam`` (n,), ``box`` (fully periodic), ``phi``.
+        ``converged`` is True when the energy window, ``max|F| <= ftol`` and the
+        stability certificate all hold.
+
+    Raises
+    ------
+    InputError
+        For ``n < 16``, a missing ``rng``, an empty window, or when no jammed state is found.
+
+    Examples
+    --------
+    >>> p = jammed_packing(512, np.random.default_rng(1))            # doctest: +SKIP
+    >>> p.converged, round(p.phi, 3), p.energy_per_disk < 2e-14      # doctest: +SKIP
+    (True, 0.844, True)
+
+    With a progress bar (one tick per minimisation)::
+
+        from tqdm import tqdm
+        with tqdm(desc="packing", unit="trial") as bar:
+            p = jammed_packing(5000, rng, progress=lambda k, phi, e: (
+                bar.update(1), bar.set_postfix(phi=f"{phi:.6f}", E_per_N=f"{e:.1e}")))
     """
-    if n < 16:
+    if int(n) != n or n < 16:
         raise InputError(f"a packing needs at least 16 disks, got {n}")
-    if rng is None:
-        raise InputError("jammed_packing needs an explicit numpy.random.Generator")
+    n = int(n)
+    if not isinstance(rng, np.random.Generator):
+        raise InputError("jammed_packing needs an explicit numpy.random.Generator (rng=np.random.default_rng(seed))")
+    if not (0 < e_low < e_high):
+        raise InputError(f"need 0 < e_low < e_high, got [{e_low}, {e_high}]")
+    if not (0 < phi_start < 0.9069 and dphi > 0 and ratio > 0 and 0 <= fraction_small <= 1):
+        raise InputError("need 0 < phi_start < 0.907, dphi > 0, ratio > 0, 0 <= fraction_small <= 1")
     t0 = time.perf_counter()
     diam = bidisperse_diameters(n, ratio, fraction_small)
-    L0 = box_length(diam, phi_start)
     unit = rng.random((n, 2))  # positions in units of the box length
-    phi, lo, hi = phi_start, 0.0, math.inf
-    best = None
-    coarse = LBFGSSolver(ftol=1e-6, maxiter=20000)
-    solver = NewtonSolver(ftol=1e-13, maxiter=200, max_step=0.25, shift_floor=1e-10)
-    count = 0
-    e_per = math.nan
-    while count < max_minimizations:
-        count += 1
-        L = box_length(diam, phi)
-        box = Box([L, L], [True, True])
-        net = Network(unit * L, diam, np.zeros((0, 2), np.int64), box)
-        res = solver.minimize(coarse.minimize(net).network)
-        e_per = res.energy / n
-        pos = res.network.pos
-        unit = box.wrap(pos) / L
-        if progress is not None:
-            progress(count, phi, e_per)
-        if e_per > e_high:
-            hi = phi
-            best = (pos, box, phi, e_per, res.converged)
-        elif e_per < e_low:
-            lo = phi
-        else:
-            best = (pos, box, phi, e_per, res.converged)
-            break
-        if hi - lo < 1e-13 * phi:
-            break
-        phi = 0.5 * (lo + hi) if math.isfinite(hi) else phi + dphi
-    if best is None:
+    opts = {"lbfgs_quench": 1e-5, "e_zero": 1e-4 * e_low, "e_check": 1e-2 * e_low,
+            "lbfgs_check": 3e-3 * math.sqrt(2.0 * e_low), "lbfgs_rel": float(lbfgs_rel), "lbfgs_maxiter": 200000,
+            "newton_rounds": 4, "newton_maxiter": 150, "newton_rel": float(newton_rel), "shift_floor": float(shift_floor)}
+    e_aim = math.sqrt(e_low * e_high)
+    phi, e_hint, compress = float(phi_start), None, False
+    base = None  # last stable jammed trial
+    lo = 0.0  # largest phi known to unjam
+    trials = []
+    result = None
+    with single_threaded_blas():
+        while len(trials) < max_minimizations:
+            tol = default_ftol(box_length(diam, phi)) if ftol is None else float(ftol)
+            res = _minimise(unit, phi, diam, tol, e_hint, opts, compress)
+            res["ftol"] = tol
+            trials.append(res)
+            if progress is not None:
+                progress(len(trials), phi, res["energy_per_disk"])
+            compress = False
+            if res["kind"] == "unjammed":
+                lo = max(lo, phi)
+                if base is None:
+                    phi, unit, e_hint = phi + dphi, res["unit"], None
+                else:
+                    phi, unit = lo + 0.5 * (base["phi"] - lo), base["unit"]
+                    e_hint = e_aim
+                continue
+            if res["kind"] == "unstable":
+                # not a certified minimum: minimise again from where it stopped, with a
+                # tighter L-BFGS, after a small random kick off the saddle; a second failure
+                # at the same phi sends the next trial half way back to the last jammed one
+                e = res["energy_per_disk"]
+                prev = trials[-2] if len(trials) > 1 else None
+                if prev is not None and prev["kind"] == "unstable" and prev["phi"] == phi and base is not None:
+                    phi, unit, e_hint = 0.5 * (phi + base["phi"]), base["unit"], e_aim
+                else:
+                    kick = 10.0 * math.sqrt(2.0 * e) / res["L"]
+                    unit = res["unit"] + kick * rng.standard_normal(res["unit"].shape)
+                    e_hint = 1e-4 * e
+                continue
+            base = res
+            e = res["energy_per_disk"]
+            if e_low <= e <= e_high and res["max_force"] <= tol:
+                result = res
+                break
+            delta = distance_to_jamming(phi, e * n, res["virial"])
+            factor = min(max(math.sqrt(e_aim / e), 1.0 / max_ratio), 4.0)
+            new = phi - delta + delta * factor
+            if new <= lo:
+                new = lo + 0.5 * (phi - lo)
+            compress = new > phi and res["kind"] == "jammed"
+            phi, unit = new, res["unit"]
+            e_hint = e * ((new - (res["phi"] - delta)) / delta) ** 2 if delta > 0 else e_aim
+    if result is None:
+        result = base
+    if result is None:
         raise InputError("packing did not jam: raise phi_start or max_minimizations")
-    pos, box, phi, e_per, ok = best
-    in_window = e_low <= e_per <= e_high
-    return Packing(box.wrap(pos), diam, box, phi, e_per, count, time.perf_counter() - t0,
-                   bool(ok and in_window))
+    e = result["energy_per_disk"]
+    ok = bool(e_low <= e <= e_high and result["max_force"] <= result["ftol"] and result["stable"])
+    summary = [{k: t[k] for k in ("phi", "energy_per_disk", "max_force", "kind", "seconds", "lbfgs_iterations",
+                                  "newton_iterations", "polish_iterations")} for t in trials]
+    return Packing(result["pos"], diam, result["box"], result["phi"], e, len(trials),
+                   time.perf_counter() - t0, ok, result["max_force"], bool(result["stable"]),
+                   result["ftol"], summary)

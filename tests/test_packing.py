@@ -1,0 +1,114 @@
+"""Jammed packings (agf_net.packing): reproducibility, energy window, force balance, stability."""
+import numpy as np
+import pytest
+
+from agf_net import mechanics as mech
+from agf_net.box import Box
+from agf_net.errors import InputError
+from agf_net.network import Network
+from agf_net.packing import default_ftol, jammed_packing
+
+
+@pytest.fixture(scope="module")
+def p64():
+    return jammed_packing(64, np.random.default_rng(11))
+
+
+@pytest.fixture(scope="module")
+def p128():
+    return jammed_packing(128, np.random.default_rng(3))
+
+
+def _repulsive(p):
+    """The packing as a repulsive network (no bonds) in a fully periodic box, built here."""
+    return Network(p.pos, p.diam, np.zeros((0, 2), np.int64), Box(p.box.lengths, (True, True)))
+
+
+def test_same_seed_same_packing_bit_for_bit(p64):
+    q = jammed_packing(64, np.random.default_rng(11))
+    assert np.array_equal(q.pos, p64.pos)
+    assert np.array_equal(q.diam, p64.diam)
+    assert q.phi == p64.phi
+    assert q.energy_per_disk == p64.energy_per_disk
+    assert q.minimizations == p64.minimizations
+
+
+def test_different_seed_different_packing(p64):
+    q = jammed_packing(64, np.random.default_rng(12))
+    assert not np.allclose(q.pos, p64.pos)
+    assert q.phi != p64.phi
+
+
+@pytest.mark.parametrize("name", ["p64", "p128"])
+def test_converged_in_window_and_plausible_phi(name, request):
+    p = request.getfixturevalue(name)
+    assert p.converged
+    assert p.stable
+    assert 1e-14 <= p.energy_per_disk <= 2e-14
+    assert 0.80 < p.phi < 0.88  # small systems scatter around phi_J ~ 0.84
+    assert p.pos.shape == (p.n, 2) and np.all(p.pos >= 0) and np.all(p.pos < p.box.lengths)
+    assert tuple(p.box.periodic) == (True, True)
+    # the box matches phi
+    assert np.isclose(np.sum(np.pi * p.diam**2 / 4) / p.box.area(), p.phi, rtol=1e-12)
+    assert 1 <= p.minimizations == len(p.trials)
+
+
+@pytest.mark.parametrize("name", ["p64", "p128"])
+def test_energy_and_forces_recomputed(name, request):
+    p = request.getfixturevalue(name)
+    net = _repulsive(p)
+    E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
+    assert E / p.n == pytest.approx(p.energy_per_disk, rel=1e-9)
+    fmax = mech.max_force(F)
+    assert fmax == pytest.approx(p.max_force, rel=1e-6, abs=1e-15)
+    assert fmax <= p.ftol == default_ftol(p.box.lengths[0]) <= 1e-13
+    # force balance relative to the contact forces (~1e-7): a real equilibrium
+    assert fmax < 1e-5 * np.sqrt(2 * p.energy_per_disk)
+
+
+@pytest.mark.parametrize("name", ["p64", "p128"])
+def test_mechanically_stable(name, request):
+    """The Hessian of the repulsive packing has no negative eigenvalue beyond round-off."""
+    p = request.getfixturevalue(name)
+    H = mech.hessian(_repulsive(p)).toarray()
+    assert np.allclose(H, H.T, atol=1e-14)
+    w = np.linalg.eigvalsh(H)
+    assert w[0] > -1e-10 * w[-1]
+    # zero modes: the 2 translations, 2 per rattler (no contact); at most a few more from
+    # disks that merely touch (fewer than 3 contacts, zero force)
+    net = _repulsive(p)
+    pl = mech.PairList(net)
+    _, r, dij, on = mech._geometry(net.pos, net, pl)
+    degree = np.bincount(pl.pairs[on].ravel(), minlength=p.n)
+    n_zero = int(np.sum(np.abs(w) < 1e-9))
+    assert 2 + 2 * np.sum(degree == 0) <= n_zero <= 2 + 2 * np.sum(degree < 3)
+
+
+def test_custom_window_and_progress():
+    calls = []
+    p = jammed_packing(32, np.random.default_rng(5), e_low=1e-10, e_high=2e-10,
+                       progress=lambda c, phi, e: calls.append((c, phi, e)))
+    assert p.converged and 1e-10 <= p.energy_per_disk <= 2e-10
+    assert [c for c, _, _ in calls] == list(range(1, p.minimizations + 1))
+    assert calls[-1][1] == p.phi and calls[-1][2] == pytest.approx(p.energy_per_disk)
+
+
+def test_network_of_packing(p64):
+    net = p64.network()
+    assert net.n == 64 and net.n_bonds > 64
+    assert tuple(net.box.periodic) == (True, False)
+    assert p64.network(periodic=(True, True)).n_bonds >= net.n_bonds
+
+
+def test_input_errors():
+    rng = np.random.default_rng(0)
+    with pytest.raises(InputError):
+        jammed_packing(15, rng)
+    with pytest.raises(InputError):
+        jammed_packing(64)
+    with pytest.raises(InputError):
+        jammed_packing(64, rng=None)
+    with pytest.raises(InputError):
+        jammed_packing(64, rng=7)
+    with pytest.raises(InputError):
+        jammed_packing(64, rng, e_low=2e-14, e_high=1e-14)
