@@ -49,3 +49,22 @@ def test_check_bad_input(tmp_path, capsys):
     np.savez(bad, pos=np.zeros((3, 2)))
     code, out, err = run(["check", bad], capsys)
     assert code == 2 and "missing required key" in err and len(err.strip().splitlines()) == 1
+
+
+def test_check_tethered_state(tmp_path, capsys, net64):
+    """Tethered networks (the authors' 2021 model): no translation is removed, no zero modes."""
+    from dataclasses import replace
+    k = np.zeros(net64.n); k[:8] = 0.03
+    t = relax(replace(net64, tether_anchor=net64.pos.copy(), tether_k=k)).network
+    rng = np.random.default_rng(2)
+    loose = t.with_positions(t.pos + rng.normal(0, 0.01, t.pos.shape))
+    path = tmp_path / "tethered.npz"
+    save_network(loose, path)
+    code, out, err = run(["check", path], capsys)
+    assert code == 0, err
+    r = json.loads(out.strip().splitlines()[-1])
+    assert r["tethered"] is True and r["max_force_input"] > 1e-4
+    # the reference equilibrium is the tethered one we started from (unique: tethers pin it)
+    u = np.abs(loose.pos - t.pos).max()
+    assert abs(r["max_displacement"] - np.sqrt(np.max(np.sum((loose.pos - t.pos) ** 2, axis=1)))) < 1e-6 or \
+        r["max_displacement"] <= 2 * u
