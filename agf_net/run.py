@@ -161,6 +161,9 @@ class Equilibrator:
         if not res.converged and exact_needed:
             res = self._fallback(net, res)
             plist = None  # the solver's pair list belongs to the failed attempt
+        if res.converged and exact_needed and not self._certified(solver, res):
+            res = self._escape_saddle(res)
+            plist = None
         if not res.converged and exact_needed:
             raise ConvergenceError(f"{res.method}: {res.message} (equilibrium {self.count}, "
                                    f"max|F| = {res.max_force:.3e} after {res.iterations} iterations)", res)
@@ -197,6 +200,47 @@ class Equilibrator:
         if res.converged:
             res.message += " (after fallback)"
         return res
+
+    def _certified(self, solver, res) -> bool:
+        """Is the equilibrium a minimum?  Newton certifies it by its last unshifted Cholesky
+        factorisation; other results (FIRE, MD, fallbacks) get one Cholesky of the pinned Hessian."""
+        stats = res.stats or {}
+        if res.method == "newton" and stats.get("unshifted_last") and "fallback" not in res.message:
+            return True
+        if res.method == "newton" and res.iterations == 0 and self.count > 1:
+            return True  # unchanged state, certified when it was reached
+        from .solvers.linalg import NotPositiveDefinite, SPDSolver
+        from .solvers.newton import NewtonSolver
+
+        probe = NewtonSolver(ftol=self.ftol)
+        net = res.network
+        plist = probe._pair_list(net)
+        fixed = probe._fixed_dofs(net, net.pos, plist)
+        H, pat = probe._hessian(net.pos, net, plist, fixed)
+        tiny = 1e-10 * float(np.max(np.abs(H.diagonal())))  # floppy dangling disks are exact zeros
+        try:
+            SPDSolver().factorize(H, key=None, shift=tiny)
+            return True
+        except NotPositiveDefinite:
+            return False
+
+    def _escape_saddle(self, res):
+        """A saddle was reached: perturb (seeded) and re-minimise with Newton; refuse if that fails."""
+        from .solvers.newton import NewtonSolver
+
+        rng = np.random.default_rng(12345 + self.count)
+        kick = res.network.with_positions(res.network.pos + rng.normal(0.0, 1e-3, res.network.pos.shape))
+        out = NewtonSolver(ftol=self.ftol, maxiter=500, max_step=0.1).minimize(kick)
+        ok = out.converged and self._certified(None, out) and out.energy < res.energy
+        self.fallbacks.append({"equilibrium": self.count, "method": res.method,
+                               "failure": "converged to a saddle (Hessian not positive definite)",
+                               "fallback": "seeded perturbation + newton", "converged": bool(ok),
+                               "energy_saddle": float(res.energy), "energy_after": float(out.energy)})
+        if not ok:
+            raise ConvergenceError(f"{res.method} converged to a saddle (equilibrium {self.count}) and no "
+                                   f"minimum was found from it", res)
+        out.message += " (after escaping a saddle)"
+        return out
 
     def _exact(self):
         if self.method == "linear-elastic":

@@ -373,3 +373,18 @@ def test_equilibrator_raises_when_fallback_fails_too(coincident):
         eqr(net)
     assert "max|F| = nan" in str(err.value)
     assert len(eqr.fallbacks) == 1 and not eqr.fallbacks[0]["converged"]
+
+
+def test_equilibrator_escapes_a_saddle_and_records_it():
+    """The run's equilibrator never hands on a saddle: it escapes it (recorded) or refuses."""
+    from agf_net.run import Equilibrator
+
+    net = compressed_ring()
+    eq = Equilibrator("fire", 1e-12)
+    try:
+        out, _ = eq(net)
+    except ConvergenceError:
+        assert eq.fallbacks and not eq.fallbacks[-1]["converged"]
+        return
+    assert min_eig(out) > -1e-8
+    assert any("saddle" in f["failure"] for f in eq.fallbacks)

@@ -20,6 +20,7 @@ except Exception:  # ImportError, or a broken shared library
 
 HAVE_CHOLMOD = _cholmod is not None
 _warned = False
+SIMPLICIAL_BELOW = 50000  # unknowns; simplicial LDL^T (with a sign check of D) below, supernodal above
 
 
 class NotPositiveDefinite(Exception):
@@ -67,7 +68,7 @@ class SPDSolver:
             if key is None or key != self._key or self._factor is None:
                 # simplicial is faster than supernodal for these sparse 2-D networks up to ~10^5
                 # unknowns (measured at 1e3 and 4e3: 20-25%); supernodal (BLAS) beyond
-                mode = "simplicial" if H.shape[0] < 50000 else "supernodal"
+                mode = "simplicial" if H.shape[0] < SIMPLICIAL_BELOW else "supernodal"
                 self._factor = _cholmod.analyze(H, mode=mode)
                 self._simplicial = mode == "simplicial"
                 self._key = key
