@@ -61,11 +61,12 @@ Cost.  Dominated by the minimisations next to jamming, where L-BFGS needs
 thousands of iterations and Newton, whose Hessian is indefinite wherever a
 disk has only one or two contacts, needs tens to hundreds of shifted steps.
 Measured on a shared 2-core machine (``validation/bench_packing.py``):
-N = 512 in 3-17 s (3-5 minimisations, depending on seed and load; the former
-bisection took 20-140 s for ~20 minimisations); N = 5000 in ~13 min (10
-minimisations, several of them re-minimising states that were not certified
-minima).  N = 50000 is out of reach of these minimisers in minutes: its first
-L-BFGS quench alone is still relaxing after 4500 iterations (550 s).
+N = 512 in 4-9 s (3-6 minimisations; the former bisection: 5-32 s, 20-43
+minimisations, not converged for some seeds).  N = 5000 takes more than 10
+minutes: near the window many end states are saddles (the certificate fails)
+and have to be re-minimised.  N = 50000 is out of reach of these minimisers in
+minutes: its first L-BFGS quench alone is still relaxing after 4500 iterations
+(550 s).
 
 Reproducibility.  The only randomness is ``rng.random((n, 2))``; the
 minimisers are deterministic and run with single-threaded BLAS
