@@ -50,11 +50,6 @@ class Box:
         """(2,) lengths along periodic directions, 0 along free ones."""
         return np.where(self.periodic, self.lengths, 0.0)
 
-    @property
-    def n_translation_modes(self) -> int:
-        """Rigid translations are zero modes in every direction (periodic or free)."""
-        return 2
-
     def minimum_image(self, dr: np.ndarray) -> np.ndarray:
         """Map displacements ``(..., 2)`` to their minimum image (a new array)."""
         out = np.array(dr, dtype=np.float64, copy=True)

@@ -192,15 +192,3 @@ def constrict(net: Network, idx, factor: float) -> Network:
         state = net.state.copy()
         state[idx] = CONSTRICTED
     return _derived(net, diam=diam, state=state)
-
-
-def bonded_neighbors(net: Network):
-    """CSR-style adjacency of the bond graph: (indptr (N+1,), indices)."""
-    n = net.n
-    i, j = net.bonds.T
-    rows = np.concatenate([i, j])
-    cols = np.concatenate([j, i])
-    order = np.lexsort((cols, rows))
-    counts = np.bincount(rows, minlength=n)
-    indptr = np.concatenate([[0], np.cumsum(counts)])
-    return indptr, cols[order]

@@ -118,14 +118,3 @@ def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, fi
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return result, summary
-
-
-def snapshot_stress_series(folder: Path, names):
-    """Load (n, stress, state) of snapshots ``names`` from a run directory's ``snapshots``."""
-    out = []
-    for n in names:
-        path = Path(folder) / "snapshots" / io.snapshot_name(n)
-        if path.is_file():
-            with np.load(path) as d:
-                out.append((n, d["stress"], d["state"]))
-    return out
