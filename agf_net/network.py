@@ -5,7 +5,7 @@ change it (:func:`constrict`, :meth:`Network.with_positions`) return a new one.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
