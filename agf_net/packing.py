@@ -312,6 +312,12 @@ def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int =
 
 
 # ----------------------------------------------------------------------------
+# The packing protocol was tuned and measured with the Newton solver as it was before the
+# floppy-disk regularisation and the Krylov (factorisation-preconditioned) steps; it keeps
+# that behaviour so that a seed still gives the same packing, bit for bit.
+_NEWTON_LEGACY = {"floppy_shift": False, "krylov": False}
+
+
 def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
     """One trial: L-BFGS, then Newton + polish if jammed.  Returns a dict."""
     t0 = time.perf_counter()
@@ -325,7 +331,7 @@ def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
     if compress:
         # compressing a stable jammed state cannot unjam it: Newton directly
         r1 = NewtonSolver(ftol=f_lbfgs, maxiter=opts["newton_maxiter"], max_step=0.25,
-                          shift_floor=opts["shift_floor"]).minimize(net)
+                          shift_floor=opts["shift_floor"], **_NEWTON_LEGACY).minimize(net)
         out["newton_iterations"] += r1.iterations
     else:
         r1 = LBFGSSolver(ftol=f_lbfgs, maxiter=opts["lbfgs_maxiter"]).minimize(net)
@@ -343,7 +349,7 @@ def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
         for k in range(opts["newton_rounds"]):
             f_newton = max(ftol, opts["newton_rel"] * 1e-2**k * math.sqrt(2.0 * max(e, opts["e_zero"])))
             r2 = NewtonSolver(ftol=f_newton, maxiter=opts["newton_maxiter"], max_step=0.25,
-                              shift_floor=opts["shift_floor"]).minimize(cur)
+                              shift_floor=opts["shift_floor"], **_NEWTON_LEGACY).minimize(cur)
             out["newton_iterations"] += r2.iterations
             cur = r2.network
             if not r2.converged and r2.max_force > 1e3 * f_newton:

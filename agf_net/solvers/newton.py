@@ -56,8 +56,11 @@ class NewtonSolver:
     def __init__(self, ftol: float = 1e-12, maxiter: int = 100, backend: str = "auto",
                  max_step: float = 0.5, skin: float = 0.6, shift_floor: float = 0.0,
                  contact_margin: float = 0.15,
-                 chord: bool = True, chord_ratio: float = 0.05):
+                 chord: bool = True, chord_ratio: float = 0.05,
+                 floppy_shift: bool = True, krylov: bool = True):
         self.ftol = float(ftol)
+        self.floppy_shift = bool(floppy_shift)
+        self.krylov = bool(krylov)
         self.shift_floor = float(shift_floor)
         self.maxiter = int(maxiter)
         self.max_step = float(max_step)
