@@ -209,20 +209,13 @@ class Equilibrator:
             return True
         if res.method == "newton" and res.iterations == 0 and self.count > 1:
             return True  # unchanged state, certified when it was reached
-        from .solvers.linalg import NotPositiveDefinite, SPDSolver
         from .solvers.newton import NewtonSolver
 
-        probe = NewtonSolver(ftol=self.ftol)
-        net = res.network
-        plist = probe._pair_list(net)
-        fixed = probe._fixed_dofs(net, net.pos, plist)
-        H, pat = probe._hessian(net.pos, net, plist, fixed)
-        tiny = 1e-10 * float(np.max(np.abs(H.diagonal())))  # floppy dangling disks are exact zeros
-        try:
-            SPDSolver().factorize(H, key=None, shift=tiny)
-            return True
-        except NotPositiveDefinite:
-            return False
+        if isinstance(solver, NewtonSolver):
+            return solver.certify(res)  # its own pattern, analysis and pair list
+        if not hasattr(self, "_probe"):
+            self._probe = NewtonSolver(ftol=self.ftol)
+        return self._probe.certify(res)
 
     def _escape_saddle(self, res):
         """A saddle was reached: perturb (seeded) and re-minimise with Newton; refuse if that fails."""

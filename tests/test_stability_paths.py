@@ -268,7 +268,7 @@ def test_newton_does_not_report_a_saddle_as_converged():
     if res.converged:
         assert min_eig(res.network) > -1e-8, "converged to a saddle point"
     else:
-        assert "no convergence" in res.message and len(res.stats["shifts"]) > 0
+        assert ("no convergence" in res.message or "not a minimum" in res.message) and len(res.stats["shifts"]) > 0
 
 
 @pytest.mark.xfail(reason="no curvature check after convergence: FIRE from the symmetric start, and the "

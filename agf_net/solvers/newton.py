@@ -23,16 +23,55 @@ did not rise beyond round-off and ``max_i |F_i|`` decreased.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from .. import mechanics as mech
+from .. import pair as pairlaw
 from ..network import Network
 from .linalg import NotPositiveDefinite, SPDSolver
 from .result import MinimizeResult
 
 EPS = np.finfo(float).eps
+
+
+ZERO_MODE_SHIFT = 1e-10  # relative diagonal floor of every factorisation (with floppy_shift)
+FLOPPY_SHIFT = 1e-8  # local shift of dangling disks, relative to the bond stiffness eps/d^2 ~ 1
+
+
+def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
+    """Local regularisation of dangling disks: ``(2N,)`` diagonal or None when there are none.
+
+    A disk with a single interacting partner (and no tether) can turn about it:
+    at equilibrium its bond is at rest length and its perpendicular stiffness
+    ``V'(r)/r`` is exactly zero, a floppy mode of the network.  The force on such
+    a disk is along its bond, so the perpendicular direction carries no gradient
+    and a local shift there does not move the equilibrium.  Both its dofs get
+    ``FLOPPY_SHIFT + 2 max(0, -V'/r)`` (positive even while the bond is
+    compressed); in the radial direction this is a relative change of
+    ``~1e-8`` of the stiffness, which keeps Newton's convergence (rate 1e-8 per
+    iteration in the worst case) while the Hessian of the rest of the network
+    stays unshifted.  Disks with no partner at all get ``FLOPPY_SHIFT``.
+    """
+    dr, r, dij, on = mech._geometry(pos, net, plist)
+    idx = np.flatnonzero(on)
+    ii, jj = plist.i[idx], plist.j[idx]
+    n = net.n
+    deg = np.bincount(ii, minlength=n) + np.bincount(jj, minlength=n)
+    weak = deg <= 1
+    if net.has_tethers:
+        weak &= net.tether_k == 0
+    if not weak.any():
+        return None
+    _, de, _ = pairlaw.harmonic(r[idx], dij[idx])
+    t = de / r[idx]
+    tmin = np.zeros(n)
+    np.minimum.at(tmin, ii, t)
+    np.minimum.at(tmin, jj, t)
+    mu = np.where(weak, FLOPPY_SHIFT - 2.0 * tmin, 0.0)
+    return np.repeat(mu, 2)
 
 
 class NewtonSolver:
@@ -57,10 +96,15 @@ class NewtonSolver:
                  max_step: float = 0.5, skin: float = 0.6, shift_floor: float = 0.0,
                  contact_margin: float = 0.15,
                  chord: bool = True, chord_ratio: float = 0.05,
-                 floppy_shift: bool = True, krylov: bool = True):
+                 floppy_shift: bool = True, krylov: bool = True,
+                 krylov_eta: float = 0.05, krylov_maxiter: int = 8):
         self.ftol = float(ftol)
         self.floppy_shift = bool(floppy_shift)
         self.krylov = bool(krylov)
+        self.krylov_eta = float(krylov_eta)
+        self.krylov_maxiter = int(krylov_maxiter)
+        self._factor_fixed = None
+        self._assembled_at = None
         self.shift_floor = float(shift_floor)
         self.maxiter = int(maxiter)
         self.max_step = float(max_step)
@@ -90,6 +134,7 @@ class NewtonSolver:
             self._plist = mech.PairList(net, skin=self.skin)
             self._topology = topo
             self._pattern = None
+            self._factor_fixed = None  # a factorisation of another network is no preconditioner
         else:
             self._plist.update(net.pos, net.diam)
         return self._plist
@@ -141,8 +186,88 @@ class NewtonSolver:
         Kp = np.zeros((pat.n_pairs, 2, 2))
         Kp[: net.n_bonds] = K[: net.n_bonds]
         Kp[net.n_bonds + slot] = K[nb]
-        H = pat.assemble(Kp, mech.tether_diagonal(net))
+        extra = mech.tether_diagonal(net)
+        if self.floppy_shift:
+            fl = floppy_diagonal(pos, net, plist)
+            if fl is not None:
+                extra = fl if extra is None else extra + fl
+        H = pat.assemble(Kp, extra)
+        self._assembled_at = pos
         return H, pat
+
+    def certify(self, res: MinimizeResult, tolerance: float = 1e-10) -> bool:
+        """Is ``res`` (a result of this solver) a minimum?  One Cholesky factorisation.
+
+        Factorises the pinned Hessian at the final positions (with the local
+        shift of dangling disks, see :func:`floppy_diagonal`) plus
+        ``tolerance * max|H_ii|`` on the diagonal, reusing the pattern and the
+        symbolic analysis; records the answer in ``res.stats["certified"]``.
+        The factorisation is kept as the preconditioner of the next minimisation.
+        """
+        net = res.network
+        plist = self._pair_list(net)
+        fixed = self._fixed_dofs(net, net.pos, plist)
+        H, pat = self._hessian(net.pos, net, plist, fixed)
+        tiny = tolerance * float(np.max(np.abs(H.diagonal())))
+        try:
+            self.linear.factorize(H, self._pattern_id, tiny)
+            ok = True
+            self._factor_fixed = (fixed, pat.nred)
+            self._last_shifted = False
+        except NotPositiveDefinite:
+            ok = False
+        if res.stats is not None:
+            res.stats["certified"] = ok
+        return ok
+
+    def _prec_ok(self, fixed) -> bool:
+        """Is there a factorisation usable as preconditioner (same pinned dofs and dimension)?"""
+        return (self.linear.key is not None and self._factor_fixed is not None
+                and self._factor_fixed[0] == fixed and self._pattern is not None
+                and self._factor_fixed[1] == self._pattern.nred)
+
+    def _pcg(self, H, g, eta):
+        """Solve ``H p = -g`` by CG preconditioned with the current factorisation.
+
+        Returns ``(p, iterations)``, or ``(None, iterations)`` when CG meets
+        non-positive curvature or does not reach ``|r| <= eta |g|`` within
+        ``krylov_maxiter`` iterations (the caller then factorises ``H``).
+        """
+        if self.linear.lower_only:  # CHOLMOD reads the lower triangle: H = L + L^T - diag
+            d = H.data[H.indptr[:-1]]  # sorted lower CSC: each column starts at its diagonal
+            HT = H.T
+
+            def mv(x):
+                return H @ x + HT @ x - d * x
+        else:
+            def mv(x):
+                return H @ x
+        r = -g
+        tol = eta * float(np.sqrt(r @ r))
+        x = np.zeros_like(r)
+        z = self.linear.solve(r)
+        p = z.copy()
+        rz = float(r @ z)
+        for k in range(1, self.krylov_maxiter + 1):
+            Ap = mv(p)
+            pAp = float(p @ Ap)
+            if not (pAp > 0.0 and rz > 0.0 and np.isfinite(pAp)):
+                return None, k
+            a = rz / pAp
+            x += a * p
+            r -= a * Ap
+            rn = float(np.sqrt(r @ r))
+            if rn <= tol:
+                return x, k
+            # give up early when the observed contraction cannot reach tol within krylov_maxiter
+            rate = (rn * eta / tol) ** (1.0 / k)  # mean contraction per iteration so far
+            if k >= 2 and (rate >= 1.0 or k + math.log(tol / rn) / math.log(rate) > self.krylov_maxiter):
+                return None, k
+            z = self.linear.solve(r)
+            rz_new = float(r @ z)
+            p = z + (rz_new / rz) * p
+            rz = rz_new
+        return None, self.krylov_maxiter
 
     # ------------------------------------------------------------------
     def minimize(self, net: Network) -> MinimizeResult:
@@ -154,7 +279,8 @@ class NewtonSolver:
         fmax = mech.max_force(F)
         history = [fmax]
         stats = {"shifts": [], "line_search_backtracks": 0, "pinned_dofs": list(fixed),
-                 "unshifted_last": None, "pair_list_rebuilds": 0, "chord_steps": 0}
+                 "unshifted_last": None, "pair_list_rebuilds": 0, "chord_steps": 0,
+                 "krylov_steps": 0, "krylov_iterations": 0, "krylov_failures": 0}
         nfac0 = self.linear.n_factor
         message = ""
         it = 0
@@ -166,6 +292,9 @@ class NewtonSolver:
         # excellent preconditioner; a poor step simply triggers a fresh factorisation.
         reuse = (self.chord and self.warm_start and pat is not None and pat.fixed == fixed
                  and self.linear.key == self._pattern_id and not self._last_shifted)
+        # Krylov steps need only a factorisation of the same pinned dimension (any pattern)
+        reuse = reuse or (self.chord and self.krylov and self.warm_start and self._prec_ok(fixed))
+        H = None
         while not fmax <= self.ftol:  # also entered (and stopped) for NaN
             if not np.isfinite(fmax):
                 message = "non-finite forces"
@@ -174,23 +303,41 @@ class NewtonSolver:
                 message = f"no convergence in {self.maxiter} Newton iterations (max|F| = {fmax:.3e})"
                 break
             it += 1
-            if reuse and (pat is not self._pattern or self.linear.key != self._pattern_id):
-                reuse = False
-            if reuse:
-                g = -F.ravel()[pat.keep]
-                step = self.linear.solve(-g)
-                stats["chord_steps"] += 1
-                if not (np.all(np.isfinite(step)) and float(g @ step) < 0):
+            step = None
+            if reuse and self.krylov:
+                if not self._prec_ok(fixed):
                     reuse = False
-                    it -= 1
-                    continue
-            else:
-                H, pat = self._hessian(pos, net, plist, fixed)
+                else:
+                    H, pat = self._hessian(pos, net, plist, fixed)
+                    g = -F.ravel()[pat.keep]
+                    step, k = self._pcg(H, g, min(self.krylov_eta, fmax))
+                    stats["krylov_iterations"] += k
+                    if step is None:
+                        stats["krylov_failures"] += 1
+                        reuse = False
+                    else:
+                        stats["krylov_steps"] += 1
+            elif reuse:
+                if pat is not self._pattern or self.linear.key != self._pattern_id:
+                    reuse = False
+                else:
+                    g = -F.ravel()[pat.keep]
+                    step = self.linear.solve(-g)
+                    stats["chord_steps"] += 1
+                    if not (np.all(np.isfinite(step)) and float(g @ step) < 0):
+                        step, reuse = None, False
+            if step is None:
+                reused = False
+                if H is None or not self.krylov or self._assembled_at is not pos:
+                    H, pat = self._hessian(pos, net, plist, fixed)
                 g = -F.ravel()[pat.keep]
                 step, shift = self._newton_step(H, g, pat, shift, stats)
                 if step is None:
                     message = "could not find a descent direction (Hessian shift escalation exhausted)"
                     break
+                self._factor_fixed = (fixed, pat.nred)
+            else:
+                reused = True
             full = np.zeros(2 * net.n)
             full[pat.keep] = step
             full = full.reshape(-1, 2)
@@ -213,7 +360,7 @@ class NewtonSolver:
                 alpha *= 0.5
                 stats["line_search_backtracks"] += 1
             if not accepted:
-                if reuse:
+                if reused:
                     reuse = False  # stale factorisation: refactorise and retry
                     it -= 1
                     continue
@@ -228,7 +375,13 @@ class NewtonSolver:
             pos, E, F, fmax = trial, Et, Ft, ft
             history.append(fmax)
             # chord steps while the last step contracted the residual strongly and no shift is active
-            reuse = self.chord and alpha == 1.0 and contraction < self.chord_ratio and shift <= floor
+            if self.krylov:
+                # factorisation-preconditioned CG (inexact Newton) on the unshifted Hessian after any
+                # full step; a shifted factorisation is a fine preconditioner where H is positive
+                # definite again, and CG reports non-positive curvature where it is not
+                reuse = self.chord and alpha == 1.0
+            else:
+                reuse = self.chord and alpha == 1.0 and contraction < self.chord_ratio and shift <= floor
             self._last_shifted = shift > 0
             shift = max(floor, 0.1 * shift)  # relax the shift after success
             if shift < 1e-14:
@@ -236,26 +389,46 @@ class NewtonSolver:
         converged = bool(fmax <= self.ftol)
         if converged:
             message = "converged" if it else "already at equilibrium"
+        result = MinimizeResult(net.with_positions(pos), float(E), float(fmax), it, converged,
+                                message, history, self.method, stats)
+        if converged and it and self.krylov and not stats["unshifted_last"]:
+            # the last factorisation needed a shift (or there was none): Krylov steps may have
+            # followed a gradient that never saw the negative curvature, so certify the end point
+            if not self.certify(result):
+                result.converged = False
+                result.message = ("stationary point is not a minimum: the Hessian is not positive "
+                                  f"definite there (a saddle; max|F| = {fmax:.3e})")
         stats["factorizations"] = self.linear.n_factor - nfac0
         stats["seconds"] = time.perf_counter() - t0
         stats["backend"] = self.linear.backend
-        return MinimizeResult(net.with_positions(pos), float(E), float(fmax), it, converged,
-                              message, history, self.method, stats)
+        return result
 
     @staticmethod
     def _initial_shift(H) -> float:
         return 1e-8 * float(np.max(np.abs(H.diagonal()))) + 1e-12
 
     def _newton_step(self, H, g, pat, shift, stats):
-        """Solve ``(H + shift I) p = -g`` with shift escalation; return (p, shift)."""
+        """Solve ``(H + shift I) p = -g`` with shift escalation; return (p, shift).
+
+        With ``floppy_shift`` the factorised matrix always carries at least
+        ``ZERO_MODE_SHIFT * max|H_ii|`` on its diagonal: exact zero modes of the
+        network (unstressed mechanisms, e.g. a disk with two unstressed bonds) then
+        do not force an escalation, at a relative error of the step of about
+        ``1e-10 / lambda_min`` in the stiff directions.  ``unshifted_last``
+        means that no escalation beyond that floor was needed, i.e. the Hessian
+        has no eigenvalue below ``-ZERO_MODE_SHIFT * max|H_ii|``.
+        """
         key = self._pattern_id
+        base = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal()))) if self.floppy_shift else 0.0
+        start = shift
         for _ in range(30):
             try:
-                self.linear.factorize(H, key, shift)
+                used = max(shift, base)
+                self.linear.factorize(H, key, used)
                 p = self.linear.solve(-g)
                 if np.all(np.isfinite(p)) and float(g @ p) < 0:
-                    stats["unshifted_last"] = shift == 0.0
-                    stats["last_shift"] = shift
+                    stats["unshifted_last"] = shift == 0.0 if not self.floppy_shift else shift <= start and start <= base
+                    stats["last_shift"] = used
                     return p, shift
                 why = "not a descent direction"
             except NotPositiveDefinite:

@@ -19,7 +19,8 @@ class MinimizeResult:
         ``max_i |F_i|`` at the final positions (the convergence measure).
     iterations : int
     converged : bool
-        ``max_force <= ftol``.
+        ``max_force <= ftol``; for Newton also a minimum (a stationary point whose
+        Hessian is not positive definite is reported as not converged).
     message : str
     history : list of float
         ``max_force`` after every iteration, starting with the initial state.
