@@ -117,7 +117,9 @@ class Equilibrator:
     is not an equilibrium).  The approximate linear-response variants
     (``"linear"``: one Newton step per state; ``"linear-elastic"``: superposed
     loads on the reference network) are not checked against ``ftol``; their
-    residual ``max_i |F_i|`` in the full model is recorded instead.
+    residual ``max_i |F_i|`` in the full model is recorded instead ("linear":
+    every state; "linear-elastic": every ``residual_every``-th state, since a
+    full force evaluation costs more than the variant's own step).
     """
 
     def __init__(self, method: str, ftol: float, options: dict | None = None):
@@ -136,6 +138,8 @@ class Equilibrator:
         self.seconds = 0.0
         self.fallbacks = []
         self.residuals = []
+        self.residual_every = 10  # linear-elastic: full-model residual of every 10th state (0: never)
+        self.call_seconds = []  # wall time of every call (the relaxation of each state)
 
     def __call__(self, net: Network) -> tuple[Network, np.ndarray]:
         t0 = time.perf_counter()
@@ -146,12 +150,16 @@ class Equilibrator:
             pos = self.elastic.respond(net.diam)
             out = net.with_positions(pos)
             stress = self.elastic.stress(net.diam)
-            self.seconds += time.perf_counter() - t0
-            # diagnostic: residual of the full nonlinear model at the linear-elastic state (O(N))
-            if self._plist is None:
-                self._plist = mech.PairList(out)
-            self._plist.update(out.pos)
-            self.residuals.append(mech.max_force(mech.energy_forces(out.pos, out, self._plist)[1]))
+            dt = time.perf_counter() - t0
+            self.seconds += dt
+            self.call_seconds.append(dt)
+            # diagnostic: residual of the full nonlinear model at the linear-elastic state, every
+            # residual_every-th state (a full force evaluation costs more than the variant's step)
+            if self.residual_every and (self.count - 2) % self.residual_every == 0:
+                if self._plist is None:
+                    self._plist = mech.PairList(out)
+                self._plist.update(out.pos)
+                self.residuals.append(mech.max_force(mech.energy_forces(out.pos, out, self._plist)[1]))
             return out, stress
         exact_needed = not self.approximate or self.count == 1  # the reference state is always exact
         solver = self.solver if not (self.approximate and self.count == 1) else self._exact()
@@ -159,7 +167,10 @@ class Equilibrator:
         self.iterations += res.iterations
         plist = getattr(solver, "pair_list", None)
         if not res.converged and exact_needed:
-            res = self._fallback(net, res)
+            if "not a minimum" in res.message:  # Newton stopped at a saddle: leave it downhill
+                res = self._escape_saddle(res)
+            else:
+                res = self._fallback(net, res)
             plist = None  # the solver's pair list belongs to the failed attempt
         if res.converged and exact_needed and not self._certified(solver, res):
             res = self._escape_saddle(res)
@@ -172,7 +183,9 @@ class Equilibrator:
             from .solvers.linear import LinearElasticNetwork
 
             self.elastic = LinearElasticNetwork(res.network)
-        self.seconds += time.perf_counter() - t0
+        dt = time.perf_counter() - t0
+        self.seconds += dt
+        self.call_seconds.append(dt)
         if self.approximate and self.count > 1:
             self.residuals.append(res.max_force)
         return res.network, stress
@@ -246,6 +259,11 @@ class Equilibrator:
         out = {"method": self.method, "ftol": self.ftol, "equilibria": self.count,
                "iterations": self.iterations, "seconds": self.seconds,
                "mean_iterations": self.iterations / max(self.count, 1), "fallbacks": self.fallbacks}
+        if self.call_seconds:
+            out["seconds_first"] = self.call_seconds[0]
+            if len(self.call_seconds) > 1:
+                out["seconds_per_state_median"] = float(np.median(self.call_seconds[1:]))
+                out["seconds_per_state_mean"] = float(np.mean(self.call_seconds[1:]))
         if self.approximate and self.residuals:
             out["residual_max_force_max"] = float(np.max(self.residuals))
             out["residual_max_force_median"] = float(np.median(self.residuals))

@@ -67,7 +67,8 @@ def bench(n: int, repeats: int, rng: np.random.Generator):
     picks = rng.choice(active, size=repeats, replace=False)
     solver = NewtonSolver(ftol=1e-12)
     res = solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
-    times, iters, facs, fmax = [], [], [], []
+    res0 = res
+    times, iters, facs, fmax, kry = [], [], [], [], []
     for i in picks:
         # as in a run: constrict one more disk of the current equilibrium, then re-equilibrate
         c = constrict(res.network, [int(i)], 0.6)
@@ -77,7 +78,22 @@ def bench(n: int, repeats: int, rng: np.random.Generator):
         assert res.converged, res.message
         iters.append(res.iterations)
         facs.append(res.stats["factorizations"])
+        kry.append(res.stats.get("krylov_iterations", 0))
         fmax.append(res.max_force)
+    # the linear-elastic variant on the same constriction sequence: one solve per constricted disk
+    # plus the O(N) linearised stress (LinearElasticNetwork.respond + stress), from the same start
+    from agf_net.solvers.linear import LinearElasticNetwork
+
+    elastic = LinearElasticNetwork(res0.network)
+    diam = res0.network.diam.copy()
+    le_times = []
+    for i in picks:
+        diam = diam.copy()
+        diam[int(i)] *= 0.6
+        t0 = time.perf_counter()
+        elastic.respond(diam)
+        elastic.stress(diam)
+        le_times.append(time.perf_counter() - t0)
     # cost floor on the Hessian of the last equilibrium
     pos = res.network.pos
     plist = solver.pair_list
@@ -89,12 +105,18 @@ def bench(n: int, repeats: int, rng: np.random.Generator):
     row = {"N": n, "bonds": net.n_bonds, "dofs": H.shape[0], "nnz_lower": H.nnz,
            "equilibrium_ms": 1e3 * statistics.median(times),
            "iterations": statistics.median(iters), "factorizations": statistics.median(facs),
-           "max_force": max(fmax), "assembly_ms": 1e3 * t_assembly, "forces_ms": 1e3 * t_forces}
+           "max_force": max(fmax), "assembly_ms": 1e3 * t_assembly, "forces_ms": 1e3 * t_forces,
+           "linear_elastic_step_ms": 1e3 * statistics.median(le_times),
+           "newton_over_linear_elastic": statistics.median(times) / statistics.median(le_times),
+           "krylov_iterations": statistics.median(kry)}
     if HAVE_CHOLMOD:
         from sksparse import cholmod
 
-        f = cholmod.analyze(H)
-        row["analyze_ms"] = 1e3 * timed(lambda: cholmod.analyze(H), max(3, repeats // 2))
+        from agf_net.solvers.linalg import SIMPLICIAL_BELOW
+
+        mode = "simplicial" if H.shape[0] < SIMPLICIAL_BELOW else "supernodal"  # as the solver does
+        f = cholmod.analyze(H, mode=mode)
+        row["analyze_ms"] = 1e3 * timed(lambda: cholmod.analyze(H, mode=mode), max(3, repeats // 2))
         row["factor_ms"] = 1e3 * timed(lambda: f.cholesky_inplace(H), repeats)
         b = np.ones(H.shape[0])
         row["solve_ms"] = 1e3 * timed(lambda: f(b), repeats)
@@ -112,7 +134,8 @@ def main(argv=None):
     rng = np.random.default_rng(0)
     rows = []
     cols = ["N", "dofs", "equilibrium_ms", "iterations", "factorizations", "max_force", "factor_ms",
-            "analyze_ms", "solve_ms", "assembly_ms", "forces_ms", "factorization_equivalents"]
+            "analyze_ms", "solve_ms", "assembly_ms", "forces_ms", "factorization_equivalents",
+            "linear_elastic_step_ms", "newton_over_linear_elastic"]
     print(" ".join(f"{c:>14s}" for c in cols))
     for n in [int(s) for s in args.sizes.split(",")]:
         row = bench(n, args.repeats, rng)

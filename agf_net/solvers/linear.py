@@ -25,6 +25,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import mechanics as mech
 from .. import pair as pairlaw
@@ -107,10 +108,21 @@ class LinearElasticNetwork:
         self.applied = reference.diam.copy()  # diameters whose loads are in u
         self.d0 = reference.diam.copy()
         # pairs of each disk, for local load evaluation
-        self._pairs_of = [[] for _ in range(reference.n)]
-        for p, (a, b) in enumerate(zip(self.i, self.j)):
-            self._pairs_of[a].append(p)
-            self._pairs_of[b].append(p)
+        ends = np.concatenate([self.i, self.j])
+        order = np.argsort(ends, kind="stable")
+        bounds = np.searchsorted(ends[order], np.arange(reference.n + 1))
+        pair_index = np.tile(np.arange(len(self.i)), 2)[order]
+        self._pairs_of = [pair_index[bounds[k]:bounds[k + 1]] for k in range(reference.n)]
+        # sparse maps for the stress: projected relative displacement of each pair, G (P, 2N),
+        # and the pair-to-disk incidence A (N, P)
+        npair = len(self.i)
+        rows = np.repeat(np.arange(npair), 4)
+        cols = np.stack([2 * self.j, 2 * self.j + 1, 2 * self.i, 2 * self.i + 1], axis=1).ravel()
+        vals = np.stack([self.n0[:, 0], self.n0[:, 1], -self.n0[:, 0], -self.n0[:, 1]], axis=1).ravel()
+        self._G = sp.csr_matrix((vals, (rows, cols)), shape=(npair, 2 * reference.n))
+        self._A = sp.csr_matrix((np.ones(2 * npair), (np.concatenate([self.i, self.j]),
+                                                       np.tile(np.arange(npair), 2))),
+                                shape=(reference.n, npair))
         self.solves = 0
         self.seconds_setup = time.perf_counter() - t0
 
@@ -120,21 +132,18 @@ class LinearElasticNetwork:
         p = int(np.argmax(deg))
         return (2 * p, 2 * p + 1)
 
-    def _pair_force(self, p, diam):
-        """Force on i of pairs ``p`` at the reference positions with diameters ``diam``: (P, 2)."""
-        dij = 0.5 * (diam[self.i[p]] + diam[self.j[p]])
-        _, de, _ = pairlaw.harmonic(self.r0[p], dij)
-        return de[:, None] * self.n0[p]
-
     def load(self, k: int, new_diam: float) -> np.ndarray:
         """Force imbalance (N, 2) at the reference positions when disk k alone takes ``new_diam``."""
-        p = np.asarray(self._pairs_of[k], dtype=np.int64)
-        d1 = self.d0.copy()
-        d1[k] = new_diam
-        df = self._pair_force(p, d1) - self._pair_force(p, self.d0)
+        p = self._pairs_of[k]
+        ii, jj = self.i[p], self.j[p]
+        d_old = 0.5 * (self.d0[ii] + self.d0[jj])
+        d_new = d_old + 0.5 * (new_diam - self.d0[k])  # k is one end of each of its pairs
+        _, de_new, _ = pairlaw.harmonic(self.r0[p], d_new)
+        _, de_old, _ = pairlaw.harmonic(self.r0[p], d_old)
+        df = (de_new - de_old)[:, None] * self.n0[p]  # change of the force on i of each pair
         f = np.zeros_like(self.u)
-        np.add.at(f, self.i[p], df)
-        np.add.at(f, self.j[p], -df)
+        np.add.at(f, ii, df)
+        np.add.at(f, jj, -df)
         return f
 
     def respond(self, diam: np.ndarray) -> np.ndarray:
@@ -152,10 +161,10 @@ class LinearElasticNetwork:
         return self.ref.pos + self.u
 
     def stress(self, diam: np.ndarray) -> np.ndarray:
-        """Particle stress from the linearised pair distances with diameters ``diam``."""
-        du = self.u[self.j] - self.u[self.i]
-        r = self.r0 + np.einsum("ij,ij->i", self.n0, du)
+        """Particle stress from the linearised pair distances with diameters ``diam``: O(N).
+
+        ``r_p = r0_p + n0_p . (u_j - u_i)`` (two sparse products), then Eq. (5).
+        """
+        r = self.r0 + self._G @ self.u.ravel()
         dij = 0.5 * (diam[self.i] + diam[self.j])
-        s = pairlaw.strain(r, dij)
-        n = self.ref.n
-        return np.bincount(self.i, s, minlength=n) + np.bincount(self.j, s, minlength=n)
+        return self._A @ pairlaw.strain(r, dij)
