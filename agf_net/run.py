@@ -222,6 +222,8 @@ class Equilibrator:
             return True
         if res.method == "newton" and res.iterations == 0 and self.count > 1:
             return True  # unchanged state, certified when it was reached
+        if "certified" in stats and "fallback" not in res.message:
+            return bool(stats["certified"])  # the minimiser certified its own end point
         from .solvers.newton import NewtonSolver
 
         if isinstance(solver, NewtonSolver):

@@ -169,10 +169,6 @@ def energy_of(net):
     pytest.param({"dt": 2.0, "dt_max": 50.0, "max_step": 5.0}, id="dt2-dtmax50-step5"),
     pytest.param({"dt": 1.0, "dt_max": 1e3, "max_step": 1e3, "f_inc": 1.5}, id="dt1-dtmax1e3"),
 ])
-@pytest.mark.xfail(reason="FIRE has no energy check: with huge steps disks fly through each other, the "
-                          "network folds, and FIRE 'converges' (max|F| <= ftol) to a tangled stationary "
-                          "state with 15-25x the START energy -- a silent wrong answer by any physical "
-                          "measure (see validation/stability_map.md, section B)", strict=False)
 def test_fire_never_ends_above_its_start_energy(constricted, kw):
     net, _ = constricted
     res = FIRESolver(ftol=1e-9, maxsteps=20000, **kw).minimize(net)
@@ -271,10 +267,6 @@ def test_newton_does_not_report_a_saddle_as_converged():
         assert ("no convergence" in res.message or "not a minimum" in res.message) and len(res.stats["shifts"]) > 0
 
 
-@pytest.mark.xfail(reason="no curvature check after convergence: FIRE from the symmetric start, and the "
-                          "Equilibrator's FIRE + fresh-Newton fallback, converge to the straight compressed chain, "
-                          "a saddle (lowest Hessian eigenvalue -1; buckling lowers the energy from 0.12 to 0)",
-                   strict=False)
 @pytest.mark.parametrize("path", ["fire", "equilibrator-fallback"])
 def test_saddle_is_never_returned_as_an_equilibrium(path):
     from agf_net.run import Equilibrator

@@ -51,6 +51,8 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
     """
     if not ftol > 0:
         raise InputError(f"ftol must be positive, got {ftol}")
+    if method == "lbfgs":
+        options.setdefault("certify", True)
     res = make_solver(method, ftol=ftol, **options).minimize(net)
     if raise_on_failure and not res.converged:
         raise ConvergenceError(f"{method}: {res.message} after {res.iterations} iterations "

@@ -45,6 +45,7 @@ from .. import mechanics as mech
 from ..errors import InputError
 from ..network import Network
 from .md import check_masses
+from . import checks
 from .result import MinimizeResult
 
 _DEFAULTS = {"2.0": {"n_delay": 20, "alpha_start": 0.25},
@@ -88,7 +89,8 @@ class FIRESolver:
                  n_delay: int | None = None, f_inc: float = 1.1, f_dec: float = 0.5,
                  alpha_start: float | None = None, f_alpha: float = 0.99, maxsteps: int = 100000,
                  initial_delay: bool = True, backstep: bool = True, max_uphill: int = 2000,
-                 max_step: float = 0.1, masses=None, skin: float = 0.3, n_min: int | None = None):
+                 max_step: float = 0.1, masses=None, skin: float = 0.3, n_min: int | None = None,
+                 certify: bool = True):
         variant = str(variant)
         if variant not in _DEFAULTS:
             raise InputError(f"FIRE variant must be '2.0' or '1.0', got {variant!r}")
@@ -112,6 +114,7 @@ class FIRESolver:
         self.max_step = float(max_step)
         self.masses = None if masses is None else np.asarray(masses, dtype=np.float64)
         self.skin = float(skin)
+        self.certify = bool(certify)
         if not (self.dt > 0 and self.dt_max >= self.dt and 0 <= self.dt_min <= self.dt):
             raise InputError(f"need 0 <= dt_min <= dt <= dt_max with dt > 0 "
                              f"(got {self.dt_min}, {self.dt}, {self.dt_max})")
@@ -130,6 +133,7 @@ class FIRESolver:
         pos = net.pos.copy()
         v = np.zeros((n, 2))
         E, F = mech.energy_forces(pos, net, plist)
+        E_start = E
         fmax = mech.max_force(F)
         history = [fmax]
         dt = self.dt
@@ -212,5 +216,8 @@ class FIRESolver:
         if not np.all(np.isfinite(pos)):
             pos = net.pos.copy()  # never hand back a broken network; converged is False here
             message += " (positions reset to the input)"
-        return MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
-                              message, history, self.method, stats)
+        res = MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
+                             message, history, self.method, stats)
+        if step and not checks.ended_uphill(res, E_start) and self.certify:
+            checks.certify_minimum(res)
+        return res

@@ -14,6 +14,7 @@ from scipy.optimize import minimize
 
 from .. import mechanics as mech
 from ..network import Network
+from . import checks
 from .result import MinimizeResult
 
 
@@ -24,8 +25,10 @@ class _Converged(Exception):
 class LBFGSSolver:
     method = "lbfgs"
 
-    def __init__(self, ftol: float = 1e-12, maxiter: int = 20000, memory: int = 20, skin: float = 0.3):
+    def __init__(self, ftol: float = 1e-12, maxiter: int = 20000, memory: int = 20, skin: float = 0.3,
+                 certify: bool = False):
         self.ftol = float(ftol)
+        self.certify = bool(certify)  # off for the packing's quenches; relax() turns it on
         self.maxiter = int(maxiter)
         self.memory = int(memory)
         self.skin = float(skin)
@@ -63,6 +66,9 @@ class LBFGSSolver:
             iters = len(history) + 1
         pos = best["x"].reshape(n, 2)
         converged = best["fmax"] <= self.ftol
-        return MinimizeResult(net.with_positions(pos), float(best["E"]), float(best["fmax"]), iters,
-                              bool(converged), message if not converged else "converged", history,
-                              self.method, {"seconds": time.perf_counter() - t0})
+        res = MinimizeResult(net.with_positions(pos), float(best["E"]), float(best["fmax"]), iters,
+                             bool(converged), message if not converged else "converged", history,
+                             self.method, {"seconds": time.perf_counter() - t0})
+        if self.certify and iters:
+            checks.certify_minimum(res)
+        return res

@@ -100,6 +100,7 @@ import numpy as np
 from .. import mechanics as mech
 from ..errors import InputError
 from ..network import Network
+from . import checks
 from .result import MinimizeResult
 
 STOP_RULES = ("force", "energy_change")
@@ -223,10 +224,11 @@ class DampedMDSolver:
     def __init__(self, ftol: float = 1e-12, dt: float = 0.01, damping: float = 0.5,
                  maxsteps: int = 10**6, check_every: int = 10, masses=None, skin: float = 0.3,
                  stop_rule: str = "force", energy_rtol: float = 1e-3, window: int = 1000,
-                 tether_damping: float = 0.0, b: float | None = None):
+                 tether_damping: float = 0.0, b: float | None = None, certify: bool = True):
         if b is not None:
             damping = b
         self.ftol = float(ftol)
+        self.certify = bool(certify)
         self.dt = float(dt)
         self.damping = float(damping)
         self.tether_damping = float(tether_damping)
@@ -268,6 +270,7 @@ class DampedMDSolver:
         pos = net.pos.copy()
         v = np.zeros((n, 2))
         E, F = mech.energy_forces(pos, net, plist)
+        E_start = E
         damp.set_geometry(pos, net, plist)
         fmax = mech.max_force(F)
         history = [fmax]
@@ -352,8 +355,11 @@ class DampedMDSolver:
                  "stopped_by": stopped_by, "stop_rule": self.stop_rule, "dt": h,
                  "damping": self.damping, "mass_source": mass_source,
                  "pair_list_rebuilds": rebuilds}
-        return MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
-                              message, history, self.method, stats)
+        res = MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
+                             message, history, self.method, stats)
+        if step and not checks.ended_uphill(res, E_start) and self.certify:
+            checks.certify_minimum(res)
+        return res
 
     def _unstable_msg(self, what: str) -> str:
         return (f"unstable integration: {what} (dt = {self.dt:g} is probably beyond the "
