@@ -277,14 +277,25 @@ class Equilibrator:
         return out
 
 
+class StopRun(Exception):
+    """Raised by an observer to end a run early; the message becomes the stop reason."""
+
+
 def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False,
-                 keep_frames: bool = False) -> RunResult:
+                 keep_frames: bool = False, equilibrate=None) -> RunResult:
     """Run the constriction protocol from the (unrelaxed) network ``net`` with states.
 
     Observers are callables ``obs(kind, frame)`` with kind ``"equilibrium"``
     (every equilibrium, n = 0 included), ``"snapshot"`` (with ``frame.n`` set to
-    the snapshot's name) and ``"final"``.  ``keep_frames`` keeps every
+    the snapshot's name), ``"constriction"`` (the constricted state before it is
+    relaxed; ``frame.stress`` is None) and ``"final"``.  An observer may raise
+    :class:`StopRun` to end the run (its message is the stop reason; the final
+    frame is then the last equilibrium).  ``keep_frames`` keeps every
     equilibrium in ``result.frames`` (for figures and movies).
+
+    ``equilibrate`` replaces the scene's solver: any callable ``net -> (network,
+    stress)`` (e.g. a solver with other settings, for method comparisons); by
+    default an :class:`Equilibrator` for ``scene["run"]["solver"]``.
     """
     ac, rn = scene["activity"], scene["run"]
     rng = np.random.default_rng(rn["seed"])
@@ -294,7 +305,7 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
 
         initial_diam = np.where(net.state == CONSTRICTED, net.diam / ac["constriction_factor"], net.diam)
         options["masses"] = default_masses(initial_diam)
-    eq = Equilibrator(rn["solver"], rn["ftol"], options)
+    eq = Equilibrator(rn["solver"], rn["ftol"], options) if equilibrate is None else equilibrate
     t0 = time.perf_counter()
     pending = [s for s in rn["snapshots"] if s <= rn["n_target"]]
     events, snapshots, extremes, frames = [], {}, [], []
@@ -305,11 +316,12 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
 
         bar = tqdm(total=rn["n_target"], desc=f"beta={ac['beta']:g}", unit="constr", leave=False)
     stop_reason = ""
+    last = None
     n = int(np.sum(net.state == CONSTRICTED))
     try:
         while True:
             net, stress = eq(net)
-            frame = Frame(n, steps, net, stress)
+            frame = last = Frame(n, steps, net, stress)
             if keep_frames:
                 frames.append(frame)
             extremes.append({"n": n, "step": steps, **population_extremes(stress, net.state)})
@@ -351,13 +363,18 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
             net = constrict(net, who, ac["constriction_factor"])
             if bar is not None:
                 bar.update(min(who.size, rn["n_target"] - bar.n))
+            for obs in observers:
+                obs("constriction", Frame(n, steps, net, None))
+    except StopRun as stop:
+        stop_reason = str(stop) or "stopped by an observer"
     finally:
         if bar is not None:
             bar.close()
-    final = Frame(n, steps, net, stress)
-    snapshots.setdefault(n, final)
+    final = last
+    snapshots.setdefault(final.n, final)
     for obs in observers:
         obs("final", final)
-    seconds = {"protocol": time.perf_counter() - t0, "equilibria": eq.seconds}
+    seconds = {"protocol": time.perf_counter() - t0, "equilibria": getattr(eq, "seconds", math.nan)}
+    stats = eq.stats() if hasattr(eq, "stats") else {}
     return RunResult(scene, events, snapshots, final, stop_reason, steps, idle_total, seconds,
-                     eq.stats(), extremes, frames=frames)
+                     stats, extremes, frames=frames)

@@ -30,9 +30,8 @@ Measured for each method / tolerance / beta:
 (iii) the differences of mean_constricted_neighbors, frac_neighbors_3plus and largest_fraction
     at n = 100 (over an ensemble of run seeds for the cheap methods).
 
-The protocol loop here mirrors :func:`agf_net.run.run_protocol` statement by statement (same
-RNG calls), but takes any solver object with ``.minimize(net)``; it is checked to reproduce
-``run_protocol``'s events exactly for Newton.  FIRE / MD runs are expensive (seconds per
+Every run goes through :func:`agf_net.run.run_protocol` itself, with the method's solver
+injected as its ``equilibrate`` callable (:func:`protocol_loop`).  FIRE / MD runs are expensive (seconds per
 equilibrium): they are stopped at the first event that differs from the reference, or when
 their time cap is used up (``n_reached`` < 100); their per-run time is then estimated as
 seconds per equilibrium x the reference's number of equilibria (``seconds_estimated`` = True).
@@ -71,9 +70,8 @@ sys.path.insert(0, str(REPO))
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.analysis.metrics import snapshot_metrics  # noqa: E402
 from agf_net.io import load_network, save_network  # noqa: E402
-from agf_net.network import ACTIVE, CONSTRICTED, constrict  # noqa: E402
-from agf_net.protocol import constriction_probability, next_event  # noqa: E402
-from agf_net.run import Equilibrator, initial_network, run_protocol  # noqa: E402
+from agf_net.network import CONSTRICTED  # noqa: E402
+from agf_net.run import Equilibrator, StopRun, initial_network, run_protocol  # noqa: E402
 from agf_net.scene import load_scene  # noqa: E402
 from agf_net.solvers.fire import FIRESolver  # noqa: E402
 from agf_net.solvers.linear import LinearElasticNetwork, OneStepSolver  # noqa: E402
@@ -207,68 +205,48 @@ class Trace:
 
 
 def protocol_loop(net, scene, equilibrate, keep_frames=False, time_cap=math.inf, ref_particles=None):
-    """:func:`agf_net.run.run_protocol`'s loop with any equilibrator (same RNG use, same events).
+    """:func:`agf_net.run.run_protocol` with any equilibrator, as a :class:`Trace`.
 
-    Extra stops: ``time_cap`` (wall seconds, checked before each equilibrium after the first)
-    and ``ref_particles`` (stop at the first event whose particle differs from the reference's).
+    Extra stops, by an observer raising :class:`~agf_net.run.StopRun`: ``time_cap``
+    (wall seconds, checked after each equilibrium) and ``ref_particles`` (stop at the
+    first event whose particle differs from the reference's, before relaxing that state).
     """
-    ac, rn = scene["activity"], scene["run"]
-    rng = np.random.default_rng(rn["seed"])
     t0, c0 = time.perf_counter(), time.process_time()
-    pending = [s for s in rn["snapshots"] if s <= rn["n_target"]]
-    events, snapshots, frames = [], {}, []
-    steps = 0
-    stop_reason = ""
-    n = int(np.sum(net.state == CONSTRICTED))
-    eq_s = eq_c = 0.0
-    eq_times = []
-    count = 0
-    while True:
-        if count and time.perf_counter() - t0 > time_cap:
-            stop_reason = "time cap"
-            break
+    eq_times, eq_cpu = [], []
+
+    def timed(state):
         a, b = time.perf_counter(), time.process_time()
-        net, stress = equilibrate(net)
+        out = equilibrate(state)
         eq_times.append(time.perf_counter() - a)
-        eq_s += eq_times[-1]
-        eq_c += time.process_time() - b
-        count += 1
-        frames.append((n, steps, net, stress) if keep_frames else None)
-        if n == 0 and 0 not in snapshots:
-            snapshots[0] = (count - 1, net, stress)
-        while pending and n >= pending[0]:
-            snapshots[pending.pop(0)] = (count - 1, net, stress)
-        if n >= rn["n_target"]:
-            stop_reason = "n_target reached"
-            break
-        active = np.flatnonzero(net.state == ACTIVE)
-        if active.size == 0:
-            stop_reason = "no active disks left"
-            break
-        P, snorm = constriction_probability(stress[active], ac["beta"], ac["alpha"], ac["p"],
-                                            ac["probability"], ac["stress_scale"], ac["floor"])
-        if P is None:
-            stop_reason = "sigma_max^A <= 0"
-            break
-        idle, chosen = next_event(P, rng)
-        if idle < 0:
-            stop_reason = "all constriction probabilities are zero"
-            break
-        if steps + idle + 1 > rn["max_steps"]:
-            stop_reason = "max_steps reached"
-            break
-        steps += idle + 1
-        who = active[chosen]
-        n += who.size
-        for i in who:
-            events.append((steps, n, int(i)))
-        net = constrict(net, who, ac["constriction_factor"])
-        if ref_particles is not None and [e[2] for e in events] != list(ref_particles[:len(events)]):
-            stop_reason = "diverged from reference"  # (the diverged state is not equilibrated)
-            break
+        eq_cpu.append(time.process_time() - b)
+        return out
+
+    frames, snapshots = [], {}
+
+    def observe(kind, frame):
+        count = len(eq_times)
+        if kind == "equilibrium":
+            if keep_frames:
+                frames.append((frame.n, frame.step, frame.network, frame.stress))
+            if time.perf_counter() - t0 > time_cap and frame.n < scene["run"]["n_target"]:
+                raise StopRun("time cap")
+        elif kind == "snapshot":
+            snapshots[frame.n] = (count - 1, frame.network, frame.stress)
+        elif kind == "constriction" and ref_particles is not None:
+            now = np.flatnonzero(frame.network.state == CONSTRICTED)
+            mine = set(now.tolist()) - initial
+            if mine != set(ref_particles[:len(mine)]):
+                raise StopRun("diverged from reference")  # (the diverged state is not equilibrated)
+
+    initial = set(np.flatnonzero(net.state == CONSTRICTED).tolist())
+    res = run_protocol(net, scene, observers=[observe], equilibrate=timed)
+    if 0 not in snapshots and res.snapshots.get(0) is not None:
+        snapshots[0] = (0, res.snapshots[0].network, res.snapshots[0].stress)
     info = equilibrate.info() if hasattr(equilibrate, "info") else {}
-    return Trace(events, frames if keep_frames else [], snapshots, n, stop_reason,
-                 time.perf_counter() - t0, time.process_time() - c0, eq_s, eq_c, count, info, eq_times)
+    events = [(e.step, e.n, e.particle) for e in res.events]
+    return Trace(events, frames if keep_frames else [], snapshots, int(res.final.n), res.stop_reason,
+                 time.perf_counter() - t0, time.process_time() - c0, float(sum(eq_times)), float(sum(eq_cpu)),
+                 len(eq_times), info, eq_times)
 
 
 # ----------------------------------------------------------------------------------------------
