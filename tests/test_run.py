@@ -96,6 +96,44 @@ def test_same_seeds_same_results_bit_for_bit(net64):
     assert [e.particle for e in c.events] != [e.particle for e in a.events]
 
 
+def _stateful(net64):
+    from dataclasses import replace
+
+    L = net64.box.lengths[1]
+    state = np.where((net64.pos[:, 1] > 0.25 * L) & (net64.pos[:, 1] < 0.75 * L), 1, 0).astype(np.int8)
+    return replace(net64, state=state)
+
+
+def test_injected_equilibrator_and_observer_stop(net64):
+    """run_protocol with an injected equilibrator gives the default run's events; StopRun ends a run
+    at the last equilibrium, before the constricted state is relaxed."""
+    from agf_net.run import Equilibrator, StopRun
+
+    scene = load_scene(overrides=SMALL)
+    net = _stateful(net64)
+    ref = run_protocol(net, scene)
+    calls = []
+
+    def equilibrate(state, _eq=Equilibrator("newton", 1e-12)):
+        calls.append(1)
+        return _eq(state)
+
+    inj = run_protocol(net, scene, equilibrate=equilibrate)
+    assert [(e.step, e.particle) for e in inj.events] == [(e.step, e.particle) for e in ref.events]
+    assert len(calls) == ref.solver_stats["equilibria"]
+
+    def stop_after_three(kind, frame):
+        if kind == "constriction" and int(np.sum(frame.network.state == CONSTRICTED)) >= 3:
+            assert frame.stress is None  # not yet relaxed
+            raise StopRun("three constrictions")
+
+    cut = run_protocol(net, scene, observers=[stop_after_three])
+    assert cut.stop_reason == "three constrictions"
+    assert cut.final.stress is not None and cut.final.n < 3 <= len(cut.events)
+    fin = cut.final.network
+    assert mech.max_force(mech.energy_forces(fin.pos, fin, mech.PairList(fin))[1]) <= 1e-12
+
+
 def test_stop_rule_sigma_max_nonpositive(net64):
     """All active disks compressed and beta > 0: the paper's normalisation vanishes, the run stops."""
     from dataclasses import replace
