@@ -137,3 +137,47 @@ print('ok')
     here = os.path.dirname(__file__)
     out = subprocess.run([sys.executable, "-c", code], cwd=here, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+
+
+def test_krylov_chord_and_plain_newton_reach_the_same_equilibrium(eq64):
+    """Three independent step strategies on one constriction sequence: same minima, and the
+    factorisation-preconditioned CG needs fewer factorisations than plain Newton."""
+    net = eq64.network
+    active = np.flatnonzero(net.state == ACTIVE)[:4] if net.state is not None else [0, 5, 9, 13]
+    solvers = {"krylov": NewtonSolver(ftol=1e-12), "chord": NewtonSolver(ftol=1e-12, krylov=False),
+               "plain": NewtonSolver(ftol=1e-12, chord=False)}
+    states = {k: net for k in solvers}
+    facs = {k: 0 for k in solvers}
+    for i in active:
+        for k, s in solvers.items():
+            res = s.minimize(constrict(states[k], [int(i)], 0.6))
+            assert res.converged, (k, res.message)
+            states[k] = res.network
+            facs[k] += res.stats["factorizations"]
+    ref = states["plain"]
+    for k in ("krylov", "chord"):
+        d = ref.box.minimum_image(states[k].pos - ref.pos)
+        d -= d.mean(axis=0)  # translation zero modes
+        assert np.abs(d).max() < 1e-8, k
+        np.testing.assert_allclose(mech.particle_stress(states[k]), mech.particle_stress(ref), atol=1e-9)
+    assert facs["krylov"] < facs["plain"], facs
+
+
+def test_dangling_disk_needs_no_shift_escalation(eq64):
+    """A disk hanging on one bond turns freely about it (an exact zero mode at equilibrium): the
+    local shift of floppy_diagonal handles it without shifting the whole Hessian."""
+    from agf_net.network import Network
+
+    net = eq64.network
+    top = int(np.argmax(net.pos[:, 1]))  # the free y edge: hang a disk above the top one
+    new = net.pos[top] + np.array([0.29, 0.92]) * 0.5 * (net.diam[top] + 1.0)  # bond compressed to 0.965
+    pos = np.vstack([net.pos, new])
+    bonds = np.vstack([net.bonds, [[top, net.n]]])
+    hung = Network(pos, np.append(net.diam, 1.0), bonds, net.box)
+    with_local = NewtonSolver(ftol=1e-12).minimize(hung)
+    without = NewtonSolver(ftol=1e-12, floppy_shift=False).minimize(hung)
+    assert with_local.converged and with_local.stats["shifts"] == [], with_local.stats["shifts"]
+    assert with_local.stats["unshifted_last"] is True
+    assert without.stats["shifts"], "without the local shift the zero mode forces global shifts"
+    d = with_local.network.pos[net.n] - with_local.network.pos[top]
+    assert np.hypot(*d) == pytest.approx(0.5 * (net.diam[top] + 1.0), abs=1e-11)  # bond at rest

@@ -44,8 +44,12 @@ def relaxed_network(n: int, seed: int = 1):
     if path.is_file():
         return load_network(path), None
     t0 = time.perf_counter()
-    scene = load_scene(overrides={"packing": {"n": n, "seed": seed}})
-    net, info = initial_network(scene)
+    shared = work / f"sa_init_n{n}_p{seed}_px.npz"  # the speed-accuracy script's cached network
+    if shared.is_file():
+        net = load_network(shared)
+    else:
+        scene = load_scene(overrides={"packing": {"n": n, "seed": seed}})
+        net, info = initial_network(scene)
     res = NewtonSolver(ftol=1e-12, maxiter=200).minimize(net)
     assert res.converged, res.message
     save_network(res.network, path)

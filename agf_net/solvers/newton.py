@@ -15,6 +15,21 @@ directions, compressed bonds), the solver shifts it, ``H + mu I``, escalating
 shift is recorded in ``stats["shifts"]``.  Tethered networks have no zero
 modes: nothing is pinned.
 
+Reusing factorisations (inexact Newton)
+---------------------------------------
+A factorisation is the dominant cost of an iteration.  After the first
+iteration (and across equilibria: after one constriction the previous
+equilibrium's factorisation is an excellent preconditioner), each Newton system
+``H p = -g`` is solved by conjugate gradients preconditioned with the last
+Cholesky factorisation, to a relative residual ``min(krylov_eta,
+max|F|^krylov_power)``; CG's first iterate is the chord step.  When CG meets
+non-positive curvature or converges too slowly, ``H`` is factorised afresh.
+At N = 512 this takes about one factorisation per equilibrium instead of
+three (``validation/bench_equilibrium.py``).  Because CG started from the
+gradient may never see a negative-curvature direction, an end point whose last
+factorisation needed a shift is certified by one more factorisation
+(:meth:`NewtonSolver.certify`); a saddle is reported as not converged.
+
 Line search
 -----------
 Backtracking on the energy (Armijo).  Near round-off the predicted decrease
@@ -88,6 +103,32 @@ class NewtonSolver:
         small-disk diameters.
     skin : float
         Verlet skin of the candidate pair list.
+    shift_floor : float
+        Smallest diagonal shift of every factorisation (absolute).
+    contact_margin : float
+        Non-bonded pairs with a gap below this enter the Hessian pattern before
+        they touch, so that new contacts rarely force a new symbolic analysis.
+    chord : bool
+        Reuse factorisations (Krylov or chord steps); False gives plain Newton
+        with one factorisation per iteration.
+    chord_ratio : float
+        Plain chord steps (``krylov=False``) only after a step that contracted
+        ``max|F|`` by at least this factor.
+    floppy_shift : bool
+        Local shift of dangling disks (:func:`floppy_diagonal`) and the
+        ``ZERO_MODE_SHIFT`` floor of every factorisation.
+    krylov : bool
+        Inexact Newton steps by CG preconditioned with the last factorisation.
+    krylov_eta, krylov_power : float
+        CG stops at ``|r| <= min(krylov_eta, max|F|^krylov_power) |g|`` (the
+        forcing term; power 1 would keep Newton's quadratic rate, 0.5 gives
+        order 1.5 with fewer CG iterations, measured faster in runs).
+    krylov_maxiter : int
+        CG iterations before giving up and factorising the current Hessian
+        (also earlier, when the last contraction forecasts more).
+    krylov_accept : float
+        Keep a CG solution that missed its tolerance if it reduced the residual
+        by this factor (0: never).
     """
 
     method = "newton"
@@ -97,12 +138,15 @@ class NewtonSolver:
                  contact_margin: float = 0.15,
                  chord: bool = True, chord_ratio: float = 0.05,
                  floppy_shift: bool = True, krylov: bool = True,
-                 krylov_eta: float = 0.05, krylov_maxiter: int = 8):
+                 krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
+                 krylov_accept: float = 0.0):
         self.ftol = float(ftol)
         self.floppy_shift = bool(floppy_shift)
         self.krylov = bool(krylov)
         self.krylov_eta = float(krylov_eta)
         self.krylov_maxiter = int(krylov_maxiter)
+        self.krylov_power = float(krylov_power)
+        self.krylov_accept = float(krylov_accept)
         self._factor_fixed = None
         self._assembled_at = None
         self.shift_floor = float(shift_floor)
@@ -248,6 +292,7 @@ class NewtonSolver:
         z = self.linear.solve(r)
         p = z.copy()
         rz = float(r @ z)
+        rn_prev = rn = float(np.sqrt(r @ r))
         for k in range(1, self.krylov_maxiter + 1):
             Ap = mv(p)
             pAp = float(p @ Ap)
@@ -259,15 +304,21 @@ class NewtonSolver:
             rn = float(np.sqrt(r @ r))
             if rn <= tol:
                 return x, k
-            # give up early when the observed contraction cannot reach tol within krylov_maxiter
-            rate = (rn * eta / tol) ** (1.0 / k)  # mean contraction per iteration so far
-            if k >= 2 and (rate >= 1.0 or k + math.log(tol / rn) / math.log(rate) > self.krylov_maxiter):
-                return None, k
+            # give up early when the last contraction cannot reach tol within krylov_maxiter (CG
+            # accelerates as it goes, so the last ratio is a pessimistic-enough forecast)
+            rate = rn / rn_prev
+            if k >= 3 and (rate >= 1.0 or k + math.log(tol / rn) / math.log(rate) > self.krylov_maxiter):
+                break
+            rn_prev = rn
             z = self.linear.solve(r)
             rz_new = float(r @ z)
             p = z + (rz_new / rz) * p
             rz = rz_new
-        return None, self.krylov_maxiter
+        # not at tol: keep the partial solution if it already reduced the residual by krylov_accept
+        # (an inexact Newton step with a looser forcing term), else let the caller factorise
+        if rn <= self.krylov_accept * tol / eta:
+            return x, k
+        return None, k
 
     # ------------------------------------------------------------------
     def minimize(self, net: Network) -> MinimizeResult:
@@ -310,7 +361,7 @@ class NewtonSolver:
                 else:
                     H, pat = self._hessian(pos, net, plist, fixed)
                     g = -F.ravel()[pat.keep]
-                    step, k = self._pcg(H, g, min(self.krylov_eta, fmax))
+                    step, k = self._pcg(H, g, min(self.krylov_eta, fmax ** self.krylov_power))
                     stats["krylov_iterations"] += k
                     if step is None:
                         stats["krylov_failures"] += 1
