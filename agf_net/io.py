@@ -210,17 +210,19 @@ class GSDTrajectory:
     TYPES = ["inactive", "active", "constricted"]
 
     def __init__(self, path, box):
-        import gsd.hoomd
+        import gsd.fl
 
         self.box = box
         self.path = path
-        self._file = gsd.hoomd.open(name=str(path), mode="w")
+        # the low-level writer: a frame costs a few chunk writes instead of gsd.hoomd's
+        # per-field comparison with frame 0 (readers take absent chunks from frame 0)
+        self._file = gsd.fl.open(name=str(path), mode="w", application="agf-net",
+                                 schema="hoomd", schema_version=[1, 4])
         self._y0 = None
         self._ly = None
+        self._frames = 0
 
     def append(self, net, stress, step: int, n: int) -> None:
-        import gsd.hoomd
-
         pos = net.box.wrap(net.pos)
         Lx, Ly = net.box.lengths
         x = pos[:, 0] - 0.5 * Lx if net.box.periodic[0] else pos[:, 0]
@@ -233,19 +235,25 @@ class GSDTrajectory:
         y = pos[:, 1] - self._y0
         if net.box.periodic[1]:
             y = y - Ly * np.floor(y / Ly + 0.5)
-        f = gsd.hoomd.Frame()
-        f.configuration.step = int(step)
-        f.configuration.dimensions = 2
-        f.configuration.box = [float(Lx), float(self._ly), 1.0, 0.0, 0.0, 0.0]
-        f.particles.N = net.n
-        f.particles.types = self.TYPES
-        f.particles.typeid = np.asarray(net.state, dtype=np.uint32)
-        f.particles.position = np.column_stack([x, y, np.zeros(net.n)]).astype(np.float32)
-        f.particles.diameter = net.diam.astype(np.float32)
-        f.log["particles/stress"] = np.asarray(stress, dtype=np.float64)
-        f.log["agf/n"] = np.array([n], dtype=np.int64)
-        f.log["agf/step"] = np.array([step], dtype=np.int64)
-        self._file.append(f)
+        w = self._file.write_chunk
+        w("configuration/step", np.array([step], dtype=np.uint64))
+        if self._frames == 0:
+            w("configuration/dimensions", np.array([2], dtype=np.uint8))
+            w("configuration/box", np.array([Lx, self._ly, 1.0, 0.0, 0.0, 0.0], dtype=np.float32))
+            width = max(len(t) for t in self.TYPES) + 1
+            names = np.array(self.TYPES, dtype=np.dtype((bytes, width)))
+            w("particles/types", names.view(np.int8).reshape(len(names), width))
+        w("particles/N", np.array([net.n], dtype=np.uint32))
+        w("particles/typeid", np.asarray(net.state, dtype=np.uint32))
+        xyz = np.zeros((net.n, 3), dtype=np.float32)
+        xyz[:, 0], xyz[:, 1] = x, y
+        w("particles/position", xyz)
+        w("particles/diameter", net.diam.astype(np.float32))
+        w("log/particles/stress", np.asarray(stress, dtype=np.float64))
+        w("log/agf/n", np.array([n], dtype=np.int64))
+        w("log/agf/step", np.array([step], dtype=np.int64))
+        self._file.end_frame()
+        self._frames += 1
 
     def close(self) -> None:
         self._file.close()
