@@ -49,6 +49,7 @@ class PairList:
         self.pairs = np.concatenate([self.bonds, cand]).astype(np.int64)
         self.i = self.pairs[:, 0].copy()
         self.j = self.pairs[:, 1].copy()
+        self.ends = np.concatenate([self.i, self.j])  # bincount index of pair sums onto disks
         self.bonded = np.zeros(len(self.pairs), dtype=bool)
         self.bonded[: len(self.bonds)] = True
         self.ref_pos = np.array(pos, dtype=np.float64, copy=True)
@@ -79,9 +80,10 @@ def _geometry(pos, net: Network, plist: PairList):
     cache = plist._geom
     if cache is not None and cache[0] == key and cache[1] is pos and cache[2] is net.diam:
         return cache[3]
-    dr = net.box.minimum_image(pos[plist.j] - pos[plist.i])
+    # np.take: row gathers of an (N, 2) array cost several times less than fancy indexing
+    dr = net.box.minimum_image(np.take(pos, plist.j, axis=0) - np.take(pos, plist.i, axis=0))
     r = np.hypot(dr[:, 0], dr[:, 1])
-    dij = 0.5 * (net.diam[plist.i] + net.diam[plist.j])
+    dij = 0.5 * (np.take(net.diam, plist.i) + np.take(net.diam, plist.j))
     on = plist.bonded | (r < dij)
     out = (dr, r, dij, on)
     plist._geom = (key, pos, net.diam, out)
@@ -106,15 +108,19 @@ def energy(pos, net: Network, plist: PairList) -> float:
 def energy_forces(pos, net: Network, plist: PairList):
     """Energy and forces ``(N, 2)``; forces obey Newton's third law pair by pair."""
     dr, r, dij, on = _geometry(pos, net, plist)
-    dr, r, dij = dr[on], r[on], dij[on]
-    e, de, _ = pairlaw.harmonic(r, dij)
-    fvec = (de / r)[:, None] * dr  # force on i (dE/dx_i = -de * n)
+    # evaluated on every candidate pair and masked (no compaction of the pair arrays); pairs
+    # that do not interact contribute exact zeros, so the sums are those over interacting pairs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        e, de, _ = pairlaw.harmonic(r, dij)
+        coef = np.where(on, de / r, 0.0)
+    fx = coef * dr[:, 0]  # force on i (dE/dx_i = -de * n)
+    fy = coef * dr[:, 1]
     n = net.n
-    idx = np.concatenate([plist.i[on], plist.j[on]])
+    idx = plist.ends
     forces = np.empty((n, 2))
-    for k in range(2):
-        forces[:, k] = np.bincount(idx, np.concatenate([fvec[:, k], -fvec[:, k]]), minlength=n)
-    total = float(np.sum(e))
+    forces[:, 0] = np.bincount(idx, np.concatenate([fx, -fx]), minlength=n)
+    forces[:, 1] = np.bincount(idx, np.concatenate([fy, -fy]), minlength=n)
+    total = float(np.sum(e[on]))
     if net.has_tethers:
         u = _tether_disp(pos, net)
         total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
@@ -130,16 +136,17 @@ def max_force(forces: np.ndarray) -> float:
 def pair_stiffness(pos, net: Network, plist: PairList):
     """2x2 stiffness blocks ``K_p = V'' n n^T + (V'/r)(I - n n^T)`` (P, 2, 2), zero where off."""
     dr, r, dij, on = _geometry(pos, net, plist)
-    K = np.zeros((len(r), 2, 2))
-    dr, r, dij = dr[on], r[on], dij[on]
-    _, de, d2e = pairlaw.harmonic(r, dij)
-    t = de / r
-    a = (d2e - t) / (r * r)
-    kxy = a * dr[:, 0] * dr[:, 1]
-    K[on, 0, 0] = a * dr[:, 0] ** 2 + t
-    K[on, 0, 1] = kxy
-    K[on, 1, 0] = kxy
-    K[on, 1, 1] = a * dr[:, 1] ** 2 + t
+    K = np.empty((len(r), 2, 2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _, de, d2e = pairlaw.harmonic(r, dij)
+        t = de / r
+        a = (d2e - t) / (r * r)
+    dx, dy = dr[:, 0], dr[:, 1]
+    kxy = np.where(on, a * dx * dy, 0.0)
+    K[:, 0, 0] = np.where(on, a * dx ** 2 + t, 0.0)
+    K[:, 0, 1] = kxy
+    K[:, 1, 0] = kxy
+    K[:, 1, 1] = np.where(on, a * dy ** 2 + t, 0.0)
     return K
 
 
