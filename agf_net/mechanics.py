@@ -38,14 +38,17 @@ class PairList:
         self.n = net.n
         self.epoch = -1
         self._max_diam = float(net.diam.max())
+        self._bkey = None
         self.rebuild(net.pos)
 
     def rebuild(self, pos: np.ndarray) -> None:
         cand = pairs_within(pos, self.box, self._max_diam + self.skin)
         if self.bonds.size and cand.size:
-            bkey = self.bonds[:, 0] * self.n + self.bonds[:, 1]
+            if self._bkey is None:
+                self._bkey = np.sort(self.bonds[:, 0] * self.n + self.bonds[:, 1])
             ckey = cand[:, 0] * self.n + cand[:, 1]
-            cand = cand[~np.isin(ckey, bkey)]
+            slot = np.minimum(np.searchsorted(self._bkey, ckey), len(self._bkey) - 1)
+            cand = cand[self._bkey[slot] != ckey]  # drop the bonded pairs (order kept)
         self.pairs = np.concatenate([self.bonds, cand]).astype(np.int64)
         self.i = self.pairs[:, 0].copy()
         self.j = self.pairs[:, 1].copy()

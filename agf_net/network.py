@@ -161,9 +161,11 @@ def pairs_within(pos: np.ndarray, box: Box, rmax: float) -> np.ndarray:
     pairs = tree.query_pairs(rmax, output_type="ndarray").astype(np.int64)
     if pairs.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    pairs.sort(axis=1)
-    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
-    return pairs[order]
+    lo = np.minimum(pairs[:, 0], pairs[:, 1])
+    hi = np.maximum(pairs[:, 0], pairs[:, 1])
+    n = len(pos)
+    key = np.sort(lo * n + hi)  # lexicographic (i, j) order
+    return np.stack([key // n, key % n], axis=1)
 
 
 def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1) -> np.ndarray:
