@@ -761,8 +761,6 @@ def animate_run(frames: Sequence, out, fps: int = 10, mode: str = "state", band=
     matplotlib.figure.Figure
         The figure showing the last frame.
     """
-    from matplotlib.animation import PillowWriter
-
     frames = list(frames)
     if not frames:
         raise InputError("animate_run needs at least one frame")
@@ -799,14 +797,24 @@ def animate_run(frames: Sequence, out, fps: int = 10, mode: str = "state", band=
         cb.set_ticks([-1, 0, 1])
         cb.set_ticklabels([f"{_MINUS}σ$_c^{{max}}$", "0", "σ$_t^{max}$"])
         cb.ax.tick_params(labelsize=7)
-    writer = PillowWriter(fps=fps)
-    with writer.saving(fig, str(out), dpi):
-        for net, s, title in parsed:
-            ax.clear()
-            use_band = bool(band) and mode == "stress" and net.state is not None
-            draw_configuration(ax, net, stress=s, mode=mode, band=use_band)
-            ax.set_xlim(*xlim)
-            ax.set_ylim(*ylim)
-            ax.set_title(title, fontsize=10, pad=3)
-            writer.grab_frame()
+    # each frame rendered once on the Agg canvas and quantised (fast octree, no dither) to its
+    # own palette; matplotlib's PillowWriter re-saves every frame and quantises them all at the end
+    from PIL import Image
+
+    fig.set_dpi(dpi)
+    images = []
+    for net, s, title in parsed:
+        ax.clear()
+        use_band = bool(band) and mode == "stress" and net.state is not None
+        draw_configuration(ax, net, stress=s, mode=mode, band=use_band)
+        ax.set_xlim(*xlim)
+        ax.set_ylim(*ylim)
+        ax.set_title(title, fontsize=10, pad=3)
+        fig.canvas.draw()
+        rgba = Image.frombuffer("RGBA", fig.canvas.get_width_height(), fig.canvas.buffer_rgba(),
+                                "raw", "RGBA", 0, 1)
+        images.append(rgba.convert("RGB").quantize(colors=128, method=Image.Quantize.FASTOCTREE,
+                                                   dither=Image.Dither.NONE))
+    images[0].save(str(out), save_all=True, append_images=images[1:], duration=int(round(1000 / fps)),
+                   loop=0)
     return fig
