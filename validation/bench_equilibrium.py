@@ -10,6 +10,10 @@ analysis, one Hessian assembly, and one energy+forces evaluation.
 Usage::
 
     .venv/bin/python validation/bench_equilibrium.py [--sizes 512,5000,50000] [--repeats 7]
+    .venv/bin/python validation/bench_equilibrium.py --sizes 512,5000,51200 --tile 51200
+
+``--tile`` builds the network of that size from a k x k tiling of the N = 512 packing
+(:func:`tiled_network`), for sizes whose own packing is out of reach.
 
 Prints a table and writes ``validation/bench_equilibrium.csv``.  Packings are
 cached in ``validation/_work/`` (not committed).
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import statistics
 import sys
 import time
@@ -37,15 +42,44 @@ from agf_net.solvers.linalg import HAVE_CHOLMOD  # noqa: E402
 from agf_net.solvers.newton import NewtonSolver  # noqa: E402
 
 
-def relaxed_network(n: int, seed: int = 1):
+def tiled_network(k: int, seed: int = 1):
+    """The paper's network on a k x k tiling of the jammed N = 512 packing (periodic x, free y).
+
+    A tiling of a periodic jammed packing is itself a jammed packing (with periodic
+    correlations); it stands in for an N = 512 k^2 packing where generating one is out of
+    reach, to measure the solver's cost at that size.  Bonds and the active stripe as in
+    :func:`agf_net.run.initial_network`.
+    """
+    from dataclasses import replace
+
+    from agf_net.box import Box
+    from agf_net.network import Network, build_bonds
+    from agf_net.packing import jammed_packing
+
+    p = jammed_packing(512, np.random.default_rng(seed))
+    L = float(p.box.lengths[0])
+    shifts = np.array([(a, b) for b in range(k) for a in range(k)], dtype=float) * L
+    pos = (p.pos[None, :, :] + shifts[:, None, :]).reshape(-1, 2)
+    diam = np.tile(p.diam, k * k)
+    box = Box([k * L, k * L], (True, False))
+    net = Network(pos, diam, build_bonds(pos, diam, box, 1.1), box)
+    y = net.pos[:, 1]
+    state = np.where((y > 0.25 * k * L) & (y < 0.75 * k * L), 1, 0).astype(np.int8)
+    return replace(net, state=state)
+
+
+def relaxed_network(n: int, seed: int = 1, tile: bool = False):
     work = HERE / "_work"
     work.mkdir(exist_ok=True)
-    path = work / f"relaxed_n{n}_seed{seed}.npz"
+    k = int(round(math.sqrt(n / 512)))
+    path = work / (f"relaxed_tiled{k}x{k}_seed{seed}.npz" if tile else f"relaxed_n{n}_seed{seed}.npz")
     if path.is_file():
         return load_network(path), None
     t0 = time.perf_counter()
     shared = work / f"sa_init_n{n}_p{seed}_px.npz"  # the speed-accuracy script's cached network
-    if shared.is_file():
+    if tile:
+        net = tiled_network(k, seed)
+    elif shared.is_file():
         net = load_network(shared)
     else:
         scene = load_scene(overrides={"packing": {"n": n, "seed": seed}})
@@ -65,8 +99,8 @@ def timed(fn, repeats):
     return statistics.median(out)
 
 
-def bench(n: int, repeats: int, rng: np.random.Generator):
-    net, t_make = relaxed_network(n)
+def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
+    net, t_make = relaxed_network(n, tile=tile)
     active = np.flatnonzero(net.state == ACTIVE)
     picks = rng.choice(active, size=repeats, replace=False)
     solver = NewtonSolver(ftol=1e-12)
@@ -106,7 +140,7 @@ def bench(n: int, repeats: int, rng: np.random.Generator):
     H, pat = solver._hessian(pos, res.network, plist, fixed)
     t_assembly = timed(lambda: solver._hessian(pos, res.network, plist, fixed), repeats)
     t_forces = timed(lambda: mech.energy_forces(pos, res.network, plist), repeats)
-    row = {"N": n, "bonds": net.n_bonds, "dofs": H.shape[0], "nnz_lower": H.nnz,
+    row = {"N": net.n, "network": "tiled 512 packing" if tile else "packing", "bonds": net.n_bonds, "dofs": H.shape[0], "nnz_lower": H.nnz,
            "equilibrium_ms": 1e3 * statistics.median(times),
            "iterations": statistics.median(iters), "factorizations": statistics.median(facs),
            "max_force": max(fmax), "assembly_ms": 1e3 * t_assembly, "forces_ms": 1e3 * t_forces,
@@ -134,6 +168,8 @@ def main(argv=None):
     ap.add_argument("--sizes", default="512,5000,50000")
     ap.add_argument("--repeats", type=int, default=7)
     ap.add_argument("--out", default=str(HERE / "bench_equilibrium.csv"))
+    ap.add_argument("--tile", default="", help="sizes (comma list) to build by tiling the N = 512 "
+                    "packing k x k instead of generating a packing of that size (e.g. 51200)")
     args = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     rows = []
@@ -141,8 +177,9 @@ def main(argv=None):
             "analyze_ms", "solve_ms", "assembly_ms", "forces_ms", "factorization_equivalents",
             "linear_elastic_step_ms", "newton_over_linear_elastic"]
     print(" ".join(f"{c:>14s}" for c in cols))
+    tiled = {int(s) for s in args.tile.split(",") if s}
     for n in [int(s) for s in args.sizes.split(",")]:
-        row = bench(n, args.repeats, rng)
+        row = bench(n, args.repeats, rng, tile=n in tiled)
         rows.append(row)
         print(" ".join(f"{row.get(c, float('nan')):>14.4g}" for c in cols), flush=True)
     keys = list(rows[0])

@@ -30,7 +30,7 @@ import scipy.sparse as sp
 from .. import mechanics as mech
 from .. import pair as pairlaw
 from ..network import Network
-from .linalg import SPDSolver
+from .linalg import NotPositiveDefinite, SPDSolver
 from .newton import NewtonSolver
 from .result import MinimizeResult
 
@@ -101,8 +101,21 @@ class LinearElasticNetwork:
         self.linear = SPDSolver(backend)
         if not self.linear.lower_only:
             pat = mech.HessianPattern(self.i, self.j, reference.n, fixed, lower=False)
-        H = pat.assemble(K, mech.tether_diagonal(reference))
-        self.linear.factorize(H, key=0)
+        # the same regularisation of exact zero modes (dangling disks, unstressed mechanisms) as
+        # the Newton solver: a local shift of dangling disks and a 1e-10 relative diagonal floor
+        from .newton import ZERO_MODE_SHIFT, floppy_diagonal
+
+        extra = mech.tether_diagonal(reference)
+        fl = floppy_diagonal(reference.pos, reference, plist)
+        if fl is not None:
+            extra = fl if extra is None else extra + fl
+        H = pat.assemble(K, extra)
+        self.shift = 0.0
+        try:
+            self.linear.factorize(H, key=0)
+        except NotPositiveDefinite:  # exact zero modes: the floor (a relative change of the response
+            self.shift = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal())))  # ~1e-10/lambda_min)
+            self.linear.factorize(H, key=0, shift=self.shift)
         self.keep = pat.keep
         self.u = np.zeros_like(reference.pos)
         self.applied = reference.diam.copy()  # diameters whose loads are in u
