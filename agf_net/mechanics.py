@@ -156,75 +156,110 @@ def pair_stiffness(pos, net: Network, plist: PairList):
 class HessianPattern:
     """Fixed CSC pattern of the Hessian for a set of pairs, with pinned dofs removed.
 
-    Assembly is one ``bincount`` into the stored ``data`` layout, so the matrix's
-    pattern is identical between calls and a symbolic factorisation can be reused.
+    The structure is built directly from the pairs (no sort of all entries): per disk
+    its 2x2 diagonal block, per pair its off-diagonal block(s).  Assembly writes the
+    matrix's ``data`` in place: off-diagonal entries are ``-K_p``, diagonal blocks are
+    the sums of ``K_p`` over the disk's pairs (in pair order) plus the extra diagonal.
+    The pattern is identical between calls, so a symbolic factorisation can be reused.
     Every diagonal entry is present (for shifts and tethers).
 
     Parameters
     ----------
     i, j : (P,) int
-        The pairs whose 2x2 blocks enter the matrix.
+        The pairs whose 2x2 blocks enter the matrix (each unordered pair at most once).
     n : int
         Number of disks.
     fixed : (k,) int
         Degrees of freedom (``2*i + axis``) removed from the matrix (pinning).
     lower : bool
         Store only the lower triangle (what CHOLMOD reads).
+
+    Complexity: O(N + P) memory, O((N + P) log(N + P)) to build, O(N + P) to assemble.
     """
 
     def __init__(self, i, j, n: int, fixed=(), lower: bool = True):
         self.fixed = tuple(int(f) for f in fixed)
         self.lower = lower
-        self.n_pairs = len(i)
-        ndof = 2 * n
+        i = np.asarray(i, dtype=np.int64)
+        j = np.asarray(j, dtype=np.int64)
+        self.n_pairs = npair = len(i)
+        self.ndof = ndof = 2 * n
         keep = np.ones(ndof, dtype=bool)
         keep[list(self.fixed)] = False
         newidx = np.full(ndof, -1, dtype=np.int64)
         newidx[keep] = np.arange(int(keep.sum()))
         self.keep = keep
-        self.nred = int(keep.sum())
-        i = np.asarray(i, dtype=np.int64)
-        j = np.asarray(j, dtype=np.int64)
-        a = np.array([0, 0, 1, 1])
-        b = np.array([0, 1, 0, 1])
-        # entry order per pair: block (i,i), (j,j), (i,j), (j,i); each block 4 entries (a,b)
-        ri = 2 * i[:, None] + a[None]
-        rj = 2 * j[:, None] + a[None]
-        ci = 2 * i[:, None] + b[None]
-        cj = 2 * j[:, None] + b[None]
-        rows = np.concatenate([ri, rj, ri, rj], axis=1).ravel()
-        cols = np.concatenate([ci, cj, cj, ci], axis=1).ravel()
-        diag = np.arange(ndof)
-        rows = np.concatenate([rows, diag])
-        cols = np.concatenate([cols, diag])
-        rr, cc = newidx[rows], newidx[cols]
+        self.nred = nred = int(keep.sum())
+        disks = np.arange(n, dtype=np.int64)
+        paired = np.unique(np.concatenate([i, j]))  # disks with a pair have full 2x2 blocks
+        # diagonal blocks: (a, b) entries of each disk's block; the (a, a) ones for every disk
+        d_ab = [(0, 0), (1, 0), (1, 1)] if lower else [(0, 0), (0, 1), (1, 0), (1, 1)]
+        # off-diagonal blocks: lower: (rows of max(i, j), cols of min(i, j)); full: both blocks
+        hi, lo = np.maximum(i, j), np.minimum(i, j)
+        blocks = [(hi, lo)] if lower else [(i, j), (j, i)]
+        rows, cols, kinds = [], [], []  # kind: ("d", a, b) or ("o", a, b, block)
+        self._diag_disks = []
+        for a, b in d_ab:
+            q = disks if a == b else paired
+            rows.append(2 * q + a)
+            cols.append(2 * q + b)
+            kinds.append(("d", a, b))
+            self._diag_disks.append(q)
+        for k, (r_d, c_d) in enumerate(blocks):
+            for a in (0, 1):
+                for b in (0, 1):
+                    rows.append(2 * r_d + a)
+                    cols.append(2 * c_d + b)
+                    kinds.append(("o", a, b))
+        sizes = [len(r) for r in rows]
+        rr = newidx[np.concatenate(rows)]
+        cc = newidx[np.concatenate(cols)]
         ok = (rr >= 0) & (cc >= 0)
-        if lower:
-            ok &= rr >= cc
-        key = cc[ok] * self.nred + rr[ok]
-        uniq, inv = np.unique(key, return_inverse=True)
-        inv = inv.ravel()
-        self.nnz = len(uniq)
-        self.indices = (uniq % self.nred).astype(np.int32)
-        colcount = np.bincount(uniq // self.nred, minlength=self.nred)
+        key = np.where(ok, cc * nred + rr, -1)
+        order = np.argsort(key[ok], kind="stable")
+        self.nnz = int(ok.sum())
+        slot = np.full(len(key), -1, dtype=np.int64)  # position in data of every candidate entry
+        slot[np.flatnonzero(ok)[order]] = np.arange(self.nnz)
+        kept_keys = key[ok][order]
+        self.indices = (kept_keys % nred).astype(np.int32)
+        colcount = np.bincount(kept_keys // nred, minlength=nred)
         self.indptr = np.concatenate([[0], np.cumsum(colcount)]).astype(np.int32)
-        self.ndof = ndof
+        # gather maps with the pinned entries dropped: off-diagonal entries take -K.ravel()[off_src],
+        # diagonal-block entries take D.ravel()[diag_src] with D (N, 4) the per-disk sums of K
+        off_dst, off_src, diag_dst, diag_src = [], [], [], []
+        start = 0
+        for k, (kind, size) in enumerate(zip(kinds, sizes)):
+            sl = slot[start:start + size]
+            good = sl >= 0
+            src = np.flatnonzero(good)
+            ab = 2 * kind[1] + kind[2]
+            if kind[0] == "d":
+                diag_dst.append(sl[good])
+                diag_src.append(4 * self._diag_disks[k][src] + ab)
+            else:
+                off_dst.append(sl[good])
+                off_src.append(4 * src + ab)
+            start += size
+        self._off_dst = np.concatenate(off_dst)
+        self._off_src = np.concatenate(off_src)
+        self._diag_dst = np.concatenate(diag_dst)
+        self._diag_src = np.concatenate(diag_src)
+        # disk-pair incidence (N, P); its product with K sums each disk's blocks in pair order
+        self._incidence = sp.csr_matrix((np.ones(2 * npair), (np.stack([i, j], axis=1).ravel(),
+                                                               np.repeat(np.arange(npair), 2))),
+                                        shape=(n, npair))
+        self._extra_cols = np.array([0, 3])  # the (0,0) and (1,1) components of D
+        self.n = n
         self._matrix = None
-        # scatter operator: data = S @ [K.ravel(), diag_extra]; each kept entry of the 16 per pair
-        # is +-K[p, a, b], so S has one +-1 per kept entry
-        npair = len(i)
-        src_pair = np.repeat(np.arange(npair), 16)
-        src_ab = np.tile(np.arange(4), 4 * npair)  # (a, b) index within the 2x2 block
-        sign = np.tile(np.repeat([1.0, 1.0, -1.0, -1.0], 4), npair)
-        src = np.concatenate([4 * src_pair + src_ab, 4 * npair + diag])
-        sign = np.concatenate([sign, np.ones(ndof)])
-        self._scatter = sp.csr_matrix((sign[ok], (inv, src[ok])), shape=(self.nnz, 4 * npair + ndof))
-        self._zero_diag = np.zeros(ndof)
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """Matrix from pair blocks ``K`` (P,2,2) and an extra diagonal (2N,) (tethers)."""
-        d = self._zero_diag if diag_extra is None else diag_extra
-        data = self._scatter @ np.concatenate([K.ravel(), d])
+        data = np.empty(self.nnz)
+        data[self._off_dst] = -np.take(K.reshape(-1), self._off_src)
+        D = self._incidence @ K.reshape(-1, 4)  # (N, 4) block sums per disk
+        if diag_extra is not None:
+            D[:, self._extra_cols] += diag_extra.reshape(-1, 2)
+        data[self._diag_dst] = np.take(D.reshape(-1), self._diag_src)
         if self._matrix is None:
             self._matrix = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.nred, self.nred))
             self._matrix.has_sorted_indices = True

@@ -155,7 +155,10 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
         mode = "simplicial" if H.shape[0] < SIMPLICIAL_BELOW else "supernodal"  # as the solver does
         f = cholmod.analyze(H, mode=mode)
         row["analyze_ms"] = 1e3 * timed(lambda: cholmod.analyze(H, mode=mode), max(3, repeats // 2))
-        row["factor_ms"] = 1e3 * timed(lambda: f.cholesky_inplace(H), repeats)
+        from agf_net.solvers.newton import ZERO_MODE_SHIFT
+
+        beta = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal())))  # the solver's floor
+        row["factor_ms"] = 1e3 * timed(lambda: f.cholesky_inplace(H, beta=beta), repeats)
         b = np.ones(H.shape[0])
         row["solve_ms"] = 1e3 * timed(lambda: f(b), repeats)
         row["factorization_equivalents"] = row["equilibrium_ms"] / row["factor_ms"]
