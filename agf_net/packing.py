@@ -315,7 +315,7 @@ def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int =
 # The packing protocol was tuned and measured with the Newton solver as it was before the
 # floppy-disk regularisation and the Krylov (factorisation-preconditioned) steps; it keeps
 # that behaviour so that a seed still gives the same packing, bit for bit.
-_NEWTON_LEGACY = {"floppy_shift": False, "krylov": False}
+_NEWTON_LEGACY = {"floppy_shift": False, "krylov": False, "contact_margin": 0.15}
 
 
 def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):

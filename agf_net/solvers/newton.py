@@ -135,7 +135,7 @@ class NewtonSolver:
 
     def __init__(self, ftol: float = 1e-12, maxiter: int = 100, backend: str = "auto",
                  max_step: float = 0.5, skin: float = 0.6, shift_floor: float = 0.0,
-                 contact_margin: float = 0.15,
+                 contact_margin: float = 0.3,
                  chord: bool = True, chord_ratio: float = 0.05,
                  floppy_shift: bool = True, krylov: bool = True,
                  krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
