@@ -120,9 +120,11 @@ class NewtonSolver:
     krylov : bool
         Inexact Newton steps by CG preconditioned with the last factorisation.
     krylov_eta, krylov_power : float
-        CG stops at ``|r| <= min(krylov_eta, max|F|^krylov_power) |g|`` (the
-        forcing term; power 1 would keep Newton's quadratic rate, 0.5 gives
-        order 1.5 with fewer CG iterations, measured faster in runs).
+        CG stops at ``|r| <= eta |g|`` with the forcing term
+        ``eta = min(krylov_eta, max(max|F|^krylov_power, 0.1 ftol / max|F|))``
+        (power 1 would keep Newton's quadratic rate, 0.5 gives order 1.5 with
+        fewer CG iterations, measured faster in runs; the last term stops the
+        final step from solving more accurately than ``ftol`` needs).
     krylov_maxiter : int
         CG iterations before giving up and factorising the current Hessian
         (also earlier, when the last contraction forecasts more).
@@ -264,6 +266,14 @@ class NewtonSolver:
             res.stats["certified"] = ok
         return ok
 
+    def _forcing(self, fmax: float) -> float:
+        """Relative CG tolerance: ``min(krylov_eta, max(fmax^power, 0.1 ftol / fmax))``.
+
+        The second term avoids over-solving the last step: a relative residual of
+        ``0.1 ftol / fmax`` already brings ``max|F|`` to about ``0.1 ftol``.
+        """
+        return min(self.krylov_eta, max(fmax ** self.krylov_power, 0.1 * self.ftol / fmax))
+
     def _prec_ok(self, fixed) -> bool:
         """Is there a factorisation usable as preconditioner (same pinned dofs and dimension)?"""
         return (self.linear.key is not None and self._factor_fixed is not None
@@ -361,7 +371,7 @@ class NewtonSolver:
                 else:
                     H, pat = self._hessian(pos, net, plist, fixed)
                     g = -F.ravel()[pat.keep]
-                    step, k = self._pcg(H, g, min(self.krylov_eta, fmax ** self.krylov_power))
+                    step, k = self._pcg(H, g, self._forcing(fmax))
                     stats["krylov_iterations"] += k
                     if step is None:
                         stats["krylov_failures"] += 1
