@@ -434,6 +434,44 @@ def lammps_minimize(system: LammpsSystem, style: str = "fire", ftol: float = 1e-
             "converged": fmax <= ftol, "settings": dict(settings, timestep=dt, style=style)}
 
 
+class LammpsSolver:
+    """LAMMPS as an agf-net minimiser: ``.minimize(net) -> MinimizeResult`` (for run comparisons).
+
+    One LAMMPS instance serves a whole run (built on the first network, then
+    :meth:`LammpsSystem.update` per state); ``extra_diameters`` must hold the
+    diameters constriction will create (default: 0.6 x every diameter present).
+    Injected into :func:`agf_net.run.run_protocol` through an equilibrator, it
+    runs the constriction protocol with LAMMPS's FIRE or CG equilibria.
+    """
+
+    def __init__(self, style: str = "fire", ftol: float = 1e-12, factor: float = 0.6,
+                 extra_diameters=None, **tuning):
+        self.style = style
+        self.ftol = float(ftol)
+        self.factor = float(factor)
+        self.extra = extra_diameters
+        self.tuning = tuning
+        self.method = f"lammps-{style}"
+        self.system = None
+
+    def minimize(self, net: Network):
+        from agf_net.solvers.result import MinimizeResult
+
+        if self.system is None:
+            extra = self.extra if self.extra is not None else self.factor * np.unique(net.diam)
+            self.system = LammpsSystem(net, extra_diameters=extra)
+        else:
+            self.system.update(net)
+        out = lammps_minimize(self.system, self.style, self.ftol, **self.tuning)
+        res = MinimizeResult(net.with_positions(out["pos"]), float(out["energy"]), float(out["max_force"]),
+                             int(out["iterations"]), bool(out["converged"]),
+                             "converged" if out["converged"] else f"LAMMPS stopped: {out['stop']}",
+                             [float(out["max_force"])], self.method,
+                             {"seconds": out["seconds"], "force_evaluations": out["force_evaluations"],
+                              "stop": out["stop"]})
+        return res
+
+
 def max_displacement(a, b, box) -> float:
     """max_i |a_i - b_i| after removing the mean displacement (translation zero modes)."""
     d = box.minimum_image(np.asarray(a) - np.asarray(b))

@@ -270,6 +270,10 @@ class Methods:
                                   stop_rule="energy_change", energy_rtol=1e-3, window=1000)
         if method == "linear":
             return OneStepSolver(ftol=1e-12)
+        if method.startswith("lammps-"):  # external reference (validation/lammps_ref.py)
+            from lammps_ref import LammpsSolver
+
+            return LammpsSolver(method.split("-", 1)[1], ftol=t)
         raise ValueError(method)
 
     def equilibrator(self, method, tol):
@@ -421,6 +425,8 @@ def main(argv=None):
 
     # ---- 2. cheap methods, seed 0, full runs
     cheap = [("newton", "1e-8"), ("newton", "1e-10"), ("linear", "one step"), ("linear-elastic", "-")]
+    if have_lammps:  # LAMMPS's own minimisers as the external reference (about 10 ms per equilibrium)
+        cheap += [("lammps-fire", "1e-12"), ("lammps-cg", "1e-12")]
     log("\n== 2. cheap methods, full runs, seed 0")
     for m, tol in cheap:
         for beta in BETAS:
@@ -539,7 +545,7 @@ def main(argv=None):
     # rows
     out_rows = []
     keys = sorted({(k[0], k[1]) for k in runs} | {(k[0], k[1]) for k in sc_results},
-                  key=lambda mt: (["newton", "fire", "md", "md-2021", "linear", "linear-elastic"].index(mt[0]),
+                  key=lambda mt: (["newton", "fire", "md", "md-2021", "linear", "linear-elastic", "lammps-fire", "lammps-cg"].index(mt[0]),
                                   -float(mt[1]) if mt[1][0].isdigit() else 0))
     for N in (512, 5000):
         for m, tol in keys:
@@ -761,7 +767,8 @@ def plot(path, agg, rows):
     from matplotlib.lines import Line2D
 
     style = {"newton": ("o", "C0"), "fire": ("s", "C1"), "md": ("^", "C2"), "md-2021": ("v", "C3"),
-             "linear": ("D", "C4"), "linear-elastic": ("P", "C5")}
+             "linear": ("D", "C4"), "linear-elastic": ("P", "C5"), "lammps-fire": ("*", "C6"),
+             "lammps-cg": ("X", "C7")}
     fig, axes = plt.subplots(1, 2, figsize=(14, 6))
     floor = 1e-16
     for a in agg:
