@@ -81,3 +81,26 @@ def test_one_step_solver_is_one_newton_step(reference):
     p = (res.network.pos - c.pos).ravel()
     r = H @ p - F.ravel()
     assert np.abs(r).max() < 1e-9
+
+
+def test_linear_elastic_network_with_an_exact_zero_mode(reference):
+    """A disk hanging on one unstressed bond makes the reference Hessian singular: the network is
+    still built (floppy shift / zero-mode floor, recorded) and its response stays finite and small."""
+    from dataclasses import replace
+
+    from agf_net.network import Network
+
+    top = int(np.argmax(reference.pos[:, 1]))
+    d = 0.5 * (reference.diam[top] + 1.0)
+    new = reference.pos[top] + np.array([0.0, d])  # bond exactly at rest length: zero mode
+    hung = Network(np.vstack([reference.pos, new]), np.append(reference.diam, 1.0),
+                   np.vstack([reference.bonds, [[top, reference.n]]]), reference.box)
+    hung = replace(hung, state=np.append(reference.state, 0).astype(np.int8))
+    eq = relax(hung)
+    assert eq.converged
+    lin = LinearElasticNetwork(eq.network)
+    diam = eq.network.diam.copy()
+    k = int(np.flatnonzero(eq.network.state == ACTIVE)[0])
+    diam[k] *= 0.9
+    pos = lin.respond(diam)
+    assert np.all(np.isfinite(pos)) and np.abs(pos - eq.network.pos).max() < 0.5
