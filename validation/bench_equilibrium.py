@@ -99,6 +99,30 @@ def timed(fn, repeats):
     return statistics.median(out)
 
 
+def _factor_time(solver, net) -> float:
+    """Wall time of one CHOLMOD numeric factorisation of ``net``'s pinned Hessian (analysis reused),
+    in the solver's mode and with its zero-mode floor: the cost floor of an equilibrium."""
+    from sksparse import cholmod
+
+    from agf_net.solvers.linalg import SIMPLICIAL_BELOW
+    from agf_net.solvers.newton import ZERO_MODE_SHIFT
+
+    plist = solver.pair_list
+    fixed = solver._fixed_dofs(net, net.pos, plist)
+    H, _ = solver._hessian(net.pos, net, plist, fixed)
+    key = (H.shape, H.nnz, H.indptr.tobytes())
+    cache = getattr(_factor_time, "cache", {})
+    if key not in cache:
+        mode = "simplicial" if H.shape[0] < SIMPLICIAL_BELOW else "supernodal"
+        cache[key] = cholmod.analyze(H, mode=mode)
+        _factor_time.cache = cache
+    f = cache[key]
+    beta = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal())))
+    t0 = time.perf_counter()
+    f.cholesky_inplace(H, beta=beta)
+    return time.perf_counter() - t0
+
+
 def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
     net, t_make = relaxed_network(n, tile=tile)
     active = np.flatnonzero(net.state == ACTIVE)
@@ -106,7 +130,7 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
     solver = NewtonSolver(ftol=1e-12)
     res = solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
     res0 = res
-    times, iters, facs, fmax, kry = [], [], [], [], []
+    times, iters, facs, fmax, kry, floor_times = [], [], [], [], [], []
     for i in picks:
         # as in a run: constrict one more disk of the current equilibrium, then re-equilibrate
         c = constrict(res.network, [int(i)], 0.6)
@@ -118,6 +142,8 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
         facs.append(res.stats["factorizations"])
         kry.append(res.stats.get("krylov_iterations", 0))
         fmax.append(res.max_force)
+        if HAVE_CHOLMOD:  # the cost floor, interleaved: one factorisation of this equilibrium's Hessian
+            floor_times.append(_factor_time(solver, res.network))
     # the linear-elastic variant on the same constriction sequence: one solve per constricted disk
     # plus the O(N) linearised stress (LinearElasticNetwork.respond + stress), from the same start
     from agf_net.solvers.linear import LinearElasticNetwork
@@ -161,7 +187,10 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
         row["factor_ms"] = 1e3 * timed(lambda: f.cholesky_inplace(H, beta=beta), repeats)
         b = np.ones(H.shape[0])
         row["solve_ms"] = 1e3 * timed(lambda: f(b), repeats)
-        row["factorization_equivalents"] = row["equilibrium_ms"] / row["factor_ms"]
+        # each equilibrium over the factorisation timed right after it, on its own Hessian: the
+        # median of these same-moment ratios is robust to the machine's load drifting
+        row["factor_interleaved_ms"] = 1e3 * statistics.median(floor_times)
+        row["factorization_equivalents"] = statistics.median(t / f for t, f in zip(times, floor_times))
     row["packing_and_relax_s"] = t_make
     return row
 
