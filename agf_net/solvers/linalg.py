@@ -58,12 +58,14 @@ class SPDSolver:
         self._valid = False
         self._simplicial = False
         self.n_analyze = 0
+        self.last_min_pivot = None  # most negative LDL^T pivot of the last failed factorisation
         self.n_factor = 0
         self.n_solve = 0
 
     def factorize(self, H: sp.csc_matrix, key, shift: float = 0.0) -> None:
         """Raise :class:`NotPositiveDefinite` if ``H + shift*I`` is not SPD."""
         self.n_factor += 1
+        self.last_min_pivot = None
         if self.backend == "cholmod":
             if key is None or key != self._key or self._factor is None:
                 # simplicial is faster than supernodal for these sparse 2-D networks up to ~10^5
@@ -84,6 +86,7 @@ class SPDSolver:
                 # signs of D are the inertia (Sylvester), so positive definite iff all D > 0
                 d = self._factor.D()
                 if not (np.all(np.isfinite(d)) and np.all(d > 0)):
+                    self.last_min_pivot = float(np.min(d)) if np.all(np.isfinite(d)) else -np.inf
                     raise NotPositiveDefinite(f"LDL^T pivot {float(np.min(d)):.3e} is not positive")
             self._valid = True
             return

@@ -149,6 +149,7 @@ class NewtonSolver:
         self.krylov_maxiter = int(krylov_maxiter)
         self.krylov_power = float(krylov_power)
         self.krylov_accept = float(krylov_accept)
+        self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
         self._assembled_at = None
         self.shift_floor = float(shift_floor)
@@ -494,6 +495,12 @@ class NewtonSolver:
                 why = "not a descent direction"
             except NotPositiveDefinite:
                 why = "not positive definite"
-            shift = max(self._initial_shift(H), 10.0 * shift)
+            guess = 0.0
+            pivot = self.linear.last_min_pivot
+            if self.pivot_shift and pivot is not None and np.isfinite(pivot):
+                # the most negative LDL^T pivot sizes the indefiniteness: jump there at once instead
+                # of climbing the 10x ladder one factorisation at a time (capped at 1% of max|H_ii|)
+                guess = min(2.0 * abs(pivot), 1e-2 * float(np.max(np.abs(H.diagonal()))))
+            shift = max(self._initial_shift(H), 10.0 * shift, guess)
             stats["shifts"].append({"shift": shift, "why": why})
         return None, shift
