@@ -66,12 +66,53 @@ minimisations, not converged for some seeds).  N = 5000 takes more than 10
 minutes: near the window many end states are saddles (the certificate fails)
 and have to be re-minimised.  N = 50000 is out of reach of these minimisers in
 minutes: its first L-BFGS quench alone is still relaxing after 4500 iterations
-(550 s).
+(550 s).  Hence the staged path for large systems (below).
 
 Reproducibility.  The only randomness is ``rng.random((n, 2))``; the
 minimisers are deterministic and run with single-threaded BLAS
 (:func:`single_threaded_blas`), so the same seed gives the same packing bit
 for bit on a given machine and library build.
+
+Large systems (``method="staged"``)
+-----------------------------------
+``method="auto"`` (the default) runs the protocol above (``method="legacy"``)
+for ``n < STAGED_FROM = 5000`` -- unchanged, bit for bit -- and the staged path
+below from 5000 disks on; either can be forced with ``method=``.  The staged
+path keeps the trial logic (jamming scaling, window, certificate) but changes
+the quench and the minimisers:
+
+* Quench at ``phi_quench`` (default 0.87) instead of 0.85.  From random
+  positions just above jamming the energy relaxes by slow coarsening (N = 5000:
+  L-BFGS needs > 5000 iterations at 0.86, 3220 at 0.87); further above jamming
+  it converges quickly.  Note the consequence: these states jam at a somewhat
+  higher ``phi`` (N = 5000, seed 1: 0.8494) than the legacy quench at 0.85
+  (N = 512: 0.844-0.845) -- a protocol dependence of ``phi_J``.
+* Lean kernels (:class:`_Disks`: separate x/y gathers, no masking copies) and
+  an own L-BFGS (two-loop, m = 10): about 15 ms per iteration at N = 50000
+  against 60-120 ms for SciPy's L-BFGS-B on the mechanics kernels (whose
+  Fortran ``setulb`` alone costs 21 ms per iteration there).
+* Each trial after the quench: (1) *bilateral predictor*: the contacts of the
+  last jammed state are made two-sided springs and the affinely rescaled state
+  is relaxed by Newton; near jamming the packing is almost isostatic and its
+  forces simply scale, so this puts the state next to the new minimum without
+  the mass contact opening that an affine decompression causes (N = 512: a
+  10x and a 100x reduction of ``phi - phi_J`` each converge in 2-3
+  factorisations); (2) L-BFGS on the true energy to ``1e-3 sqrt(2 e)``;
+  (3) :class:`_RegNewton` (regularised Newton ``H + mu I``, ``mu = max(1e-10,
+  max|F|, mu_tr)`` with a Levenberg-Marquardt trust term; Gauss-Newton Hessian
+  when ``H + mu I`` is indefinite; secant line search on ``dE/dalpha`` with
+  force-based acceptance inside the energy's round-off); (4) near the window
+  :func:`polish`, which certifies as in the legacy path.  A trial that does not
+  reach its tolerance still serves as the start of the next one.
+* Costs measured (2-core machine, other core busy; ``validation/bench_packing.py``):
+  N = 5000, seed 1: 85 s, 6 trials, ~570 factorisations (legacy: > 25 min).
+  N = 50000: see ``validation/bench_packing.csv``.  Where the time goes: the
+  quench and the L-BFGS of the first decompression (tens of thousands of
+  iterations: contact changes, not conditioning, limit them -- a Cholesky
+  preconditioner did not help), and near the window the Newton iterations
+  (one CHOLMOD factorisation each, ~1 s at N = 50000): a near-isostatic
+  packing creeps along nearly flat, curved valleys where every step changes
+  contacts, so Newton converges linearly there.
 """
 from __future__ import annotations
 
@@ -317,6 +358,8 @@ def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int =
 # that behaviour so that a seed still gives the same packing, bit for bit.
 _NEWTON_LEGACY = {"floppy_shift": False, "krylov": False, "contact_margin": 0.15}
 
+STAGED_FROM = 5000  # method="auto" uses the large-N path (method="staged") from this many disks on
+
 
 def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
     """One trial: L-BFGS, then Newton + polish if jammed.  Returns a dict."""
@@ -387,7 +430,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
                    fraction_small: float = 0.5, phi_start: float = 0.85, dphi: float = 0.005,
                    e_low: float = 1e-14, e_high: float = 2e-14, max_minimizations: int = 40,
                    ftol: float | None = None, progress=None, shift_floor: float = 1e-10,
-                   lbfgs_rel: float = 1.0, newton_rel: float = 1e-4, max_ratio: float = 1e4) -> Packing:
+                   lbfgs_rel: float = 1.0, newton_rel: float = 1e-4, max_ratio: float = 1e4,
+                   method: str = "auto", phi_quench: float = 0.87) -> Packing:
     """A just-jammed, mechanically stable packing of ``n`` disks in a fully periodic square box.
 
     See the module docstring for the protocol.
@@ -421,6 +465,12 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         NewtonSolver stops at ``max|F| <= newton_rel * sqrt(2 E/N)`` before the polish.
     max_ratio : float
         Largest reduction of ``phi - phi_J`` in one trial.
+    method : {"auto", "legacy", "staged"}
+        ``"auto"``: ``"legacy"`` below ``STAGED_FROM = 5000`` disks, ``"staged"`` from
+        there on (see the module docstring, "Large systems").  ``phi_start``, ``dphi``,
+        ``lbfgs_rel`` and ``newton_rel`` apply to the legacy path only.
+    phi_quench : float
+        Packing fraction of the random-position quench of the staged path.
 
     Returns
     -------
@@ -455,8 +505,17 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         raise InputError(f"need 0 < e_low < e_high, got [{e_low}, {e_high}]")
     if not (0 < phi_start < 0.9069 and dphi > 0 and ratio > 0 and 0 <= fraction_small <= 1):
         raise InputError("need 0 < phi_start < 0.907, dphi > 0, ratio > 0, 0 <= fraction_small <= 1")
+    if method == "auto":
+        method = "staged" if n >= STAGED_FROM else "legacy"
+    if method not in ("legacy", "staged"):
+        raise InputError(f"method must be 'auto', 'legacy' or 'staged', got {method!r}")
     t0 = time.perf_counter()
     diam = bidisperse_diameters(n, ratio, fraction_small)
+    if method == "staged":
+        if not 0 < phi_quench < 0.9069:
+            raise InputError("need 0 < phi_quench < 0.907")
+        return _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimizations, ftol,
+                                      progress, shift_floor, max_ratio, t0)
     unit = rng.random((n, 2))  # positions in units of the box length
     opts = {"lbfgs_quench": 1e-5, "e_zero": 1e-4 * e_low, "e_check": 1e-2 * e_low,
             "lbfgs_check": 3e-3 * math.sqrt(2.0 * e_low), "lbfgs_rel": float(lbfgs_rel), "lbfgs_maxiter": 200000,
@@ -518,6 +577,416 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
     ok = bool(e_low <= e <= e_high and result["max_force"] <= result["ftol"] and result["stable"])
     summary = [{k: t[k] for k in ("phi", "energy_per_disk", "max_force", "kind", "seconds", "lbfgs_iterations",
                                   "newton_iterations", "polish_iterations")} for t in trials]
+    return Packing(result["pos"], diam, result["box"], result["phi"], e, len(trials),
+                   time.perf_counter() - t0, ok, result["max_force"], bool(result["stable"]),
+                   result["ftol"], summary)
+
+
+# ----------------------------------------------------------------------------
+# Large-N path (method="staged"): lean kernels, own L-BFGS, regularised Newton with a
+# bilateral-contact predictor.  See the module docstring ("Large systems").
+_EPS = float(np.finfo(float).eps)
+
+
+class _Disks:
+    """Lean periodic harmonic-disk kernel (square box): Verlet candidates, energy, forces.
+
+    Same physics as :mod:`agf_net.mechanics` (results agree to round-off) with less
+    overhead per call: separate x/y gathers, no masking copies, cKDTree rebuilds only
+    when a disk moved more than ``skin / 2``.  ``bilateral`` (sorted pair keys
+    ``i * n + j``) turns those pairs into two-sided springs (the predictor).
+    """
+
+    def __init__(self, diam, L, skin=0.3):
+        self.diam = np.asarray(diam, dtype=np.float64)
+        self.n = len(self.diam)
+        self.L = float(L)
+        self.skin = float(skin)
+        self.rc = float(self.diam.max()) + self.skin
+        self.ref = None
+        self.rebuilds = 0
+        self.bilateral = None
+        self._bil = None
+
+    def rebuild(self, pos):
+        from scipy.spatial import cKDTree
+
+        L = self.L
+        w = np.mod(pos, L)
+        w[w >= L] = 0.0
+        pr = cKDTree(w, boxsize=[L, L]).query_pairs(self.rc, output_type="ndarray").astype(np.int64)
+        pr.sort(axis=1)
+        pr = pr[np.lexsort((pr[:, 1], pr[:, 0]))]
+        self.i = pr[:, 0].copy()
+        self.j = pr[:, 1].copy()
+        self.dij = 0.5 * (self.diam[self.i] + self.diam[self.j])
+        self.ref = np.array(pos, dtype=np.float64, copy=True)
+        self.rebuilds += 1
+        self._bil = None
+
+    def ensure(self, pos):
+        if self.ref is None:
+            self.rebuild(pos)
+            return
+        d = pos - self.ref
+        if float(np.max(d[:, 0] ** 2 + d[:, 1] ** 2)) > (0.5 * self.skin) ** 2:
+            self.rebuild(pos)
+
+    def geometry(self, pos):
+        self.ensure(pos)
+        L = self.L
+        x, y = pos[:, 0], pos[:, 1]
+        dx = x[self.j] - x[self.i]
+        dx -= L * np.rint(dx * (1.0 / L))
+        dy = y[self.j] - y[self.i]
+        dy -= L * np.rint(dy * (1.0 / L))
+        return dx, dy, np.sqrt(dx * dx + dy * dy)
+
+    def contact_keys(self, pos):
+        _, _, r = self.geometry(pos)
+        on = r < self.dij
+        return (self.i[on] * self.n + self.j[on]).astype(np.int64)
+
+    def energy_forces(self, pos):
+        """``(E, F, (dx, dy, r, on))``."""
+        dx, dy, r = self.geometry(pos)
+        xi = 1.0 - r / self.dij
+        on = xi > 0.0
+        if self.bilateral is not None:
+            if self._bil is None:
+                k = self.i * self.n + self.j
+                b = self.bilateral
+                sl = np.minimum(np.searchsorted(b, k), max(len(b) - 1, 0))
+                self._bil = (b[sl] == k) if len(b) else np.zeros(len(k), bool)
+            on = on | self._bil
+        xo = np.where(on, xi, 0.0)
+        E = 0.5 * float(np.dot(xo, xo))
+        c = xo / (self.dij * r)
+        fx, fy = c * dx, c * dy
+        n = self.n
+        F = np.empty((n, 2))
+        F[:, 0] = np.bincount(self.j, fx, minlength=n) - np.bincount(self.i, fx, minlength=n)
+        F[:, 1] = np.bincount(self.j, fy, minlength=n) - np.bincount(self.i, fy, minlength=n)
+        return E, F, (dx, dy, r, on)
+
+    def virial(self, pos):
+        _, _, r = self.geometry(pos)
+        xi = 1.0 - r / self.dij
+        on = xi > 0
+        return float(np.sum(r[on] * xi[on] / self.dij[on]))
+
+
+def _fmax(F):
+    return float(np.sqrt(np.max(F[:, 0] ** 2 + F[:, 1] ** 2))) if len(F) else 0.0
+
+
+def _lbfgs(disks, pos, ftol, maxiter, m=10, max_step=0.1):
+    """Plain L-BFGS (two-loop recursion, Armijo backtracking, largest displacement ``max_step``).
+
+    Stops at ``max|F| <= ftol``, ``maxiter`` or when the energy line search fails twice
+    in a row (round-off).  Returns ``(pos, E, max|F|, iterations)``.
+    """
+    pos = pos.copy()
+    E, F, _ = disks.energy_forces(pos)
+    g = -F.ravel()
+    fm = _fmax(F)
+    S, Y, R = [], [], []
+    it = fails = 0
+    while fm > ftol and it < maxiter:
+        it += 1
+        q = g.copy()
+        al = []
+        for s, y, rho in zip(reversed(S), reversed(Y), reversed(R)):
+            a = rho * float(s @ q)
+            q -= a * y
+            al.append(a)
+        if S:
+            q *= float(S[-1] @ Y[-1]) / float(Y[-1] @ Y[-1])
+        for (s, y, rho), a in zip(zip(S, Y, R), reversed(al)):
+            q += (a - rho * float(y @ q)) * s
+        d = -q
+        slope = float(g @ d)
+        if not slope < 0:
+            S, Y, R = [], [], []
+            d = -g
+            slope = float(g @ d)
+        dd = d.reshape(-1, 2)
+        dmax = math.sqrt(float(np.max(dd[:, 0] ** 2 + dd[:, 1] ** 2)))
+        alpha = min(1.0, max_step / dmax) if dmax > 0 else 1.0
+        ok = False
+        for _ in range(30):
+            trial = pos + alpha * dd
+            Et, Ft, _ = disks.energy_forces(trial)
+            if Et <= E + 1e-4 * alpha * slope:
+                ok = True
+                break
+            alpha *= 0.5
+        if not ok:
+            fails += 1
+            S, Y, R = [], [], []
+            if fails >= 2:
+                break
+            continue
+        fails = 0
+        gt = -Ft.ravel()
+        s = alpha * d
+        y = gt - g
+        sy = float(s @ y)
+        if sy > 0:
+            S.append(s)
+            Y.append(y)
+            R.append(1.0 / sy)
+            if len(S) > m:
+                del S[0], Y[0], R[0]
+        pos, E, F, g = trial, Et, Ft, gt
+        fm = _fmax(F)
+    return pos, E, fm, it
+
+
+class _RegNewton:
+    """Regularised Newton: ``(H + mu I) p = F`` factorised with CHOLMOD.
+
+    ``mu = max(shift_floor, max|F|, mu_tr)``: the first term keeps rattlers (zero rows)
+    regular, the second is the regularisation of Li, Fukushima, Qi & Yamashita for
+    singular minima, the third a Levenberg-Marquardt trust parameter raised 10x when the
+    line search had to cut the step below a tenth and lowered 10x after a (nearly) full
+    step.  No disk is pinned (``mu > 0`` removes the translations).  If ``H + mu I`` is
+    not positive definite the Gauss-Newton Hessian (no prestress terms, PSD) is used for
+    that step.  The line search brackets the root of ``dE/dalpha = -F(x + alpha p).p``
+    (secant steps, forces are accurate to round-off) and accepts the best trial on the
+    energy (Armijo) or, within the energy's round-off, on the decrease of ``sum |F|^2``.
+    The Hessian pattern (contacts plus pairs within ``margin`` of contact) and so
+    CHOLMOD's symbolic analysis are kept while no new contact appears outside it.
+    """
+
+    def __init__(self, disks, shift_floor=1e-10, margin=0.05, max_step=0.1):
+        self.disks = disks
+        self.floor = float(shift_floor)
+        self.margin = float(margin)
+        self.max_step = float(max_step)
+        self.lin = SPDSolver("auto")
+        self.pkeys = None
+        self.pat = None
+        self.key = 0
+        self.mu_tr = 0.0
+        self.stats = {"factorizations": 0, "failed_factorizations": 0, "gauss_newton_steps": 0,
+                      "patterns": 0, "iterations": 0, "force_evaluations": 0}
+
+    def _slots(self, keys, r):
+        s = self.disks
+        need = self.pat is None
+        if not need and len(keys):
+            slot = np.minimum(np.searchsorted(self.pkeys, keys), len(self.pkeys) - 1)
+            need = bool(np.any(self.pkeys[slot] != keys))
+        if need:
+            near = r < s.dij + self.margin
+            nk = s.i[near] * s.n + s.j[near]
+            base = nk if self.pkeys is None else np.union1d(self.pkeys, nk)
+            self.pkeys = np.union1d(base, keys).astype(np.int64)
+            pi, pj = np.divmod(self.pkeys, s.n)
+            self.pat = mech.HessianPattern(pi, pj, s.n, (), lower=self.lin.lower_only)
+            self.key += 1
+            self.stats["patterns"] += 1
+            slot = np.searchsorted(self.pkeys, keys)
+        return slot
+
+    def hessian(self, geo, gauss_newton=False):
+        dx, dy, r, on = geo
+        s = self.disks
+        c = np.flatnonzero(on)
+        slot = self._slots(s.i[c] * s.n + s.j[c], r)
+        d, rc, cx, cy = s.dij[c], r[c], dx[c], dy[c]
+        t = np.zeros_like(rc) if gauss_newton else -(1.0 - rc / d) / (d * rc)
+        a = (1.0 / (d * d) - t) / (rc * rc)
+        K = np.zeros((self.pat.n_pairs, 2, 2))
+        kxy = a * cx * cy
+        K[slot, 0, 0] = a * cx * cx + t
+        K[slot, 0, 1] = kxy
+        K[slot, 1, 0] = kxy
+        K[slot, 1, 1] = a * cy * cy + t
+        return self.pat.assemble(K)
+
+    def _factor(self, H, mu):
+        try:
+            self.lin.factorize(H, self.key, mu)
+            self.stats["factorizations"] += 1
+            return True
+        except NotPositiveDefinite:
+            self.stats["failed_factorizations"] += 1
+            return False
+
+    def minimize(self, pos, ftol, maxiter=100):
+        """Returns ``(pos, E, max|F|, iterations, converged)``."""
+        s = self.disks
+        n = s.n
+        pos = pos.copy()
+        E, F, geo = s.energy_forces(pos)
+        fm = _fmax(F)
+        it = 0
+        while fm > ftol and it < maxiter:
+            it += 1
+            mu = max(self.floor, fm, self.mu_tr)
+            H = self.hessian(geo)
+            if not self._factor(H, mu):
+                self.stats["gauss_newton_steps"] += 1
+                if not self._factor(self.hessian(geo, gauss_newton=True), mu):
+                    break
+            p = self.lin.solve(F.ravel()).reshape(n, 2)
+            slope = -float(np.sum(F * p))
+            longest = math.sqrt(float(np.max(p[:, 0] ** 2 + p[:, 1] ** 2)))
+            amax = min(1.0, self.max_step / longest) if longest > 0 else 1.0
+            xi = np.where(geo[3], 1.0 - geo[2] / s.dij, 0.0)
+            noise = 8 * _EPS * float(np.sum(np.abs(xi))) + 64 * _EPS * abs(E)
+            f2 = float(np.sum(F * F))
+            trials = []
+
+            def evaluate(alpha):
+                tp = pos + alpha * p
+                Et, Ft, gt = s.energy_forces(tp)
+                self.stats["force_evaluations"] += 1
+                trials.append((alpha, Et, Ft, gt, tp, float(np.sum(Ft * Ft))))
+                return -float(np.sum(Ft * p))
+
+            a_lo, d_lo, a_hi = 0.0, slope, amax
+            d_hi = evaluate(a_hi)
+            d_cur = d_hi
+            for _ in range(6):
+                if abs(d_cur) <= 0.2 * abs(slope) or d_hi <= 0:
+                    break
+                a_new = a_lo - d_lo * (a_hi - a_lo) / (d_hi - d_lo)
+                a_new = min(max(a_new, a_lo + 0.02 * (a_hi - a_lo)), a_hi - 0.02 * (a_hi - a_lo))
+                d_cur = evaluate(a_new)
+                if d_cur > 0:
+                    a_hi, d_hi = a_new, d_cur
+                else:
+                    a_lo, d_lo = a_new, d_cur
+            best = None
+            for tr in trials:
+                if tr[1] <= E + 1e-4 * tr[0] * slope and E - tr[1] > noise and (best is None or tr[1] < best[1]):
+                    best = tr
+            if best is None:
+                for tr in trials:
+                    if tr[1] - E <= noise and tr[5] < f2 and (best is None or tr[5] < best[5]):
+                        best = tr
+            alpha = min(tr[0] for tr in trials)
+            for _ in range(20 if best is None else 0):
+                alpha *= 0.5
+                evaluate(alpha)
+                tr = trials[-1]
+                if tr[1] <= E + 1e-4 * alpha * slope or (tr[1] - E <= noise and tr[5] < f2):
+                    best = tr
+                    break
+            if best is None:
+                break
+            alpha, E, F, geo, pos = best[0], best[1], best[2], best[3], best[4]
+            fm = _fmax(F)
+            if alpha < 0.1 * amax:
+                self.mu_tr = max(10.0 * mu, 1e-12)
+            elif alpha >= 0.5 * amax:
+                self.mu_tr *= 0.1
+        self.stats["iterations"] += it
+        return pos, E, fm, it, bool(fm <= ftol)
+
+
+def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False):
+    """One trial of the large-N path; same result dict as :func:`_minimise`."""
+    t0 = time.perf_counter()
+    n = len(diam)
+    L = box_length(diam, phi)
+    box = Box([L, L], [True, True])
+    disks = _Disks(diam, L)
+    rn = _RegNewton(disks, opts["shift_floor"])
+    pos = unit * L
+    out = {"phi": phi, "L": L, "box": box, "lbfgs_iterations": 0, "newton_iterations": 0,
+           "polish_iterations": 0, "predictor_iterations": 0, "stable": False}
+    if bilateral is not None and len(bilateral):
+        # predictor: the contacts of the last jammed state as two-sided springs
+        disks.bilateral = bilateral
+        pos, _, _, its, _ = rn.minimize(pos, 1e-6 * math.sqrt(2.0 * e_exp), opts["predictor_maxiter"])
+        out["predictor_iterations"] = its
+        disks.bilateral, disks._bil = None, None
+    f_l = opts["lbfgs_quench"] if quench else max(1e-3 * math.sqrt(2.0 * e_exp), 1e-12)
+    pos, E, fm, its = _lbfgs(disks, pos, f_l, opts["lbfgs_maxiter"])
+    out["lbfgs_iterations"] = its
+    e = E / n
+    stable = False
+    if e >= opts["e_zero"]:
+        final = e <= opts["e_final"]
+        tol = ftol if final else max(ftol, 1e-6 * math.sqrt(2.0 * e))
+        pos, E, fm, its, conv = rn.minimize(pos, tol, opts["newton_maxiter"])
+        out["newton_iterations"] = its
+        if final or conv:
+            net = Network(box.wrap(pos), diam, np.zeros((0, 2), np.int64), box)
+            net, E, fm, stable, its = polish(net, ftol, opts["shift_floor"])
+            out["polish_iterations"] = its
+            pos = net.pos
+            stable = stable and (fm <= tol)
+    out["stable"] = stable
+    out["stats"] = dict(rn.stats)
+    pos = box.wrap(pos)
+    final = Network(pos, diam, np.zeros((0, 2), np.int64), box)
+    plist = mech.PairList(final, skin=0.1)
+    E, F = mech.energy_forces(pos, final, plist)
+    out.update(unit=pos / L, pos=pos, energy_per_disk=E / n, max_force=mech.max_force(F),
+               virial=contact_virial(final, plist), seconds=time.perf_counter() - t0)
+    if out["energy_per_disk"] < opts["e_zero"]:
+        out["kind"] = "unjammed"
+    elif out["stable"] and out["max_force"] <= ftol:
+        out["kind"] = "jammed"
+    elif out["stable"]:
+        out["kind"] = "converged"  # a certified minimum, above the final force tolerance
+    else:
+        out["kind"] = "unstable"
+    return out
+
+
+def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimizations, ftol,
+                           progress, shift_floor, max_ratio, t0):
+    unit = rng.random((n, 2))
+    opts = {"lbfgs_quench": 1e-8, "lbfgs_maxiter": 60000, "e_zero": 1e-4 * e_low,
+            "e_final": 10.0 * e_high, "newton_maxiter": 150, "predictor_maxiter": 20,
+            "shift_floor": float(shift_floor)}
+    e_aim = math.sqrt(e_low * e_high)
+    trials, base, lo, result = [], None, 0.0, None
+    phi, e_exp, bil, quench = float(phi_quench), None, None, True
+    with single_threaded_blas():
+        while len(trials) < max_minimizations:
+            tol = default_ftol(box_length(diam, phi)) if ftol is None else float(ftol)
+            res = _staged_trial(unit, phi, diam, tol, e_aim if e_exp is None else e_exp, opts, bil, quench)
+            res["ftol"] = tol
+            trials.append(res)
+            if progress is not None:
+                progress(len(trials), phi, res["energy_per_disk"])
+            e = res["energy_per_disk"]
+            if res["kind"] == "unjammed":
+                if quench:
+                    raise InputError("the quench did not jam: raise phi_quench")
+                lo = max(lo, phi)
+                phi, unit, e_exp = lo + 0.5 * (base["phi"] - lo), base["unit"], e_aim
+                bil = base["contacts"]
+                continue
+            quench = False
+            res["contacts"] = _Disks(diam, res["L"]).contact_keys(res["pos"])
+            base = res
+            if e_low <= e <= e_high and res["kind"] == "jammed":
+                result = res
+                break
+            delta = distance_to_jamming(phi, e * n, res["virial"])
+            factor = min(max(math.sqrt(e_aim / e), 1.0 / max_ratio), 4.0)
+            new = phi - delta + delta * factor
+            if new <= lo:
+                new = lo + 0.5 * (phi - lo)
+            e_exp = e * ((new - (phi - delta)) / delta) ** 2 if delta > 0 else e_aim
+            phi, unit, bil = new, res["unit"], res["contacts"]
+    if result is None:
+        result = base
+    if result is None:
+        raise InputError("packing did not jam: raise phi_quench or max_minimizations")
+    e = result["energy_per_disk"]
+    ok = bool(e_low <= e <= e_high and result["max_force"] <= result["ftol"] and result["stable"])
+    summary = [{k: t[k] for k in ("phi", "energy_per_disk", "max_force", "kind", "seconds", "lbfgs_iterations",
+                                  "newton_iterations", "polish_iterations", "predictor_iterations")}
+               | {"factorizations": t["stats"]["factorizations"]} for t in trials]
     return Packing(result["pos"], diam, result["box"], result["phi"], e, len(trials),
                    time.perf_counter() - t0, ok, result["max_force"], bool(result["stable"]),
                    result["ftol"], summary)

@@ -112,3 +112,43 @@ def test_input_errors():
         jammed_packing(64, rng=7)
     with pytest.raises(InputError):
         jammed_packing(64, rng, e_low=2e-14, e_high=1e-14)
+
+
+# ----------------------------------------------------------------------------
+# large-N path (method="staged"), exercised on a small system
+@pytest.fixture(scope="module")
+def p_staged():
+    return jammed_packing(256, np.random.default_rng(1), method="staged")
+
+
+def test_staged_converged_certified_in_window(p_staged):
+    p = p_staged
+    assert p.converged and p.stable
+    assert 1e-14 <= p.energy_per_disk <= 2e-14
+    assert p.max_force <= p.ftol == default_ftol(p.box.lengths[0])
+    assert 0.80 < p.phi < 0.88
+    assert np.all(p.pos >= 0) and np.all(p.pos < p.box.lengths)
+    assert all("factorizations" in t for t in p.trials) and 1 <= p.minimizations == len(p.trials)
+    # independent check with the reference kernels
+    net = _repulsive(p)
+    E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
+    assert E / p.n == pytest.approx(p.energy_per_disk, rel=1e-9)
+    assert mech.max_force(F) <= p.ftol
+    w = np.linalg.eigvalsh(mech.hessian(net).toarray())
+    assert w[0] > -1e-10 * w[-1]
+
+
+def test_staged_same_seed_same_packing_bit_for_bit(p_staged):
+    q = jammed_packing(256, np.random.default_rng(1), method="staged")
+    assert np.array_equal(q.pos, p_staged.pos)
+    assert q.phi == p_staged.phi and q.energy_per_disk == p_staged.energy_per_disk
+
+
+def test_auto_is_legacy_below_staged_from(p64):
+    from agf_net.packing import STAGED_FROM
+
+    assert STAGED_FROM == 5000
+    q = jammed_packing(64, np.random.default_rng(11), method="legacy")
+    assert np.array_equal(q.pos, p64.pos)
+    with pytest.raises(InputError):
+        jammed_packing(64, np.random.default_rng(11), method="bogus")

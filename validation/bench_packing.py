@@ -5,9 +5,11 @@ Usage::
     python validation/bench_packing.py                 # N = 512 and 5000
     python validation/bench_packing.py --n 50000       # one size (may take long: run with nohup)
     python validation/bench_packing.py --n 512 5000 50000 --seed 1 2
+    python validation/bench_packing.py --n 5000 --method legacy   # force one path
 
-Prints one row per packing (N, seed, seconds, minimisations, phi, E/N, max|F|,
-ftol, stable, converged) and writes them to ``validation/bench_packing.csv``;
+Prints one row per packing (N, seed, method, seconds, minimisations, phi, E/N,
+max|F|, ftol, stable, converged, factorisations, L-BFGS and Newton iterations)
+and writes them to ``validation/bench_packing.csv``;
 rows already in the file for other (N, seed) pairs are kept, so sizes can be
 run separately.  Each trial minimisation is reported on stderr as it ends.
 Timings are wall-clock on whatever else the machine is running.
@@ -29,11 +31,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.packing import jammed_packing  # noqa: E402
 
-FIELDS = ["n", "seed", "seconds", "minimizations", "phi", "energy_per_disk", "max_force", "ftol",
-          "stable", "converged", "date", "host"]
+FIELDS = ["n", "seed", "method", "seconds", "minimizations", "phi", "energy_per_disk", "max_force", "ftol",
+          "stable", "converged", "factorizations", "lbfgs_iterations", "newton_iterations", "date", "host"]
 
 
-def run_one(n: int, seed: int, quiet: bool = False) -> dict:
+def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto") -> dict:
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
@@ -41,19 +43,25 @@ def run_one(n: int, seed: int, quiet: bool = False) -> dict:
             print(f"  [N={n} seed={seed}] trial {count}: phi = {phi:.10f}  E/N = {e:.3e}  "
                   f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
 
-    p = jammed_packing(n, np.random.default_rng(seed), progress=progress)
+    p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method)
+    used = "staged" if "factorizations" in (p.trials[0] if p.trials else {}) else "legacy"
     if not quiet:
         for k, t in enumerate(p.trials, 1):
             print(f"  [N={n} seed={seed}] trial {k}: {t['kind']:8s} phi = {t['phi']:.10f}  E/N = "
                   f"{t['energy_per_disk']:.3e}  max|F| = {t['max_force']:.1e}  L-BFGS {t['lbfgs_iterations']}, "
-                  f"Newton {t['newton_iterations']}, polish {t['polish_iterations']} iterations, "
+                  f"predictor {t.get('predictor_iterations', 0)}, Newton {t['newton_iterations']}, "
+                  f"polish {t['polish_iterations']} iterations, factorisations {t.get('factorizations', '-')}, "
                   f"{t['seconds']:.1f} s", file=sys.stderr, flush=True)
     # independent check of the returned state
     net = p.repulsive_network()
     E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
-    return {"n": n, "seed": seed, "seconds": round(p.seconds, 2), "minimizations": p.minimizations,
+    return {"n": n, "seed": seed, "method": used, "seconds": round(p.seconds, 2), "minimizations": p.minimizations,
             "phi": f"{p.phi:.8f}", "energy_per_disk": f"{E / n:.4e}", "max_force": f"{mech.max_force(F):.2e}",
             "ftol": f"{p.ftol:.1e}", "stable": p.stable, "converged": p.converged,
+            "factorizations": sum(t.get("factorizations", 0) for t in p.trials) if used == "staged" else "",
+            "lbfgs_iterations": sum(t["lbfgs_iterations"] for t in p.trials),
+            "newton_iterations": sum(t["newton_iterations"] + t["polish_iterations"] + t.get("predictor_iterations", 0)
+                                     for t in p.trials),
             "date": time.strftime("%Y-%m-%d %H:%M"), "host": f"{platform.node()} ({os.cpu_count()} cpu)"}
 
 
@@ -62,8 +70,8 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     if path.exists():
         with open(path, newline="") as fh:
             old = list(csv.DictReader(fh))
-    done = {(str(r["n"]), str(r["seed"])) for r in rows}
-    keep = [r for r in old if (r.get("n"), r.get("seed")) not in done]
+    done = {(str(r["n"]), str(r["seed"]), str(r.get("method") or "")) for r in rows}
+    keep = [r for r in old if (r.get("n"), r.get("seed"), r.get("method") or "legacy") not in done]
     allrows = sorted(keep + rows, key=lambda r: (int(r["n"]), int(r["seed"])))
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS, extrasaction="ignore")
@@ -77,13 +85,15 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, nargs="+", default=[1], help="seeds (default 1)")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "bench_packing.csv")
     ap.add_argument("--quiet", action="store_true", help="no per-trial lines on stderr")
+    ap.add_argument("--method", default="auto", choices=["auto", "legacy", "staged"],
+                    help="jammed_packing(method=...); auto: staged from N = 5000 on")
     args = ap.parse_args(argv)
     rows = []
     header = f"{'N':>7} {'seed':>4} {'seconds':>9} {'minim.':>6} {'phi':>10} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'stable':>6} {'conv':>5}"
     print(header, flush=True)
     for n in args.n:
         for seed in args.seed:
-            r = run_one(n, seed, args.quiet)
+            r = run_one(n, seed, args.quiet, args.method)
             rows.append(r)
             print(f"{r['n']:>7} {r['seed']:>4} {r['seconds']:>9.2f} {r['minimizations']:>6} {r['phi']:>10.10} "
                   f"{r['energy_per_disk']:>10} {r['max_force']:>9} {r['ftol']:>8} {str(r['stable']):>6} "
