@@ -411,8 +411,20 @@ def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
             if (stable and fmax <= ftol) or e < opts["e_zero"]:
                 break
         out["stable"] = stable
-    pos = box.wrap(cur.pos)
-    final = cur.with_positions(pos)
+    _finish_trial(out, box.wrap(cur.pos), diam, box, L, opts, ftol, t0)
+    if out["kind"] == "converged":
+        out["kind"] = "unstable"  # the legacy path knows no certified-but-loose trials
+    return out
+
+
+def _finish_trial(out, pos, diam, box, L, opts, ftol, t0) -> None:
+    """Final energy, force, virial and kind of a trial, from reference kernels at ``pos``.
+
+    kind: "unjammed" (E/N below e_zero), "jammed" (certified minimum with max|F| <= ftol),
+    "converged" (certified, above ftol), else "unstable" (not a certified minimum).
+    """
+    n = len(diam)
+    final = Network(pos, diam, np.zeros((0, 2), np.int64), box)
     plist = mech.PairList(final, skin=0.1)
     E, F = mech.energy_forces(pos, final, plist)
     out.update(unit=pos / L, pos=pos, energy_per_disk=E / n, max_force=mech.max_force(F),
@@ -421,9 +433,10 @@ def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
         out["kind"] = "unjammed"
     elif out["stable"] and out["max_force"] <= ftol:
         out["kind"] = "jammed"
+    elif out["stable"]:
+        out["kind"] = "converged"  # a certified minimum, above the final force tolerance
     else:
         out["kind"] = "unstable"  # not a certified minimum (indefinite or not converged)
-    return out
 
 
 def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: float = 1.1,
@@ -923,20 +936,7 @@ def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=Fal
             stable = stable and (fm <= tol)
     out["stable"] = stable
     out["stats"] = dict(rn.stats)
-    pos = box.wrap(pos)
-    final = Network(pos, diam, np.zeros((0, 2), np.int64), box)
-    plist = mech.PairList(final, skin=0.1)
-    E, F = mech.energy_forces(pos, final, plist)
-    out.update(unit=pos / L, pos=pos, energy_per_disk=E / n, max_force=mech.max_force(F),
-               virial=contact_virial(final, plist), seconds=time.perf_counter() - t0)
-    if out["energy_per_disk"] < opts["e_zero"]:
-        out["kind"] = "unjammed"
-    elif out["stable"] and out["max_force"] <= ftol:
-        out["kind"] = "jammed"
-    elif out["stable"]:
-        out["kind"] = "converged"  # a certified minimum, above the final force tolerance
-    else:
-        out["kind"] = "unstable"
+    _finish_trial(out, box.wrap(pos), diam, box, L, opts, ftol, t0)
     return out
 
 
