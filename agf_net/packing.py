@@ -287,6 +287,20 @@ def contact_virial(net: Network, plist: mech.PairList | None = None) -> float:
     return float(np.sum(r * (1.0 - r / dij) / dij))
 
 
+def _next_trial(phi, e, n, virial, e_aim, max_ratio, lo):
+    """Next trial packing fraction from the jamming scaling, and the E/N expected there.
+
+    ``phi - phi_J`` is scaled by ``sqrt(e_aim / e)`` (limited to ``1/max_ratio`` .. 4); a
+    value at or below ``lo`` (known to unjam) is replaced by the midpoint of ``lo`` and ``phi``.
+    """
+    delta = distance_to_jamming(phi, e * n, virial)
+    factor = min(max(math.sqrt(e_aim / e), 1.0 / max_ratio), 4.0)
+    new = phi - delta + delta * factor
+    if new <= lo:
+        new = lo + 0.5 * (phi - lo)
+    return new, (e * ((new - (phi - delta)) / delta) ** 2 if delta > 0 else e_aim)
+
+
 def distance_to_jamming(phi: float, energy: float, virial: float) -> float:
     """``phi - phi_J`` from the harmonic scaling ``E ~ (phi - phi_J)^2``: ``4 phi E / W``."""
     return 4.0 * phi * energy / virial if virial > 0 else 0.0
@@ -574,14 +588,9 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
             if e_low <= e <= e_high and res["max_force"] <= tol:
                 result = res
                 break
-            delta = distance_to_jamming(phi, e * n, res["virial"])
-            factor = min(max(math.sqrt(e_aim / e), 1.0 / max_ratio), 4.0)
-            new = phi - delta + delta * factor
-            if new <= lo:
-                new = lo + 0.5 * (phi - lo)
+            new, e_next = _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, lo)
             compress = new > phi and res["kind"] == "jammed"
-            phi, unit = new, res["unit"]
-            e_hint = e * ((new - (res["phi"] - delta)) / delta) ** 2 if delta > 0 else e_aim
+            phi, unit, e_hint = new, res["unit"], e_next
     if result is None:
         result = base
     if result is None:
@@ -971,12 +980,7 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
             if e_low <= e <= e_high and res["kind"] == "jammed":
                 result = res
                 break
-            delta = distance_to_jamming(phi, e * n, res["virial"])
-            factor = min(max(math.sqrt(e_aim / e), 1.0 / max_ratio), 4.0)
-            new = phi - delta + delta * factor
-            if new <= lo:
-                new = lo + 0.5 * (phi - lo)
-            e_exp = e * ((new - (phi - delta)) / delta) ** 2 if delta > 0 else e_aim
+            new, e_exp = _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, lo)
             phi, unit, bil = new, res["unit"], res["contacts"]
     if result is None:
         result = base
