@@ -128,9 +128,6 @@ class NewtonSolver:
     krylov_maxiter : int
         CG iterations before giving up and factorising the current Hessian
         (also earlier, when the last contraction forecasts more).
-    krylov_accept : float
-        Keep a CG solution that missed its tolerance if it reduced the residual
-        by this factor (0: never).
     """
 
     method = "newton"
@@ -140,15 +137,13 @@ class NewtonSolver:
                  contact_margin: float = 0.3,
                  chord: bool = True, chord_ratio: float = 0.05,
                  floppy_shift: bool = True, krylov: bool = True,
-                 krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
-                 krylov_accept: float = 0.0):
+                 krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5):
         self.ftol = float(ftol)
         self.floppy_shift = bool(floppy_shift)
         self.krylov = bool(krylov)
         self.krylov_eta = float(krylov_eta)
         self.krylov_maxiter = int(krylov_maxiter)
         self.krylov_power = float(krylov_power)
-        self.krylov_accept = float(krylov_accept)
         self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
         self._assembled_at = None
@@ -325,11 +320,7 @@ class NewtonSolver:
             rz_new = float(r @ z)
             p = z + (rz_new / rz) * p
             rz = rz_new
-        # not at tol: keep the partial solution if it already reduced the residual by krylov_accept
-        # (an inexact Newton step with a looser forcing term), else let the caller factorise
-        if rn <= self.krylov_accept * tol / eta:
-            return x, k
-        return None, k
+        return None, k  # not at tol: the caller factorises H
 
     # ------------------------------------------------------------------
     def minimize(self, net: Network) -> MinimizeResult:
