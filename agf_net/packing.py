@@ -105,8 +105,11 @@ the quench and the minimisers:
   :func:`polish`, which certifies as in the legacy path.  A trial that does not
   reach its tolerance still serves as the start of the next one.
 * Costs measured (2-core machine, other core busy; ``validation/bench_packing.py``):
-  N = 5000, seed 1: 85 s, 6 trials, ~570 factorisations (legacy: > 25 min).
-  N = 50000: see ``validation/bench_packing.csv``.  Where the time goes: the
+  N = 5000, seed 1: 83 s, 6 trials, 571 factorisations, 108k L-BFGS iterations
+  (legacy: > 25 min).  N = 50000, seed 1: *not* reached -- stopped unconverged
+  after 58 min (quench 101 s; first decompression 480 s; trials 3-5 900-1030 s
+  each, every one at the L-BFGS cap of 60000 iterations plus the Newton cap of
+  150; E/N = 1.0e-12, 9.5e-15, 2.1e-15).  Where the time goes: the
   quench and the L-BFGS of the first decompression (tens of thousands of
   iterations: contact changes, not conditioning, limit them -- a Cholesky
   preconditioner did not help), and near the window the Newton iterations
