@@ -285,7 +285,11 @@ class NewtonSolver:
         """
         if self.linear.lower_only:  # CHOLMOD reads the lower triangle: H = L + L^T - diag
             d = H.data[H.indptr[:-1]]  # sorted lower CSC: each column starts at its diagonal
-            HT = H.T
+            cached = getattr(self, "_transposed", None)
+            if cached is None or cached[0] is not H:  # H.T shares H's data: valid while H lives
+                cached = (H, H.T)
+                self._transposed = cached
+            HT = cached[1]
 
             def mv(x):
                 return H @ x + HT @ x - d * x
