@@ -434,6 +434,21 @@ def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
     return out
 
 
+_TRIAL_KEYS = ("phi", "energy_per_disk", "max_force", "kind", "seconds", "lbfgs_iterations",
+               "newton_iterations", "polish_iterations")
+
+
+def _make_packing(result, diam, summary, e_low, e_high, t0, start_key: str) -> Packing:
+    """The :class:`Packing` of the chosen trial (the window's, else the last jammed one)."""
+    if result is None:
+        raise InputError(f"packing did not jam: raise {start_key} or max_minimizations")
+    e = result["energy_per_disk"]
+    ok = bool(e_low <= e <= e_high and result["max_force"] <= result["ftol"] and result["stable"])
+    return Packing(result["pos"], diam, result["box"], result["phi"], e, len(summary),
+                   time.perf_counter() - t0, ok, result["max_force"], bool(result["stable"]),
+                   result["ftol"], summary)
+
+
 def _finish_trial(out, pos, diam, box, L, opts, ftol, t0) -> None:
     """Final energy, force, virial and kind of a trial, from reference kernels at ``pos``.
 
@@ -594,17 +609,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
             new, e_next = _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, lo)
             compress = new > phi and res["kind"] == "jammed"
             phi, unit, e_hint = new, res["unit"], e_next
-    if result is None:
-        result = base
-    if result is None:
-        raise InputError("packing did not jam: raise phi_start or max_minimizations")
-    e = result["energy_per_disk"]
-    ok = bool(e_low <= e <= e_high and result["max_force"] <= result["ftol"] and result["stable"])
-    summary = [{k: t[k] for k in ("phi", "energy_per_disk", "max_force", "kind", "seconds", "lbfgs_iterations",
-                                  "newton_iterations", "polish_iterations")} for t in trials]
-    return Packing(result["pos"], diam, result["box"], result["phi"], e, len(trials),
-                   time.perf_counter() - t0, ok, result["max_force"], bool(result["stable"]),
-                   result["ftol"], summary)
+    summary = [{k: t[k] for k in _TRIAL_KEYS} for t in trials]
+    return _make_packing(result or base, diam, summary, e_low, e_high, t0, "phi_start")
 
 
 # ----------------------------------------------------------------------------
@@ -985,15 +991,6 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 break
             new, e_exp = _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, lo)
             phi, unit, bil = new, res["unit"], res["contacts"]
-    if result is None:
-        result = base
-    if result is None:
-        raise InputError("packing did not jam: raise phi_quench or max_minimizations")
-    e = result["energy_per_disk"]
-    ok = bool(e_low <= e <= e_high and result["max_force"] <= result["ftol"] and result["stable"])
-    summary = [{k: t[k] for k in ("phi", "energy_per_disk", "max_force", "kind", "seconds", "lbfgs_iterations",
-                                  "newton_iterations", "polish_iterations", "predictor_iterations")}
+    summary = [{k: t[k] for k in _TRIAL_KEYS + ("predictor_iterations",)}
                | {"factorizations": t["stats"]["factorizations"]} for t in trials]
-    return Packing(result["pos"], diam, result["box"], result["phi"], e, len(trials),
-                   time.perf_counter() - t0, ok, result["max_force"], bool(result["stable"]),
-                   result["ftol"], summary)
+    return _make_packing(result or base, diam, summary, e_low, e_high, t0, "phi_quench")
