@@ -50,9 +50,11 @@ class Box:
         """(2,) lengths along periodic directions, 0 along free ones."""
         return np.where(self.periodic, self.lengths, 0.0)
 
-    def minimum_image(self, dr: np.ndarray) -> np.ndarray:
-        """Map displacements ``(..., 2)`` to their minimum image (a new array)."""
-        out = np.array(dr, dtype=np.float64, copy=True)
+    def minimum_image(self, dr: np.ndarray, inplace: bool = False) -> np.ndarray:
+        """Map displacements ``(..., 2)`` to their minimum image (a new array, or ``dr`` itself
+        when ``inplace`` and ``dr`` is a float64 array)."""
+        out = dr if inplace and isinstance(dr, np.ndarray) and dr.dtype == np.float64 else \
+            np.array(dr, dtype=np.float64, copy=True)
         for k in self._periodic_axes:
             L = self.lengths[k]
             col = out[..., k]

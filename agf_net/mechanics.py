@@ -53,11 +53,15 @@ class PairList:
         self.i = self.pairs[:, 0].copy()
         self.j = self.pairs[:, 1].copy()
         self.ends = np.concatenate([self.i, self.j])  # bincount index of pair sums onto disks
+        self.scatter = _scatter_matrix(self.i, self.j, self.n)
+        self._dij = None
         self.bonded = np.zeros(len(self.pairs), dtype=bool)
         self.bonded[: len(self.bonds)] = True
         self.ref_pos = np.array(pos, dtype=np.float64, copy=True)
         self.epoch += 1
+        self.max_disp = 0.0  # largest displacement from ref_pos at the last check
         self._geom = None
+        self._floppy = None
 
     def update(self, pos: np.ndarray, diam: np.ndarray | None = None) -> bool:
         """Rebuild if needed; return True when the pair set (and so the pattern) changed."""
@@ -65,10 +69,35 @@ class PairList:
         if grew:
             self._max_diam = float(diam.max())
         disp = pos - self.ref_pos
-        if grew or float(np.max(np.einsum("ij,ij->i", disp, disp))) > (0.5 * self.skin) ** 2:
+        m = float(np.max(np.einsum("ij,ij->i", disp, disp))) if len(disp) else 0.0
+        if grew or m > (0.5 * self.skin) ** 2:
             self.rebuild(pos)
             return True
+        self.max_disp = m ** 0.5
         return False
+
+
+def _scatter_matrix(i, j, n):
+    """``(N, P)`` CSR with ``S @ f = sum_p (+f_p at i_p, -f_p at j_p)``, summed in the order of
+    ``np.bincount(concat([i, j]), concat([f, -f]))``: per disk first its pairs as ``i``, then
+    as ``j``, each in pair order (so both give the same bits)."""
+    npair = len(i)
+    ends = np.concatenate([i, j])
+    order = np.argsort(ends, kind="stable")  # by disk; within a disk, i-roles (t < P) first
+    cols = np.concatenate([np.arange(npair), np.arange(npair)])[order]
+    vals = np.concatenate([np.ones(npair), -np.ones(npair)])[order]
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(ends, minlength=n))])
+    return sp.csr_matrix((vals, cols, indptr), shape=(n, npair))
+
+
+def _contact_distance(net: Network, plist: PairList) -> np.ndarray:
+    """``d_ij = (d_i + d_j)/2`` of the pairs, cached on the list while the diameters are unchanged."""
+    c = plist._dij
+    if c is not None and c[0] is net.diam and np.array_equal(c[1], net.diam):
+        return c[2]
+    dij = 0.5 * (np.take(net.diam, plist.i) + np.take(net.diam, plist.j))
+    plist._dij = (net.diam, net.diam.copy(), dij)
+    return dij
 
 
 def _geometry(pos, net: Network, plist: PairList):
@@ -84,9 +113,9 @@ def _geometry(pos, net: Network, plist: PairList):
     if cache is not None and cache[0] == key and cache[1] is pos and cache[2] is net.diam:
         return cache[3]
     # np.take: row gathers of an (N, 2) array cost several times less than fancy indexing
-    dr = net.box.minimum_image(np.take(pos, plist.j, axis=0) - np.take(pos, plist.i, axis=0))
+    dr = net.box.minimum_image(np.take(pos, plist.j, axis=0) - np.take(pos, plist.i, axis=0), inplace=True)
     r = np.hypot(dr[:, 0], dr[:, 1])
-    dij = 0.5 * (np.take(net.diam, plist.i) + np.take(net.diam, plist.j))
+    dij = _contact_distance(net, plist)
     on = plist.bonded | (r < dij)
     out = (dr, r, dij, on)
     plist._geom = (key, pos, net.diam, out)
@@ -114,15 +143,10 @@ def energy_forces(pos, net: Network, plist: PairList):
     # evaluated on every candidate pair and masked (no compaction of the pair arrays); pairs
     # that do not interact contribute exact zeros, so the sums are those over interacting pairs
     with np.errstate(divide="ignore", invalid="ignore"):
-        e, de, _ = pairlaw.harmonic(r, dij)
+        e, de = pairlaw.harmonic_force(r, dij)
         coef = np.where(on, de / r, 0.0)
-    fx = coef * dr[:, 0]  # force on i (dE/dx_i = -de * n)
-    fy = coef * dr[:, 1]
-    n = net.n
-    idx = plist.ends
-    forces = np.empty((n, 2))
-    forces[:, 0] = np.bincount(idx, np.concatenate([fx, -fx]), minlength=n)
-    forces[:, 1] = np.bincount(idx, np.concatenate([fy, -fy]), minlength=n)
+    # force on i of each pair (dE/dx_i = -de * n), summed onto the disks by one sparse product
+    forces = plist.scatter @ (coef[:, None] * dr)
     total = float(np.sum(e[on]))
     if net.has_tethers:
         u = _tether_disp(pos, net)
@@ -266,6 +290,77 @@ class HessianPattern:
         else:
             self._matrix.data[:] = data  # same pattern: overwrite in place, no validation
         return self._matrix
+
+
+class PatternAssembler:
+    """Assembly of a :class:`HessianPattern` straight from the pair list's stiffness blocks.
+
+    One sparse product ``data = M @ K.ravel()`` (``K``: :func:`pair_stiffness` of the
+    list's pairs) replaces the gathers of :meth:`HessianPattern.assemble`, with the same
+    sums in the same order (bit-identical).  Valid for one pair-list epoch and one pattern;
+    ``covers`` marks the list's pairs that have a slot in the pattern (the bonds and the
+    pattern's non-bonded pairs): an interacting pair outside it needs a new pattern.
+
+    Parameters
+    ----------
+    pattern : HessianPattern
+    pattern_keys : (Q,) int
+        ``i * N + j`` of the pattern's pairs, in pattern order.
+    plist : PairList
+    """
+
+    def __init__(self, pattern: HessianPattern, pattern_keys, plist: PairList):
+        n = plist.n
+        self.pattern = pattern
+        self.epoch = plist.epoch
+        keys = plist.i * n + plist.j
+        order = np.argsort(keys, kind="stable")
+        pos_in = np.searchsorted(keys[order], pattern_keys)
+        pos_in = np.minimum(pos_in, max(len(keys) - 1, 0))
+        found = len(keys) > 0 and keys[order][pos_in] == pattern_keys
+        src = np.where(found, order[pos_in], -1)  # list pair of each pattern pair (-1: none)
+        self.covers = np.zeros(len(keys), dtype=bool)
+        self.covers[src[src >= 0]] = True
+        rows, cols, vals = [], [], []
+        # off-diagonal entries: -K of one pair
+        pp, ab = np.divmod(pattern._off_src, 4)
+        ok = src[pp] >= 0
+        rows.append(pattern._off_dst[ok])
+        cols.append(4 * src[pp[ok]] + ab[ok])
+        vals.append(-np.ones(int(ok.sum())))
+        # diagonal-block entries: sums of K over the disk's pattern pairs, in the incidence's order
+        q, ab = np.divmod(pattern._diag_src, 4)
+        inc = pattern._incidence
+        counts = np.diff(inc.indptr)[q]
+        t = np.repeat(np.arange(len(q)), counts)
+        within = np.arange(len(t)) - np.repeat(np.cumsum(counts) - counts, counts)
+        pp = inc.indices[inc.indptr[q][t] + within]
+        ok = src[pp] >= 0
+        rows.append(pattern._diag_dst[t[ok]])
+        cols.append(4 * src[pp[ok]] + ab[t[ok]])
+        vals.append(inc.data[inc.indptr[q][t] + within][ok])
+        rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        # CSR in the order built (per data entry: its pairs in incidence order); csr_matvec sums
+        # each row in stored order, as the incidence product did
+        order = np.argsort(rows, kind="stable")
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=pattern.nnz))])
+        self._M = sp.csr_matrix((vals[order], cols[order], indptr), shape=(pattern.nnz, 4 * len(keys)))
+        aa = (ab == 0) | (ab == 3)
+        self._extra_dst = pattern._diag_dst[aa]
+        self._extra_src = (2 * q + (ab == 3))[aa]
+
+    def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
+        """The pattern's matrix (written in place) from the list's blocks ``K`` (P, 2, 2)."""
+        pat = self.pattern
+        data = self._M @ K.reshape(-1)
+        if diag_extra is not None:
+            data[self._extra_dst] += np.take(diag_extra, self._extra_src)
+        if pat._matrix is None:
+            pat._matrix = sp.csc_matrix((data, pat.indices, pat.indptr), shape=(pat.nred, pat.nred))
+            pat._matrix.has_sorted_indices = True
+        else:
+            pat._matrix.data[:] = data
+        return pat._matrix
 
 
 def tether_diagonal(net: Network) -> np.ndarray | None:

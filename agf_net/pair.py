@@ -35,6 +35,12 @@ def harmonic(r: np.ndarray, d: np.ndarray, eps: float = 1.0):
     return e, de, d2e
 
 
+def harmonic_force(r: np.ndarray, d: np.ndarray, eps: float = 1.0):
+    """``V`` and ``dV/dr`` only (what forces need), computed as in :func:`harmonic`."""
+    x = 1.0 - r / d
+    return 0.5 * eps * x * x, -eps * x / d
+
+
 def strain(r: np.ndarray, d: np.ndarray) -> np.ndarray:
     """``r/d - 1``: a pair's contribution to the particle stress of Eq. (5).
 

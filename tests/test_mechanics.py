@@ -132,3 +132,61 @@ def test_tether_energy_forces_hessian():
     # tethers are not part of sigma(i)
     free = replace(net, tether_anchor=None, tether_k=None)
     np.testing.assert_allclose(mech.particle_stress(net), mech.particle_stress(free))
+
+
+def test_scatter_forces_bit_identical_to_bincount():
+    """The sparse scatter of pair forces sums in the order of the bincount formulation."""
+    net = random_network(40, seed=3, periodic=(True, False), L=(9.0, 9.0))
+    plist = mech.PairList(net)
+    dr, r, dij, on = mech._geometry(net.pos, net, plist)
+    f = np.where(on, -(1.0 - r / dij) / dij / r, 0.0)
+    fx, fy = f * dr[:, 0], f * dr[:, 1]
+    ref = np.stack([np.bincount(plist.ends, np.concatenate([fx, -fx]), minlength=net.n),
+                    np.bincount(plist.ends, np.concatenate([fy, -fy]), minlength=net.n)], axis=1)
+    _, F = mech.energy_forces(net.pos, net, plist)
+    assert np.array_equal(F, ref)
+
+
+def test_pattern_assembler_bit_identical_to_pattern_assembly():
+    """PatternAssembler (one sparse product from the list's blocks) == HessianPattern.assemble
+    (blocks gathered into pattern order), including pattern pairs absent from the list,
+    pinned dofs and an extra diagonal."""
+    net = random_network(40, seed=4, periodic=(True, False), L=(9.0, 9.0))
+    plist = mech.PairList(net, skin=0.3)
+    n, nb = net.n, net.n_bonds
+    _, r, dij, on = mech._geometry(net.pos, net, plist)
+    nonb = np.flatnonzero(~plist.bonded & (r < dij + 0.2))
+    extra_keys = np.union1d(plist.i[nonb] * n + plist.j[nonb], [0 * n + n - 1])  # one pair not in the list
+    ei, ej = np.divmod(extra_keys, n)
+    pat = mech.HessianPattern(np.concatenate([plist.i[:nb], ei]), np.concatenate([plist.j[:nb], ej]),
+                              n, fixed=(4, 5), lower=True)
+    K = mech.pair_stiffness(net.pos, net, plist)
+    Kp = np.zeros((pat.n_pairs, 2, 2))
+    Kp[:nb] = K[:nb]
+    keys = plist.i * n + plist.j
+    for q, key in enumerate(extra_keys):
+        hit = np.flatnonzero(keys == key)
+        if len(hit):
+            Kp[nb + q] = K[hit[0]]
+    extra = np.random.default_rng(0).random(2 * n)
+    ref = pat.assemble(Kp, extra).copy()
+    keys_pat = np.concatenate([net.bonds[:, 0] * n + net.bonds[:, 1], extra_keys])
+    asm = mech.PatternAssembler(pat, keys_pat, plist)
+    got = asm.assemble(K, extra)
+    assert np.array_equal(got.indptr, ref.indptr) and np.array_equal(got.indices, ref.indices)
+    assert np.array_equal(got.data, ref.data)
+    # covers: bonds and the pattern's non-bonded pairs present in the list, nothing else
+    assert asm.covers[:nb].all() and asm.covers.sum() == nb + np.isin(keys[nb:], extra_keys).sum()
+
+
+def test_lower_symmetric_matvec_matches_full_matrix():
+    from agf_net.solvers.linalg import lower_symmetric_matvec
+
+    net = random_network(30, seed=8)
+    full = mech.hessian(net).tocsc()
+    import scipy.sparse as sp
+
+    lower = sp.tril(full, format="csc")
+    lower.sort_indices()
+    x = np.random.default_rng(1).standard_normal(full.shape[0])
+    np.testing.assert_allclose(lower_symmetric_matvec(lower)(x), full @ x, rtol=1e-13, atol=1e-13)

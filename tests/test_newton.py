@@ -181,3 +181,27 @@ def test_dangling_disk_needs_no_shift_escalation(eq64):
     assert without.stats["shifts"], "without the local shift the zero mode forces global shifts"
     d = with_local.network.pos[net.n] - with_local.network.pos[top]
     assert np.hypot(*d) == pytest.approx(0.5 * (net.diam[top] + 1.0), abs=1e-11)  # bond at rest
+
+
+def test_preconditioner_refresh_keeps_the_minimum_and_saves_cg(eq64):
+    """Refreshing a stale preconditioner once per constriction (NewtonSolver._stale) reaches the
+    same equilibria as never refreshing it, with fewer CG iterations in total."""
+    net = eq64.network
+    active = [0, 5, 9, 13, 21, 30]
+    solvers = {"refresh": NewtonSolver(ftol=1e-12), "never": NewtonSolver(ftol=1e-12, refresh_ratio=0.0)}
+    states = {k: net for k in solvers}
+    cg = {k: 0 for k in solvers}
+    refreshes = 0
+    for i in active:
+        for k, s in solvers.items():
+            res = s.minimize(constrict(states[k], [int(i)], 0.6))
+            assert res.converged, (k, res.message)
+            states[k] = res.network
+            cg[k] += res.stats["krylov_iterations"]
+            if k == "refresh":
+                refreshes += res.stats["refreshes"]
+            else:
+                assert res.stats["refreshes"] == 0
+    d = net.box.minimum_image(states["refresh"].pos - states["never"].pos)
+    assert np.abs(d - d.mean(axis=0)).max() < 1e-8
+    assert refreshes >= 1 and cg["refresh"] < cg["never"], (refreshes, cg)
