@@ -297,7 +297,8 @@ class PatternAssembler:
 
     One sparse product ``data = M @ K.ravel()`` (``K``: :func:`pair_stiffness` of the
     list's pairs) replaces the gathers of :meth:`HessianPattern.assemble`, with the same
-    sums in the same order (bit-identical).  Valid for one pair-list epoch and one pattern;
+    sums in the same order (bit-identical).  ``M`` is built once per pattern in terms of
+    the pattern's pairs; :meth:`bind` maps it onto a pair list (once per list epoch).
     ``covers`` marks the list's pairs that have a slot in the pattern (the bonds and the
     pattern's non-bonded pairs): an interacting pair outside it needs a new pattern.
 
@@ -310,44 +311,49 @@ class PatternAssembler:
     """
 
     def __init__(self, pattern: HessianPattern, pattern_keys, plist: PairList):
-        n = plist.n
         self.pattern = pattern
-        self.epoch = plist.epoch
-        keys = plist.i * n + plist.j
-        order = np.argsort(keys, kind="stable")
-        pos_in = np.searchsorted(keys[order], pattern_keys)
-        pos_in = np.minimum(pos_in, max(len(keys) - 1, 0))
-        found = len(keys) > 0 and keys[order][pos_in] == pattern_keys
-        src = np.where(found, order[pos_in], -1)  # list pair of each pattern pair (-1: none)
-        self.covers = np.zeros(len(keys), dtype=bool)
-        self.covers[src[src >= 0]] = True
-        rows, cols, vals = [], [], []
+        self.pattern_keys = np.asarray(pattern_keys, dtype=np.int64)
+        rows, cols, vals = [], [], []  # cols in pattern-pair space: 4 * pattern pair + component
         # off-diagonal entries: -K of one pair
-        pp, ab = np.divmod(pattern._off_src, 4)
-        ok = src[pp] >= 0
-        rows.append(pattern._off_dst[ok])
-        cols.append(4 * src[pp[ok]] + ab[ok])
-        vals.append(-np.ones(int(ok.sum())))
+        rows.append(pattern._off_dst)
+        cols.append(pattern._off_src)
+        vals.append(-np.ones(len(pattern._off_src)))
         # diagonal-block entries: sums of K over the disk's pattern pairs, in the incidence's order
         q, ab = np.divmod(pattern._diag_src, 4)
         inc = pattern._incidence
         counts = np.diff(inc.indptr)[q]
         t = np.repeat(np.arange(len(q)), counts)
-        within = np.arange(len(t)) - np.repeat(np.cumsum(counts) - counts, counts)
-        pp = inc.indices[inc.indptr[q][t] + within]
-        ok = src[pp] >= 0
-        rows.append(pattern._diag_dst[t[ok]])
-        cols.append(4 * src[pp[ok]] + ab[t[ok]])
-        vals.append(inc.data[inc.indptr[q][t] + within][ok])
+        at = inc.indptr[q][t] + np.arange(len(t)) - np.repeat(np.cumsum(counts) - counts, counts)
+        rows.append(pattern._diag_dst[t])
+        cols.append(4 * inc.indices[at] + ab[t])
+        vals.append(inc.data[at])
         rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-        # CSR in the order built (per data entry: its pairs in incidence order); csr_matvec sums
-        # each row in stored order, as the incidence product did
+        # CSR in the order built (per entry: its pairs in incidence order): csr_matvec sums each
+        # row in stored order, as the incidence product did
         order = np.argsort(rows, kind="stable")
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=pattern.nnz))])
-        self._M = sp.csr_matrix((vals[order], cols[order], indptr), shape=(pattern.nnz, 4 * len(keys)))
+        self._indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=pattern.nnz))])
+        self._cols, self._vals = cols[order], vals[order]
         aa = (ab == 0) | (ab == 3)
         self._extra_dst = pattern._diag_dst[aa]
         self._extra_src = (2 * q + (ab == 3))[aa]
+        self.bind(plist)
+
+    def bind(self, plist: PairList) -> None:
+        """Map the pattern's pairs onto ``plist``'s (after the list was rebuilt)."""
+        n = plist.n
+        keys = plist.i * n + plist.j
+        order = np.argsort(keys, kind="stable")
+        at = np.minimum(np.searchsorted(keys[order], self.pattern_keys), max(len(keys) - 1, 0))
+        found = (keys[order][at] == self.pattern_keys) if len(keys) else np.zeros(len(at), bool)
+        src = np.where(found, order[at], 0)  # list pair of each pattern pair
+        self.covers = np.zeros(len(keys), dtype=bool)
+        self.covers[src[found]] = True
+        pp, comp = np.divmod(self._cols, 4)
+        # a pattern pair absent from the list contributes an exact zero (weight 0)
+        vals = np.where(found[pp], self._vals, 0.0)
+        self._M = sp.csr_matrix((vals, 4 * src[pp] + comp, self._indptr),
+                                shape=(self.pattern.nnz, 4 * max(len(keys), 1)))
+        self.epoch = plist.epoch
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """The pattern's matrix (written in place) from the list's blocks ``K`` (P, 2, 2)."""

@@ -207,6 +207,12 @@ class NewtonSolver:
         _, _, _, on = mech._geometry(pos, net, plist)
         degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
         p = int(np.argmax(degree))
+        if self.krylov and self._pinned is not None:
+            # keep the last pinned disk while it is well connected: a new pin changes the reduced
+            # matrix, so the last factorisation would no longer serve as a preconditioner
+            q = self._pinned[1][0] // 2
+            if q < net.n and degree[q] >= 3:
+                p = q
         self._pinned = (plist.epoch, (2 * p, 2 * p + 1))
         return self._pinned[1]
 
@@ -222,8 +228,10 @@ class NewtonSolver:
         asm = self._assembler
         if pat is None or pat.fixed != fixed:
             pat = None
-        elif asm is None or asm.pattern is not pat or asm.epoch != plist.epoch:
+        elif asm is None or asm.pattern is not pat:
             asm = self._assembler = mech.PatternAssembler(pat, self._pattern_keys(net), plist)
+        elif asm.epoch != plist.epoch:
+            asm.bind(plist)
         if pat is not None and np.any(on & ~asm.covers):
             pat = None  # a non-bonded contact outside the pattern
         if pat is None:
