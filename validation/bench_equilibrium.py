@@ -15,7 +15,8 @@ Usage::
 ``--tile`` builds the network of that size from a k x k tiling of the N = 512 packing
 (:func:`tiled_network`), for sizes whose own packing is out of reach.
 
-Prints a table and writes ``validation/bench_equilibrium.csv``.  Packings are
+Prints a table and writes ``validation/bench_equilibrium.csv`` (rows of sizes not run
+this time are kept).  Packings are
 cached in ``validation/_work/`` (not committed).
 """
 from __future__ import annotations
@@ -215,11 +216,20 @@ def main(argv=None):
         rows.append(row)
         print(" ".join(f"{row.get(c, float('nan')):>14.4g}" for c in cols), flush=True)
     keys = list(rows[0])
+    # rows of sizes not run this time are kept (sizes can be run separately)
+    done = {str(r["N"]) for r in rows}
+    old = []
+    if Path(args.out).is_file():
+        with open(args.out, newline="") as fh:
+            old = [r for r in csv.DictReader(fh) if r.get("N") not in done]
+    for r in old:
+        keys += [k for k in r if k not in keys]
+    merged = sorted(old + rows, key=lambda r: int(r["N"]))
     with open(args.out, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=keys)
         w.writeheader()
-        w.writerows(rows)
-    print(f"wrote {args.out}")
+        w.writerows(merged)
+    print(f"wrote {args.out} ({len(rows)} rows measured now, {len(old)} kept)")
 
 
 if __name__ == "__main__":

@@ -24,8 +24,13 @@ equilibrium's factorisation is an excellent preconditioner), each Newton system
 Cholesky factorisation, to a relative residual ``min(krylov_eta,
 max|F|^krylov_power)``; CG's first iterate is the chord step.  When CG meets
 non-positive curvature or converges too slowly, ``H`` is factorised afresh.
-At N = 512 this takes about one factorisation per equilibrium instead of
-three (``validation/bench_equilibrium.py``).  Because CG started from the
+Once the large nonlinear steps of a constriction are done (``max|F|`` below
+``refresh_ratio`` of its start) and CG needed three or more iterations, a
+preconditioner that predates the minimisation is refreshed by one
+factorisation, so that the remaining tight solves take one or two CG
+iterations each; the pinned disk is kept across pair-list rebuilds so that a
+factorisation stays usable.  At N = 512 this takes about one factorisation
+and ten CG iterations per equilibrium (``validation/bench_equilibrium.py``).  Because CG started from the
 gradient may never see a negative-curvature direction, an end point whose last
 factorisation needed a shift is certified by one more factorisation
 (:meth:`NewtonSolver.certify`); a saddle is reported as not converged.
