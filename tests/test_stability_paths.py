@@ -123,12 +123,26 @@ def test_md_just_beyond_limit_is_not_converged(just_beyond):
     assert res.max_force > 1e-2
 
 
-@pytest.mark.xfail(reason="gap in the MD energy guard: just beyond the limit the unstable mode saturates with "
-                          "the total energy below 2x its lowest value (most of a prestressed network's energy "
-                          "is frozen prestress), so it is reported only as 'no convergence in N MD steps' "
-                          "(see validation/stability_map.md, section A)", strict=False)
 def test_md_just_beyond_limit_is_reported_as_unstable(just_beyond):
+    """The saturated unstable mode keeps the energy below the guard; the run ends at maxsteps and
+    is labelled by the linear stability limit (dt * omega_max > 1.82 with damping)."""
     assert just_beyond.stats["stopped_by"] == "unstable"
+    assert "stability limit" in just_beyond.message
+    assert just_beyond.stats["omega_max"] * just_beyond.stats["dt"] > 1.82
+
+
+def test_omega_max_matches_dense_eigenvalues(constricted):
+    from agf_net.solvers.md import omega_max
+
+    net, m0 = constricted
+    assert omega_max(net, m0) == pytest.approx(_omega_max(net, m0), rel=1e-8)
+
+
+def test_md_just_below_limit_out_of_steps_is_not_labelled_unstable(constricted):
+    net, m0 = constricted
+    w = _omega_max(relax(net, ftol=1e-12).network, m0)
+    res = DampedMDSolver(ftol=1e-14, dt=0.9 * 1.82 / w, damping=0.5, masses=m0, maxsteps=300).minimize(net)
+    assert res.stats["stopped_by"] == "maxsteps" and "no convergence in 300 MD steps" in res.message
 
 
 def test_md_energy_rule_stop_is_not_called_converged(constricted):

@@ -591,6 +591,12 @@ def findings(md_out, w0):
                f"at dt = {bad5:g}: {sig[0]['outcome'] if sig else '?'} ({sig[0]['message'][:90] if sig else ''}). "
                "Far beyond the limit the energy guard fires within a few steps (`stopped_by = unstable`, "
                "the last finite checked state returned).")
+    lim = [r for r in ROWS if r["section"] == "md" and "linear stability limit" in r["message"]]
+    if lim:
+        out.append("* **Just beyond the limit** (" + ", ".join(f"{r['case']}, dt = {r['value']:g}" for r in lim)
+                   + ") the unstable mode saturates below the energy guard; the run ends at `maxsteps` and "
+                   "is labelled `unstable` because dt * omega_max (Lanczos on the last state's mass-weighted "
+                   "Hessian) exceeds the scheme's linear stability limit.")
     nobad = [r for r in ROWS if r["section"] == "md" and r["outcome"].startswith("maxsteps, residual regrew")]
     if nobad:
         out.append("* **Gap in the MD guard**: " + "; ".join(

@@ -72,8 +72,12 @@ harmonic modes velocity Verlet's on-step energy stays within a factor
 ``1 / (1 - (h omega / 2)^2)`` of its non-increasing shadow energy, so the guard
 cannot fire for ``h omega_max <= sqrt(2)`` in the harmonic regime; beyond the limit the energy grows
 (or saturates in a noisy state several times above its low point) and the
-guard fires within a few hundred steps.  A step just below the limit that
-never converges is reported by ``maxsteps``.
+guard fires within a few hundred steps.  Just beyond the limit the unstable
+mode can saturate with the energy below the guard; such a run ends at
+``maxsteps``, and is then labelled ``"unstable"`` when ``dt * omega_max``
+(:func:`omega_max`, Lanczos on the mass-weighted Hessian of the last state)
+exceeds :func:`stability_limit`.  A step below the limit that never converges
+is reported by ``maxsteps``.
 
 Stopping rules
 --------------
@@ -176,6 +180,32 @@ def dissipative_forces(pos, v, net: Network, plist: mech.PairList | None = None,
     damp = PairDamping(b)
     damp.set_geometry(pos, net, plist)
     return damp.forces(np.asarray(v, dtype=np.float64))
+
+
+def omega_max(net: Network, masses) -> float:
+    """Largest normal-mode angular frequency ``sqrt(lambda_max(M^-1 H))`` at ``net``'s positions.
+
+    Lanczos (``scipy.sparse.linalg.eigsh``) on the mass-weighted sparse Hessian; a few
+    dozen sparse products.
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    H = mech.hessian(net)
+    w = sp.diags(np.repeat(1.0 / np.sqrt(np.asarray(masses, dtype=np.float64)), 2))
+    A = (w @ H @ w).tocsr()
+    if A.shape[0] <= 2:
+        lam = float(np.linalg.eigvalsh(A.toarray()).max())
+    else:
+        lam = float(spla.eigsh(A, k=1, which="LA", tol=1e-8, v0=np.ones(A.shape[0]),
+                               return_eigenvectors=False)[0])
+    return float(np.sqrt(max(lam, 0.0)))
+
+
+def stability_limit(damping: float) -> float:
+    """Largest ``dt * omega_max`` of the damped velocity Verlet scheme (module notes): 2 without
+    damping, 1.82 with it."""
+    return 2.0 if damping == 0 else 1.82
 
 
 def _tether_energy(pos, net: Network) -> float:
@@ -345,6 +375,17 @@ class DampedMDSolver:
         else:
             kinetic = 0.5 * float(np.sum(m[:, None] * v * v))
         fmax = mech.max_force(F)
+        omega = None
+        if stopped_by == "maxsteps":
+            # out of steps: was the step beyond the linear stability limit?  (an unstable mode that
+            # saturates keeps the energy below the guard, so it would otherwise pass as a slow run)
+            omega = omega_max(net.with_positions(pos), m)
+            limit = stability_limit(self.damping)
+            if h * omega > limit:
+                stopped_by = "unstable"
+                message = self._unstable_msg(
+                    f"no convergence in {step} MD steps (max|F| = {fmax:.3e}) with dt * omega_max = "
+                    f"{h * omega:.3f} above the linear stability limit {limit:g}")
         converged = bool(np.isfinite(fmax) and fmax <= self.ftol and stopped_by != "unstable")
         if converged and stopped_by in (None, "maxsteps"):
             message = "converged" if step else "already at equilibrium"
@@ -355,6 +396,8 @@ class DampedMDSolver:
                  "stopped_by": stopped_by, "stop_rule": self.stop_rule, "dt": h,
                  "damping": self.damping, "mass_source": mass_source,
                  "pair_list_rebuilds": rebuilds}
+        if omega is not None:
+            stats["omega_max"] = omega
         res = MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
                              message, history, self.method, stats)
         if step and not checks.ended_uphill(res, E_start) and self.certify:
