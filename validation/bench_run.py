@@ -7,8 +7,9 @@ cost at most half of one LAMMPS FIRE minimisation of the same network.
 Protocol (one process, interleaved so that both sides see the same machine load):
 
 * the default scene's network is built once (cached in ``validation/_work/``);
-* ``--repeats`` times: the whole protocol (:func:`agf_net.run.run_protocol`, no file
-  output) is timed, giving ms per equilibrium step = protocol wall time / equilibria;
+* ``--repeats`` times: the whole protocol (:func:`agf_net.run.run_protocol`, with the
+  snapshot and GSD writers of ``agf-net run``, frames kept for figures) is timed, giving
+  ms per equilibrium step = protocol wall time / equilibria;
   then LAMMPS FIRE (the tuned settings of ``validation/lammps_ref.py``) minimises
   ``--states`` of that run's constricted states (every k-th constriction, each from the
   previous equilibrium with the new diameters, exactly what the run's Newton solves);
@@ -57,15 +58,23 @@ def default_network():
 
 
 def timed_run(net, scene):
+    """The protocol as ``agf-net run`` runs it: snapshots and the GSD trajectory written (to a
+    temporary directory), every equilibrium kept for the figures (not drawn)."""
+    import tempfile
+
+    from agf_net.rundir import SnapshotWriter, TrajectoryWriter
+
     states = []
 
     def keep(kind, frame):
         if kind == "constriction":
             states.append(frame.network)
 
-    t0 = time.perf_counter()
-    res = run_protocol(net, scene, observers=[keep])
-    seconds = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as tmp:
+        writers = [SnapshotWriter(Path(tmp)), TrajectoryWriter(Path(tmp) / "trajectory.gsd", net.box)]
+        t0 = time.perf_counter()
+        res = run_protocol(net, scene, observers=[keep] + writers, keep_frames=True)
+        seconds = time.perf_counter() - t0
     equilibria = len(res.extremes)
     return res, seconds, equilibria, states
 

@@ -588,10 +588,10 @@ def findings(md_out, w0):
     b5, bad5 = largest_stable(md_out, 0.5)
     sig = [r for r in ROWS if r["section"] == "md" and r["case"] == "b=0.5" and r["value"] == bad5]
     out.append(f"* **Damped MD (b = 0.5)**: stable and converging up to dt = {b5:g} (h omega_max = {b5 * w0:.2f}); "
-               f"at dt = {bad5:g}: {sig[0]['outcome'] if sig else '?'} ({sig[0]['message'][:90] if sig else ''}). "
+               f"at dt = {bad5:g}: {sig[0]['outcome'] if sig else '?'} ({sig[0]['message'][:200] if sig else ''}). "
                "Far beyond the limit the energy guard fires within a few steps (`stopped_by = unstable`, "
                "the last finite checked state returned).")
-    lim = [r for r in ROWS if r["section"] == "md" and "linear stability limit" in r["message"]]
+    lim = [r for r in ROWS if r["section"] == "md" and "linear stability limit" in str(r.get("message", ""))]
     if lim:
         out.append("* **Just beyond the limit** (" + ", ".join(f"{r['case']}, dt = {r['value']:g}" for r in lim)
                    + ") the unstable mode saturates below the energy guard; the run ends at `maxsteps` and "
