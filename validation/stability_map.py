@@ -595,8 +595,8 @@ def findings(md_out, w0):
     if lim:
         out.append("* **Just beyond the limit** (" + ", ".join(f"{r['case']}, dt = {r['value']:g}" for r in lim)
                    + ") the unstable mode saturates below the energy guard; the run ends at `maxsteps` and "
-                   "is labelled `unstable` because dt * omega_max (Lanczos on the last state's mass-weighted "
-                   "Hessian) exceeds the scheme's linear stability limit.")
+                   "is labelled `unstable` because dt * omega_max (Lanczos on the mass-weighted "
+                   "Hessian of the first and last states) exceeds the scheme's linear stability limit.")
     nobad = [r for r in ROWS if r["section"] == "md" and r["outcome"].startswith("maxsteps, residual regrew")]
     if nobad:
         out.append("* **Gap in the MD guard**: " + "; ".join(

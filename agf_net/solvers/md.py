@@ -75,8 +75,8 @@ cannot fire for ``h omega_max <= sqrt(2)`` in the harmonic regime; beyond the li
 guard fires within a few hundred steps.  Just beyond the limit the unstable
 mode can saturate with the energy below the guard; such a run ends at
 ``maxsteps``, and is then labelled ``"unstable"`` when ``dt * omega_max``
-(:func:`omega_max`, Lanczos on the mass-weighted Hessian of the last state)
-exceeds :func:`stability_limit`.  A step below the limit that never converges
+(:func:`omega_max`, Lanczos on the mass-weighted Hessian, the larger of the
+first and the last state's) exceeds :func:`stability_limit`.  A step below the limit that never converges
 is reported by ``maxsteps``.
 
 Stopping rules
@@ -379,7 +379,7 @@ class DampedMDSolver:
         if stopped_by == "maxsteps":
             # out of steps: was the step beyond the linear stability limit?  (an unstable mode that
             # saturates keeps the energy below the guard, so it would otherwise pass as a slow run)
-            omega = omega_max(net.with_positions(pos), m)
+            omega = max(omega_max(net, m), omega_max(net.with_positions(pos), m))  # start and end
             limit = stability_limit(self.damping)
             if h * omega > limit:
                 stopped_by = "unstable"
