@@ -10,10 +10,11 @@ Each test forces one path and checks what the result says about it:
   strong 0.2 constriction): converged with the shifts recorded, or not converged with a message;
 * Newton with ``maxiter=1``; the one-step linear solver (``converged`` is honest);
 * the SPD factorisation (Newton's only indefiniteness detector) rejects an indefinite matrix;
-* saddles: a compressed ring whose straight state is a saddle -- Newton must not call it converged
-  (FIRE and the Equilibrator fallback still do: xfail, a known gap);
-* known gaps, as non-strict xfails naming the problem: FIRE ending far above its start energy with
-  huge steps, MD just beyond its time-step limit reported only as 'no convergence';
+* saddles: a compressed ring whose straight state is a saddle -- no method may call it converged
+  (FIRE, MD and L-BFGS certify their end point with one Cholesky);
+* FIRE ending far above its start energy with huge steps is not converged; MD just beyond its
+  time-step limit (the unstable mode saturates below the energy guard) is labelled unstable by
+  ``dt * omega_max`` against the scheme's linear stability limit;
 * non-finite input (two disks on top of each other): every method says so;
 * the run's Equilibrator raises :class:`ConvergenceError` instead of proceeding.
 
