@@ -91,31 +91,67 @@ the quench and the minimisers:
   an own L-BFGS (two-loop, m = 10): about 15 ms per iteration at N = 50000
   against 60-120 ms for SciPy's L-BFGS-B on the mechanics kernels (whose
   Fortran ``setulb`` alone costs 21 ms per iteration there).
+* Geometric decompression from above: each trial after the quench lowers
+  ``phi - phi_J`` by at most ``STAGED_STEP_RATIO = sqrt(10)`` (``E/N`` by 10x;
+  ``max_ratio`` can only make the steps smaller), about ten trials from the
+  quench (``E/N ~ 1e-4``) to the window.  Reason (measured, N = 5000): for a 10x
+  step in ``E/N`` the bilateral predictor below lands within a few per cent of
+  the aimed energy (seed 1: 9.8e-6, 9.1e-7, 9.2e-8, ..., 9.16e-14, then 1.415e-14
+  in the window), whereas for one step from a certified state at ``E/N = 3e-8``
+  aimed at ``1.4e-13`` the relaxed bilateral network has more than half of its
+  contacts tensile (4154 of 9801 left) and ``E/N = 4e-10``: a mass
+  rearrangement for L-BFGS to undo (the former protocol made such steps; one
+  of them cost 60000 L-BFGS iterations and 150 Newton steps, unconverged).
 * Each trial after the quench: (1) *bilateral predictor*: the contacts of the
-  last jammed state are made two-sided springs and the affinely rescaled state
-  is relaxed by Newton; near jamming the packing is almost isostatic and its
-  forces simply scale, so this puts the state next to the new minimum without
-  the mass contact opening that an affine decompression causes (N = 512: a
-  10x and a 100x reduction of ``phi - phi_J`` each converge in 2-3
-  factorisations); (2) L-BFGS on the true energy to ``1e-3 sqrt(2 e)``;
+  last state are made two-sided springs and the affinely rescaled state is
+  relaxed by Newton (at most 20 factorisations); near jamming the packing is
+  almost isostatic and, for small steps, its forces simply scale;
+  (2) L-BFGS on the true energy to ``1e-3 sqrt(2 e)``;
   (3) :class:`_RegNewton` (regularised Newton ``H + mu I``, ``mu = max(1e-10,
   max|F|, mu_tr)`` with a Levenberg-Marquardt trust term; Gauss-Newton Hessian
   when ``H + mu I`` is indefinite; secant line search on ``dE/dalpha`` with
-  force-based acceptance inside the energy's round-off); (4) near the window
-  :func:`polish`, which certifies as in the legacy path.  A trial that does not
-  reach its tolerance still serves as the start of the next one.
+  force-based acceptance inside the energy's round-off) to ``1e-6 sqrt(2 e)``
+  (to ``ftol`` near the window), at most 150 steps; (4) near the window (``E/N <= 10 e_high``) :func:`polish`,
+  which certifies as in the legacy path.  A trial that does not reach its
+  tolerance still serves as the start of the next one.  Every trial is relaxed
+  as far as these caps allow: a relaxation left unfinished is released later
+  (tried at N = 5000: intermediate trials with L-BFGS to only
+  ``1e-2 sqrt(2 e)``, or capped at 1000 iterations, and no Newton reached
+  ``E/N ~ 1e-12`` in 11-20 s, but the trials at the window then kept relaxing,
+  to ``E/N ~ 1e-15``-``1e-17`` in 60000 L-BFGS iterations each, and finally
+  unjammed; capping the intermediate Newton at 20 steps left those trials
+  uncertified and the end game then took 6-10 trials at the window, 112-117 s
+  in all).
 * Costs measured (2-core machine, other core busy; ``validation/bench_packing.py``):
-  N = 5000, seed 1: 83 s, 6 trials, 571 factorisations, 108k L-BFGS iterations
-  (legacy: > 25 min).  N = 50000, seed 1: *not* reached -- stopped unconverged
-  after 58 min (quench 101 s; first decompression 480 s; trials 3-5 900-1030 s
-  each, every one at the L-BFGS cap of 60000 iterations plus the Newton cap of
-  150; E/N = 1.0e-12, 9.5e-15, 2.1e-15).  Where the time goes: the
-  quench and the L-BFGS of the first decompression (tens of thousands of
-  iterations: contact changes, not conditioning, limit them -- a Cholesky
-  preconditioner did not help), and near the window the Newton iterations
-  (one CHOLMOD factorisation each, ~1 s at N = 50000): a near-isostatic
-  packing creeps along nearly flat, curved valleys where every step changes
-  contacts, so Newton converges linearly there.
+  N = 5000, seed 1: 84 s, 11 trials, 821 factorisations, 69k L-BFGS iterations
+  (the former few-large-steps protocol: 83 s, 6 trials, 571 factorisations,
+  108k L-BFGS iterations; legacy: > 25 min).  Single runs are chaotic: the
+  same protocol with the step ratio 3.1623 instead of ``sqrt(10)`` took 68 s.
+  N = 50000, seed 1: *not* reached.  The first three of about eleven trials
+  (``--max-minimizations 3``) took 577 s and end at ``E/N = 7.5e-7``, seven
+  decades above the window: quench 105 s (10257 L-BFGS iterations); trial 2
+  (10x in ``E/N``) 143 s, 8113 L-BFGS iterations, 66 factorisations; trial 3
+  329 s, 13983 L-BFGS iterations, 170 factorisations (Newton at its cap).  At
+  N = 5000 the same two trials take 4 s and 7 s (3429 and 7012 L-BFGS
+  iterations, 30 and 31 factorisations).  A full run would take well over
+  30 min.  The former protocol stopped unconverged after 58 min (quench 101 s,
+  first decompression 480 s, trials 3-5 at the caps, 900-1030 s each).
+* Where the time goes.  Per trial, N = 50000 costs 35-50x N = 5000: an L-BFGS
+  iteration takes 12.5 ms (force evaluation 7.6 ms, the two-loop recursion
+  ~5 ms, memory bound) against ~0.7 ms, a CHOLMOD factorisation 0.75 s, and
+  the iteration counts grow with N (more rearrangements per trial).  Near the
+  window the L-BFGS end states lie on slow relaxation paths, not next to
+  minima: from a state at ``E/N = 1.07e-13``, ``max|F| = 4e-10`` (N = 5000),
+  60000 more L-BFGS iterations (43 s) lower ``E`` by 3.4 % and are still
+  going, 150 Newton steps (4.5 s) by 0.3 % with ``max|F|`` jumping between
+  1e-11 and 1e-7 (every step changes contacts), FIRE (60000 steps) by < 0.01 %.
+  Also tried without success: Newton on the true energy right after the
+  predictor (``max|F|`` stays at ``1e-3``-``1e-5``); an active-set Newton
+  (contacts frozen as two-sided springs, set updated after each solve: the
+  inner solves do not converge in 30 steps and the set changes by thousands of
+  contacts per round after a decompression).  A spatial (cell) ordering of
+  the disks makes force evaluations at N = 50000 35 % cheaper (4.6 ms instead
+  of 7.1 ms) but changes the chaotic trajectory and was not kept.
 """
 from __future__ import annotations
 
@@ -509,7 +545,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
     newton_rel : float
         NewtonSolver stops at ``max|F| <= newton_rel * sqrt(2 E/N)`` before the polish.
     max_ratio : float
-        Largest reduction of ``phi - phi_J`` in one trial.
+        Largest reduction of ``phi - phi_J`` in one trial (the staged path caps it at
+        ``STAGED_STEP_RATIO = sqrt(10)``, i.e. 10x in ``E/N``).
     method : {"auto", "legacy", "staged"}
         ``"auto"``: ``"legacy"`` below ``STAGED_FROM = 5000`` disks, ``"staged"`` from
         there on (see the module docstring, "Large systems").  ``phi_start``, ``dphi``,
@@ -958,9 +995,14 @@ def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=Fal
     return out
 
 
+STAGED_STEP_RATIO = math.sqrt(10.0)  # staged path: largest reduction of phi - phi_J per trial (E/N: 10x)
+
+
 def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimizations, ftol,
                            progress, shift_floor, max_ratio, t0):
     unit = rng.random((n, 2))
+    # geometric decompression: at most STAGED_STEP_RATIO in phi - phi_J (10x in E/N) per trial
+    max_ratio = min(float(max_ratio), STAGED_STEP_RATIO)
     opts = {"lbfgs_quench": 1e-8, "lbfgs_maxiter": 60000, "e_zero": 1e-4 * e_low,
             "e_final": 10.0 * e_high, "newton_maxiter": 150, "predictor_maxiter": 20,
             "shift_floor": float(shift_floor)}

@@ -6,12 +6,15 @@ Usage::
     python validation/bench_packing.py --n 50000       # one size (may take long: run with nohup)
     python validation/bench_packing.py --n 512 5000 50000 --seed 1 2
     python validation/bench_packing.py --n 5000 --method legacy   # force one path
+    python validation/bench_packing.py --n 50000 --max-minimizations 3   # stop after 3 trials
 
 Prints one row per packing (N, seed, method, seconds, minimisations, phi, E/N,
 max|F|, ftol, stable, converged, factorisations, L-BFGS and Newton iterations)
 and writes them to ``validation/bench_packing.csv``;
 rows already in the file for other (N, seed) pairs are kept, so sizes can be
-run separately.  Each trial minimisation is reported on stderr as it ends.
+run separately.  ``--max-minimizations`` stops a long run after that many trials;
+its row then shows ``converged = False`` and the state reached (the last trial's
+costs are in the totals).  Each trial minimisation is reported on stderr as it ends.
 Timings are wall-clock on whatever else the machine is running.
 """
 from __future__ import annotations
@@ -35,7 +38,7 @@ FIELDS = ["n", "seed", "method", "seconds", "minimizations", "phi", "energy_per_
           "stable", "converged", "factorizations", "lbfgs_iterations", "newton_iterations", "date", "host"]
 
 
-def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto") -> dict:
+def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40) -> dict:
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
@@ -43,7 +46,8 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto") -> dic
             print(f"  [N={n} seed={seed}] trial {count}: phi = {phi:.10f}  E/N = {e:.3e}  "
                   f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
 
-    p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method)
+    p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method,
+                       max_minimizations=max_minimizations)
     used = "staged" if "factorizations" in (p.trials[0] if p.trials else {}) else "legacy"
     if not quiet:
         for k, t in enumerate(p.trials, 1):
@@ -87,13 +91,15 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no per-trial lines on stderr")
     ap.add_argument("--method", default="auto", choices=["auto", "legacy", "staged"],
                     help="jammed_packing(method=...); auto: staged from N = 5000 on")
+    ap.add_argument("--max-minimizations", type=int, default=40,
+                    help="jammed_packing(max_minimizations=...) (default 40); fewer stops a long run early")
     args = ap.parse_args(argv)
     rows = []
     header = f"{'N':>7} {'seed':>4} {'seconds':>9} {'minim.':>6} {'phi':>10} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'stable':>6} {'conv':>5}"
     print(header, flush=True)
     for n in args.n:
         for seed in args.seed:
-            r = run_one(n, seed, args.quiet, args.method)
+            r = run_one(n, seed, args.quiet, args.method, args.max_minimizations)
             rows.append(r)
             print(f"{r['n']:>7} {r['seed']:>4} {r['seconds']:>9.2f} {r['minimizations']:>6} {r['phi']:>10.10} "
                   f"{r['energy_per_disk']:>10} {r['max_force']:>9} {r['ftol']:>8} {str(r['stable']):>6} "

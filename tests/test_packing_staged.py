@@ -1,0 +1,65 @@
+"""The large-N packing path (``method="staged"``) on a small system: convergence, window,
+stability certificate, order of the returned disks and bit-for-bit determinism."""
+import numpy as np
+import pytest
+
+from agf_net import mechanics as mech
+from agf_net.box import Box
+from agf_net.network import Network
+from agf_net.packing import (STAGED_STEP_RATIO, bidisperse_diameters, default_ftol, jammed_packing,
+                             polish)
+
+N = 400
+
+
+@pytest.fixture(scope="module")
+def staged():
+    return jammed_packing(N, np.random.default_rng(7), method="staged")
+
+
+def _net(p):
+    return Network(p.pos, p.diam, np.zeros((0, 2), np.int64), Box(p.box.lengths, (True, True)))
+
+
+def test_converged_in_window_and_certified(staged):
+    p = staged
+    assert p.converged and p.stable
+    assert 1e-14 <= p.energy_per_disk <= 2e-14
+    assert p.ftol == default_ftol(p.box.lengths[0])
+    assert p.max_force <= p.ftol
+    assert 0.80 < p.phi < 0.88
+    assert np.all(p.pos >= 0) and np.all(p.pos < p.box.lengths)
+    assert p.minimizations == len(p.trials) >= 2
+    assert p.trials[-1]["kind"] == "jammed"
+    assert all("factorizations" in t and "predictor_iterations" in t for t in p.trials)
+
+
+def test_geometric_decompression_steps(staged):
+    """After the quench each trial lowers E/N by at most ~10x (phi - phi_J by sqrt(10)),
+    apart from trials that unjam."""
+    es = [t["energy_per_disk"] for t in staged.trials if t["kind"] != "unjammed"]
+    assert STAGED_STEP_RATIO == pytest.approx(np.sqrt(10.0))
+    for a, b in zip(es, es[1:]):
+        assert b > a / 10.0**1.6  # the jamming estimate is good to tens of per cent
+
+
+def test_independent_check_reference_kernels(staged):
+    """Energy, forces and the certificate recomputed here, in the order of diam."""
+    p = staged
+    assert np.array_equal(p.diam, bidisperse_diameters(N))
+    net = _net(p)
+    E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
+    assert E / p.n == pytest.approx(p.energy_per_disk, rel=1e-9)
+    assert mech.max_force(F) <= p.ftol
+    _, _, fmax, stable, _ = polish(net, p.ftol, maxiter=0)
+    assert stable and fmax <= p.ftol
+    w = np.linalg.eigvalsh(mech.hessian(net).toarray())
+    assert w[0] > -1e-10 * w[-1]
+
+
+def test_same_seed_same_packing_bit_for_bit(staged):
+    q = jammed_packing(N, np.random.default_rng(7), method="staged")
+    assert np.array_equal(q.pos, staged.pos)
+    assert q.phi == staged.phi and q.energy_per_disk == staged.energy_per_disk
+    assert q.minimizations == staged.minimizations
+    assert [t["energy_per_disk"] for t in q.trials] == [t["energy_per_disk"] for t in staged.trials]
