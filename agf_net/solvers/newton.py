@@ -30,8 +30,9 @@ preconditioner that predates the minimisation is refreshed by one
 factorisation, so that the remaining tight solves take one or two CG
 iterations each; the pinned disk is kept across pair-list rebuilds so that a
 factorisation stays usable.  At N = 512 this takes about one factorisation
-and ten CG iterations per equilibrium (``validation/bench_equilibrium.py``).  Because CG started from the
-gradient may never see a negative-curvature direction, an end point whose last
+and ten CG iterations per equilibrium (``validation/bench_equilibrium.py``).
+Because CG started from the gradient may never see a negative-curvature
+direction, an end point whose last
 factorisation needed a shift is certified by one more factorisation
 (:meth:`NewtonSolver.certify`); a saddle is reported as not converged.
 
