@@ -139,6 +139,24 @@ print('ok')
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
 
 
+def constriction_sequence(net, solvers: dict, disks):
+    """Constrict ``disks`` one by one (factor 0.6), each solver from its own last equilibrium.
+
+    Returns the final networks and, per solver, the sums of its numeric ``stats`` entries.
+    """
+    states = {k: net for k in solvers}
+    totals = {k: {} for k in solvers}
+    for i in disks:
+        for k, s in solvers.items():
+            res = s.minimize(constrict(states[k], [int(i)], 0.6))
+            assert res.converged, (k, res.message)
+            states[k] = res.network
+            for key, v in res.stats.items():
+                if isinstance(v, (int, float)) and not isinstance(v, bool):
+                    totals[k][key] = totals[k].get(key, 0) + v
+    return states, totals
+
+
 def test_krylov_chord_and_plain_newton_reach_the_same_equilibrium(eq64):
     """Three independent step strategies on one constriction sequence: same minima, and the
     factorisation-preconditioned CG needs fewer factorisations than plain Newton."""
@@ -146,14 +164,8 @@ def test_krylov_chord_and_plain_newton_reach_the_same_equilibrium(eq64):
     active = np.flatnonzero(net.state == ACTIVE)[:4] if net.state is not None else [0, 5, 9, 13]
     solvers = {"krylov": NewtonSolver(ftol=1e-12), "chord": NewtonSolver(ftol=1e-12, krylov=False),
                "plain": NewtonSolver(ftol=1e-12, chord=False)}
-    states = {k: net for k in solvers}
-    facs = {k: 0 for k in solvers}
-    for i in active:
-        for k, s in solvers.items():
-            res = s.minimize(constrict(states[k], [int(i)], 0.6))
-            assert res.converged, (k, res.message)
-            states[k] = res.network
-            facs[k] += res.stats["factorizations"]
+    states, totals = constriction_sequence(net, solvers, active)
+    facs = {k: totals[k]["factorizations"] for k in solvers}
     ref = states["plain"]
     for k in ("krylov", "chord"):
         d = ref.box.minimum_image(states[k].pos - ref.pos)
@@ -189,19 +201,10 @@ def test_preconditioner_refresh_keeps_the_minimum_and_saves_cg(eq64):
     net = eq64.network
     active = [0, 5, 9, 13, 21, 30]
     solvers = {"refresh": NewtonSolver(ftol=1e-12), "never": NewtonSolver(ftol=1e-12, refresh_ratio=0.0)}
-    states = {k: net for k in solvers}
-    cg = {k: 0 for k in solvers}
-    refreshes = 0
-    for i in active:
-        for k, s in solvers.items():
-            res = s.minimize(constrict(states[k], [int(i)], 0.6))
-            assert res.converged, (k, res.message)
-            states[k] = res.network
-            cg[k] += res.stats["krylov_iterations"]
-            if k == "refresh":
-                refreshes += res.stats["refreshes"]
-            else:
-                assert res.stats["refreshes"] == 0
+    states, totals = constriction_sequence(net, solvers, active)
+    cg = {k: totals[k]["krylov_iterations"] for k in solvers}
+    refreshes = totals["refresh"]["refreshes"]
+    assert totals["never"]["refreshes"] == 0
     d = net.box.minimum_image(states["refresh"].pos - states["never"].pos)
     assert np.abs(d - d.mean(axis=0)).max() < 1e-8
     assert refreshes >= 1 and cg["refresh"] < cg["never"], (refreshes, cg)
