@@ -28,15 +28,12 @@ def harmonic(r: np.ndarray, d: np.ndarray, eps: float = 1.0):
     >>> harmonic(np.array([0.9]), np.array([1.0]))[0]
     array([0.005])
     """
-    x = 1.0 - r / d
-    e = 0.5 * eps * x * x
-    de = -eps * x / d
-    d2e = eps / (d * d)
-    return e, de, d2e
+    e, de = harmonic_force(r, d, eps)
+    return e, de, eps / (d * d)
 
 
 def harmonic_force(r: np.ndarray, d: np.ndarray, eps: float = 1.0):
-    """``V`` and ``dV/dr`` only (what forces need), computed as in :func:`harmonic`."""
+    """``V`` and ``dV/dr`` only (what forces need; :func:`harmonic` adds ``d2V/dr2``)."""
     x = 1.0 - r / d
     return 0.5 * eps * x * x, -eps * x / d
 

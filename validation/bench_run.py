@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import platform
 import statistics
 import sys
@@ -159,7 +160,7 @@ def main(argv=None):
         print(f"LAMMPS FIRE on the run's first 10 constricted states (networks close to the initial one; "
               f"FIRE slows down as constricted chains soften the network): {fire10:.2f} ms -> ratio "
               f"{fire10 / step:.2f} (per-repeat " + ", ".join(f"{r['fire_first10_over_step']:.2f}" for r in rows) + ")")
-    stamp = {"date": time.strftime("%Y-%m-%d %H:%M"), "host": f"{platform.node()} ({__import__('os').cpu_count()} cpu)"}
+    stamp = {"date": time.strftime("%Y-%m-%d %H:%M"), "host": f"{platform.node()} ({os.cpu_count()} cpu)"}
     fields = list(rows[0]) + list(stamp)
     with open(args.out, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields)

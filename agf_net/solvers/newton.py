@@ -304,7 +304,7 @@ class NewtonSolver:
         """
         return min(self.krylov_eta, max(fmax ** self.krylov_power, 0.1 * self.ftol / fmax))
 
-    def _stale(self, stats, nfac0, last_cg, fmax, fmax0) -> bool:
+    def _stale(self, nfac0, last_cg, fmax, fmax0) -> bool:
         """Refresh the preconditioner (one factorisation) at this iteration?
 
         Once per minimisation, when the factorisation still predates it, the residual has
@@ -402,7 +402,7 @@ class NewtonSolver:
                 break
             it += 1
             step = None
-            if reuse and self.krylov and self._stale(stats, nfac0, last_cg, fmax, history[0]):
+            if reuse and self.krylov and self._stale(nfac0, last_cg, fmax, history[0]):
                 reuse = False  # refresh the preconditioner now that the large nonlinear steps are done
                 stats["refreshes"] += 1
             if reuse and self.krylov:
