@@ -7,7 +7,8 @@ imported under another name, so both versions see the same machine load:
   from the previous equilibrium), each disk relaxed by the old and then the new NewtonSolver;
   reported: medians and the median of the paired ratios;
 * runs: the default protocol (N = 512, beta = 1e4, to n = 100, no file output), alternately;
-  reported: ms per equilibrium step of each, and whether the event sequences are identical.
+  reported: ms per equilibrium step of each, whether the event sequences are identical, and
+  the CHOLMOD factorisations per equilibrium.
 
 Usage::
 
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
         net = default_network()
         onet = to_old(net)
         runs = {"old": [], "new": []}
-        events = {}
+        events, facs = {}, {}
         for _ in range(args.runs):
             for name in ("old", "new"):
                 t0 = time.perf_counter()
@@ -100,11 +101,14 @@ def main(argv=None) -> int:
                     res = run_protocol(net, default_scene())
                 runs[name].append(1e3 * (time.perf_counter() - t0) / len(res.extremes))
                 events[name] = [(e.step, e.particle) for e in res.events]
+                st = res.solver_stats
+                facs[name] = st.get("factorizations", float("nan")) / max(st.get("equilibria", 1), 1)
         mo, mn = statistics.median(runs["old"]), statistics.median(runs["new"])
         print(f"default run, ms per equilibrium step (median of {args.runs}): {args.rev} {mo:.2f} "
               f"({', '.join(f'{x:.2f}' for x in runs['old'])}), this checkout {mn:.2f} "
               f"({', '.join(f'{x:.2f}' for x in runs['new'])}); ratio {mo / mn:.2f}; "
-              f"event sequences identical: {events['old'] == events['new']}")
+              f"event sequences identical: {events['old'] == events['new']}; factorisations per "
+              f"equilibrium {facs['old']:.2f} vs {facs['new']:.2f}")
     return 0
 
 
