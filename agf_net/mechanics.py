@@ -13,6 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import pair as pairlaw
+from .spkernels import csr_matvec, csr_matvecs
 from .network import Network, pairs_within
 
 
@@ -93,10 +94,10 @@ def _scatter_matrix(i, j, n):
 def _contact_distance(net: Network, plist: PairList) -> np.ndarray:
     """``d_ij = (d_i + d_j)/2`` of the pairs, cached on the list while the diameters are unchanged."""
     c = plist._dij
-    if c is not None and c[0] is net.diam and np.array_equal(c[1], net.diam):
+    if c is not None and c[0] is net.diam and c[1] == net.diam.tobytes():  # bytes: a cheap memcmp
         return c[2]
     dij = 0.5 * (np.take(net.diam, plist.i) + np.take(net.diam, plist.j))
-    plist._dij = (net.diam, net.diam.copy(), dij)
+    plist._dij = (net.diam, net.diam.tobytes(), dij)
     return dij
 
 
@@ -146,7 +147,7 @@ def energy_forces(pos, net: Network, plist: PairList):
         e, de = pairlaw.harmonic_force(r, dij)
         coef = np.where(on, de / r, 0.0)
     # force on i of each pair (dE/dx_i = -de * n), summed onto the disks by one sparse product
-    forces = plist.scatter @ (coef[:, None] * dr)
+    forces = csr_matvecs(plist.scatter, coef[:, None] * dr)
     total = float(np.sum(e[on]))
     if net.has_tethers:
         u = _tether_disp(pos, net)
@@ -348,6 +349,7 @@ class PatternAssembler:
         src = np.where(found, order[at], 0)  # list pair of each pattern pair
         self.covers = np.zeros(len(keys), dtype=bool)
         self.covers[src[found]] = True
+        self.uncovered = np.flatnonzero(~self.covers)  # list pairs without a slot (all non-bonded)
         pp, comp = np.divmod(self._cols, 4)
         # a pattern pair absent from the list contributes an exact zero (weight 0)
         vals = np.where(found[pp], self._vals, 0.0)
@@ -358,7 +360,7 @@ class PatternAssembler:
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """The pattern's matrix (written in place) from the list's blocks ``K`` (P, 2, 2)."""
         pat = self.pattern
-        data = self._M @ K.reshape(-1)
+        data = csr_matvec(self._M, K.reshape(-1))
         if diag_extra is not None:
             data[self._extra_dst] += np.take(diag_extra, self._extra_src)
         if pat._matrix is None:

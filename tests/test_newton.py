@@ -208,3 +208,49 @@ def test_preconditioner_refresh_keeps_the_minimum_and_saves_cg(eq64):
     d = net.box.minimum_image(states["refresh"].pos - states["never"].pos)
     assert np.abs(d - d.mean(axis=0)).max() < 1e-8
     assert refreshes >= 1 and cg["refresh"] < cg["never"], (refreshes, cg)
+
+
+def _floppy_reference(pos, net, plist):
+    """floppy_diagonal computed from scratch (no cache): every interacting pair of every disk."""
+    from agf_net.solvers.newton import FLOPPY_SHIFT
+
+    _, r, dij, on = mech._geometry(pos, net, plist)
+    ii, jj = plist.i[on], plist.j[on]
+    deg = np.bincount(ii, minlength=net.n) + np.bincount(jj, minlength=net.n)
+    bdeg = np.bincount(net.bonds.ravel(), minlength=net.n)
+    weak = (bdeg <= 1) & (deg <= 1)
+    t = -(1.0 - r[on] / dij[on]) / dij[on] / r[on]  # V'(r)/r
+    tmin = np.zeros(net.n)
+    np.minimum.at(tmin, ii, t)
+    np.minimum.at(tmin, jj, t)
+    return np.repeat(np.where(weak, FLOPPY_SHIFT - 2.0 * tmin, 0.0), 2), weak
+
+
+def test_floppy_diagonal_cache_matches_a_direct_computation():
+    """The dangling-disk shift is cached per contact set: a cache hit at moved positions and a
+    new contact that turns the dangling disk into a supported one give the direct result."""
+    from agf_net.box import Box
+    from agf_net.network import Network
+    from agf_net.solvers.newton import floppy_diagonal
+
+    # a bonded triangle, a disk hanging on one bond (compressed), two disks with no partner
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.87], [0.5, 1.8], [0.5, -1.05], [2.05, 0.0]])
+    bonds = np.array([[0, 1], [1, 2], [0, 2], [2, 3]])
+    net = Network(pos, np.ones(6), bonds, Box([8.0, 8.0], (True, False)))
+    plist = mech.PairList(net, skin=1.0)  # no rebuild below: the cache of one list is tested
+    ref, weak = _floppy_reference(pos, net, plist)
+    assert weak[[3, 4, 5]].all() and not weak[:3].any()
+    np.testing.assert_array_equal(floppy_diagonal(pos, net, plist), ref)
+    moved = pos + np.array([[0, 0], [0, 0], [0, 0], [0.01, -0.03], [0, 0], [0, 0]])
+    np.testing.assert_array_equal(floppy_diagonal(moved, net, plist), _floppy_reference(moved, net, plist)[0])
+    touch = moved.copy()
+    touch[5] = [1.9, 0.0]  # disk 5 now overlaps disk 1: one non-bonded contact
+    ref2, weak2 = _floppy_reference(touch, net, plist)
+    assert weak2[5] and ref2[10] > ref[10]  # still dangling (one partner), now with a compressed contact
+    np.testing.assert_array_equal(floppy_diagonal(touch, net, plist), ref2)
+    touch = touch.copy()  # a new array: geometry is cached per position array
+    touch[4] = [0.5, -0.8]  # disk 4 overlaps 0 and 1: two partners, no longer dangling
+    ref3, weak3 = _floppy_reference(touch, net, plist)
+    assert not weak3[4] and weak3[5]
+    np.testing.assert_array_equal(floppy_diagonal(touch, net, plist), ref3)
+    assert not plist.update(touch) and plist.epoch == 0

@@ -5,10 +5,12 @@ imported under another name, so both versions see the same machine load:
 
 * equilibria: the constriction sequence of ``bench_equilibrium.py`` (N = 512, factor 0.6, each
   from the previous equilibrium), each disk relaxed by the old and then the new NewtonSolver;
-  reported: medians and the median of the paired ratios;
+  reported: medians, the median of the paired ratios and whether the last equilibrium is
+  identical byte for byte;
 * runs: the default protocol (N = 512, beta = 1e4, to n = 100, no file output), alternately;
-  reported: ms per equilibrium step of each, whether the event sequences are identical, and
-  the CHOLMOD factorisations per equilibrium.
+  reported: ms per equilibrium step of each, whether the event sequences and the final
+  states (positions and stresses, byte for byte) are identical, and the CHOLMOD
+  factorisations per equilibrium.
 
 Usage::
 
@@ -86,12 +88,14 @@ def main(argv=None) -> int:
                 print("error: an equilibrium did not converge", file=sys.stderr)
                 return 1
         ratio = statistics.median(a / b for a, b in zip(t_old, t_new))
+        same_eq = ro.network.pos.tobytes() == rn.network.pos.tobytes()
         print(f"equilibria (N = 512, {len(picks)} constrictions): {args.rev} {1e3 * statistics.median(t_old):.2f} ms, "
-              f"this checkout {1e3 * statistics.median(t_new):.2f} ms; median paired ratio {ratio:.2f}")
+              f"this checkout {1e3 * statistics.median(t_new):.2f} ms; median paired ratio {ratio:.2f}; "
+              f"last equilibrium bit-identical: {same_eq}")
         net = default_network()
         onet = to_old(net)
         runs = {"old": [], "new": []}
-        events, facs = {}, {}
+        events, facs, final = {}, {}, {}
         for _ in range(args.runs):
             for name in ("old", "new"):
                 t0 = time.perf_counter()
@@ -101,13 +105,15 @@ def main(argv=None) -> int:
                     res = run_protocol(net, default_scene())
                 runs[name].append(1e3 * (time.perf_counter() - t0) / len(res.extremes))
                 events[name] = [(e.step, e.particle) for e in res.events]
+                final[name] = res.final.network.pos.tobytes() + res.final.stress.tobytes()
                 st = res.solver_stats
                 facs[name] = st.get("factorizations", float("nan")) / max(st.get("equilibria", 1), 1)
         mo, mn = statistics.median(runs["old"]), statistics.median(runs["new"])
         print(f"default run, ms per equilibrium step (median of {args.runs}): {args.rev} {mo:.2f} "
               f"({', '.join(f'{x:.2f}' for x in runs['old'])}), this checkout {mn:.2f} "
               f"({', '.join(f'{x:.2f}' for x in runs['new'])}); ratio {mo / mn:.2f}; "
-              f"event sequences identical: {events['old'] == events['new']}; factorisations per "
+              f"event sequences identical: {events['old'] == events['new']}; final state (positions, "
+              f"stress) bit-identical: {final['old'] == final['new']}; factorisations per "
               f"equilibrium {facs['old']:.2f} vs {facs['new']:.2f}")
     return 0
 

@@ -13,16 +13,12 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from ..spkernels import lower_symmetric_matvec  # noqa: F401  (re-exported for the solvers)
+
 try:  # pragma: no cover - depends on the installation
     from sksparse import cholmod as _cholmod
 except Exception:  # ImportError, or a broken shared library
     _cholmod = None
-
-try:  # SciPy's compiled sparse kernels, called without the dispatch of ``@`` (about 2x at N = 512)
-    from scipy.sparse import _sparsetools as _st
-    _st.csc_matvec, _st.csr_matvec  # noqa: B018
-except Exception:  # pragma: no cover - a SciPy without them
-    _st = None
 
 HAVE_CHOLMOD = _cholmod is not None
 _warned = False
@@ -127,25 +123,3 @@ class SPDSolver:
         return {"backend": self.backend, "analyses": self.n_analyze,
                 "factorizations": self.n_factor, "solves": self.n_solve}
 
-
-def lower_symmetric_matvec(H: sp.csc_matrix):
-    """``x -> A x`` for the symmetric ``A`` whose lower triangle (diagonal included) is ``H``.
-
-    ``A x = L x + L^T x - diag(H) x``; the CSC arrays of ``H`` read as CSR are those of
-    ``H^T``, so both products run on the same arrays without a transpose.  Valid while
-    ``H``'s data are unchanged in place or only overwritten with the same pattern.
-    """
-    n = H.shape[0]
-    indptr, indices, data = H.indptr, H.indices, H.data
-    d = data[indptr[:-1]]  # sorted lower CSC: each column starts at its diagonal
-    if _st is None:  # pragma: no cover
-        HT = H.T
-        return lambda x: H @ x + HT @ x - d * x
-
-    def mv(x):
-        y = np.zeros(n)
-        _st.csc_matvec(n, n, indptr, indices, data, x, y)
-        _st.csr_matvec(n, n, indptr, indices, data, x, y)
-        y -= d * x
-        return y
-    return mv

@@ -83,24 +83,33 @@ def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
         # only disks with at most one bond can be dangling; their pairs, once per pair list
         bdeg = np.bincount(plist.bonds.ravel(), minlength=n) if len(plist.bonds) else np.zeros(n, np.int64)
         cand = bdeg <= 1
-        cache = plist._floppy = (cand, np.flatnonzero(cand[plist.i] | cand[plist.j]))
-    cand, touch = cache
+        cache = plist._floppy = [cand, np.flatnonzero(cand[plist.i] | cand[plist.j]), None]
+    cand, touch, last = cache
     if not cand.any():
         return None
-    idx = touch[on[touch]]  # every interacting pair of a candidate disk
-    ii, jj = plist.i[idx], plist.j[idx]
-    deg = np.bincount(ii, minlength=n) + np.bincount(jj, minlength=n)
-    weak = cand & (deg <= 1)
-    if net.has_tethers:
-        weak &= net.tether_k == 0
+    ont = on[touch]
+    key = ont.tobytes()
+    if last is not None and last[0] == key and not net.has_tethers:
+        _, weak, owner, owned = last  # the same contacts as last time: the same dangling disks
+    else:
+        idx = touch[ont]  # every interacting pair of a candidate disk
+        ii, jj = plist.i[idx], plist.j[idx]
+        deg = np.bincount(ii, minlength=n) + np.bincount(jj, minlength=n)
+        weak = cand & (deg <= 1)
+        if net.has_tethers:
+            weak &= net.tether_k == 0
+        # a dangling disk has at most one interacting pair: its owner end(s) and that pair
+        wi, wj = weak[ii], weak[jj]
+        owner = np.concatenate([ii[wi], jj[wj]])
+        owned = np.concatenate([idx[wi], idx[wj]])
+        cache[2] = (key, weak, owner, owned)
     if not weak.any():
         return None
-    _, de, _ = pairlaw.harmonic(r[idx], dij[idx])
-    t = de / r[idx]
-    tmin = np.zeros(n)
-    np.minimum.at(tmin, ii, t)
-    np.minimum.at(tmin, jj, t)
-    mu = np.where(weak, FLOPPY_SHIFT - 2.0 * tmin, 0.0)
+    mu = np.where(weak, FLOPPY_SHIFT, 0.0)  # no partner: FLOPPY_SHIFT - 2 * 0
+    if owned.size:
+        _, de = pairlaw.harmonic_force(r[owned], dij[owned])
+        t = de / r[owned]
+        mu[owner] = FLOPPY_SHIFT - 2.0 * np.minimum(t, 0.0)
     return np.repeat(mu, 2)
 
 
@@ -238,7 +247,7 @@ class NewtonSolver:
             asm = self._assembler = mech.PatternAssembler(pat, self._pattern_keys(net), plist)
         elif asm.epoch != plist.epoch:
             asm.bind(plist)
-        if pat is not None and np.any(on & ~asm.covers):
+        if pat is not None and np.any(on[asm.uncovered]):
             pat = None  # a non-bonded contact outside the pattern
         if pat is None:
             nb = np.flatnonzero(~plist.bonded & on)
