@@ -20,9 +20,13 @@ from .network import Network, pairs_within
 class PairList:
     """Bonds plus non-bonded candidate pairs within ``max(d) + skin`` (a Verlet list).
 
-    The candidate list stays valid while no disk has moved more than
-    ``skin / 2`` since it was built (diameters only shrink in this model, which
-    keeps it valid under constriction).  ``epoch`` increments on every rebuild,
+    The candidate list stays valid while no two disks have moved by more than
+    ``skin`` together since it was built: a pair outside the list started more than
+    ``max(d) + skin`` apart, so it can only come into contact once the sum of its two
+    displacements exceeds ``skin``, and that sum is at most the sum of the two largest
+    displacements.  (Diameters only shrink in this model, which keeps it valid under
+    constriction.)  ``max_disp`` is half that sum at the last check (a bound that grows
+    by at most the largest step of any disk).  ``epoch`` increments on every rebuild,
     so sparsity patterns keyed on it can be reused in between.
 
     Parameters
@@ -60,7 +64,7 @@ class PairList:
         self.bonded[: len(self.bonds)] = True
         self.ref_pos = np.array(pos, dtype=np.float64, copy=True)
         self.epoch += 1
-        self.max_disp = 0.0  # largest displacement from ref_pos at the last check
+        self.max_disp = 0.0  # half the sum of the two largest displacements from ref_pos (last check)
         self._geom = None
         self._floppy = None
 
@@ -70,11 +74,16 @@ class PairList:
         if grew:
             self._max_diam = float(diam.max())
         disp = pos - self.ref_pos
-        m = float(np.max(np.einsum("ij,ij->i", disp, disp))) if len(disp) else 0.0
-        if grew or m > (0.5 * self.skin) ** 2:
+        if len(disp) >= 2:
+            sq = np.einsum("ij,ij->i", disp, disp)
+            top = np.partition(sq, len(sq) - 2)[-2:]  # the two largest squared displacements
+            m = 0.5 * (float(top[0]) ** 0.5 + float(top[1]) ** 0.5)
+        else:
+            m = float(np.sqrt(np.sum(disp * disp)))
+        if grew or m > 0.5 * self.skin:
             self.rebuild(pos)
             return True
-        self.max_disp = m ** 0.5
+        self.max_disp = m
         return False
 
 
