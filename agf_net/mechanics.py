@@ -13,7 +13,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import pair as pairlaw
-from .spkernels import csr_matvec, csr_matvecs
+from .spkernels import RawCSR, csr_matvec, csr_matvecs
 from .network import Network, pairs_within
 
 
@@ -97,7 +97,7 @@ def _scatter_matrix(i, j, n):
     cols = np.concatenate([np.arange(npair), np.arange(npair)])[order]
     vals = np.concatenate([np.ones(npair), -np.ones(npair)])[order]
     indptr = np.concatenate([[0], np.cumsum(np.bincount(ends, minlength=n))])
-    return sp.csr_matrix((vals, cols, indptr), shape=(n, npair))
+    return RawCSR(vals, cols, indptr, (n, npair))
 
 
 def _contact_distance(net: Network, plist: PairList) -> np.ndarray:
@@ -343,6 +343,7 @@ class PatternAssembler:
         order = np.argsort(rows, kind="stable")
         self._indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=pattern.nnz))])
         self._cols, self._vals = cols[order], vals[order]
+        self._pp, self._comp = np.divmod(self._cols, 4)  # pattern pair and component of each entry
         aa = (ab == 0) | (ab == 3)
         self._extra_dst = pattern._diag_dst[aa]
         self._extra_src = (2 * q + (ab == 3))[aa]
@@ -359,11 +360,11 @@ class PatternAssembler:
         self.covers = np.zeros(len(keys), dtype=bool)
         self.covers[src[found]] = True
         self.uncovered = np.flatnonzero(~self.covers)  # list pairs without a slot (all non-bonded)
-        pp, comp = np.divmod(self._cols, 4)
+        pp = self._pp
         # a pattern pair absent from the list contributes an exact zero (weight 0)
         vals = np.where(found[pp], self._vals, 0.0)
-        self._M = sp.csr_matrix((vals, 4 * src[pp] + comp, self._indptr),
-                                shape=(self.pattern.nnz, 4 * max(len(keys), 1)))
+        self._M = RawCSR(vals, 4 * src[pp] + self._comp, self._indptr,
+                         (self.pattern.nnz, 4 * max(len(keys), 1)))
         self.epoch = plist.epoch
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:

@@ -18,20 +18,49 @@ except Exception:  # pragma: no cover - a SciPy without them
     _st = None
 
 
-def csr_matvec(A: sp.csr_matrix, x: np.ndarray) -> np.ndarray:
+class RawCSR:
+    """CSR arrays ``(indptr, indices, data)`` of shape ``(m, n)``, without SciPy's format checks.
+
+    For matrices built internally (structure correct by construction) that are only ever
+    multiplied with :func:`csr_matvec` / :func:`csr_matvecs`; constructing a
+    ``scipy.sparse.csr_matrix`` validates every index, which at N = 512 costs more than the
+    products it serves between pair-list rebuilds.
+    """
+
+    __slots__ = ("indptr", "indices", "data", "shape")
+
+    def __init__(self, data, indices, indptr, shape):
+        idx = np.int64 if max(shape) >= 2 ** 31 - 1 or len(data) >= 2 ** 31 - 1 else np.int32
+        self.indptr = np.ascontiguousarray(indptr, dtype=idx)
+        self.indices = np.ascontiguousarray(indices, dtype=idx)
+        self.data = np.ascontiguousarray(data, dtype=np.float64)
+        self.shape = (int(shape[0]), int(shape[1]))
+
+    def tocsr(self) -> sp.csr_matrix:
+        return sp.csr_matrix((self.data, self.indices, self.indptr), shape=self.shape)
+
+    def __matmul__(self, x):
+        return csr_matvec(self, x) if np.ndim(x) == 1 else csr_matvecs(self, x)
+
+
+def _scipy(A):
+    return A.tocsr() if isinstance(A, RawCSR) else A
+
+
+def csr_matvec(A: sp.csr_matrix | RawCSR, x: np.ndarray) -> np.ndarray:
     """``A @ x`` for a CSR matrix ``(m, n)`` of float64 and a contiguous ``(n,)`` float64 vector."""
     if _st is None:  # pragma: no cover
-        return A @ x
+        return _scipy(A) @ x
     m, n = A.shape
     y = np.zeros(m)
     _st.csr_matvec(m, n, A.indptr, A.indices, A.data, x, y)
     return y
 
 
-def csr_matvecs(A: sp.csr_matrix, X: np.ndarray) -> np.ndarray:
+def csr_matvecs(A: sp.csr_matrix | RawCSR, X: np.ndarray) -> np.ndarray:
     """``A @ X`` for a CSR matrix ``(m, n)`` and a C-contiguous ``(n, k)`` float64 array."""
     if _st is None:  # pragma: no cover
-        return A @ X
+        return _scipy(A) @ X
     m, n = A.shape
     k = X.shape[1]
     Y = np.zeros((m, k))
