@@ -190,3 +190,32 @@ def test_lower_symmetric_matvec_matches_full_matrix():
     lower.sort_indices()
     x = np.random.default_rng(1).standard_normal(full.shape[0])
     np.testing.assert_allclose(lower_symmetric_matvec(lower)(x), full @ x, rtol=1e-13, atol=1e-13)
+
+
+def test_pair_list_rebuilds_when_two_displacements_can_close_the_skin():
+    """Verlet bound: a pair outside the list started more than max(d) + skin apart, so the list
+    stays valid while the two largest displacements sum to at most the skin, and is rebuilt
+    (with the new contact found) as soon as they could close it."""
+    from agf_net.box import Box
+    from agf_net.network import Network
+
+    skin = 0.4
+    gap = 1.0 + skin + 0.01  # just outside the candidate range of two unit disks
+    pos = np.array([[2.0, 2.0], [2.0 + gap, 2.0], [6.0, 6.0]])
+    net = Network(pos, np.ones(3), np.zeros((0, 2), np.int64), Box([10.0, 10.0], (True, True)))
+    plist = mech.PairList(net, skin=skin)
+    assert len(plist.pairs) == 0
+    inward = pos.copy()
+    inward[0, 0] += 0.30  # one disk beyond skin / 2, together 0.35 < skin: they cannot touch yet
+    inward[1, 0] -= 0.05
+    assert not plist.update(inward) and plist.max_disp == pytest.approx(0.175)
+    closer = pos.copy()
+    closer[0, 0] += 0.21  # each moved 0.21 < skin / 2, together 0.42 > skin: they may touch
+    closer[1, 0] -= 0.21
+    assert plist.update(closer) and plist.epoch == 1
+    assert [tuple(p) for p in plist.pairs] == [(0, 1)]
+    # a single disk may move by up to the whole skin while the others stay put
+    far = mech.PairList(net, skin=skin)
+    lone = pos.copy()
+    lone[2, 0] += 0.7 * skin
+    assert not far.update(lone)
