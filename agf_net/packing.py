@@ -152,6 +152,63 @@ the quench and the minimisers:
   contacts per round after a decompression).  A spatial (cell) ordering of
   the disks makes force evaluations at N = 50000 35 % cheaper (4.6 ms instead
   of 7.1 ms) but changes the chaotic trajectory and was not kept.
+* Second attempt (N = 50000 in 10 min; not reached, nothing kept but the guard
+  below).  Measured on the otherwise idle 2-core machine, one core:
+  N = 5000, seed 1 runs the same 11 trials bit for bit in 69-74 s (84 s above: a
+  busier machine); N = 50000, ``--max-minimizations 3``: the same three trials
+  in 549 s (101, 136, 312 s), ``E/N = 7.5e-7``.  Profile at N = 50000 (600 L-BFGS iterations of a state
+  0.2 % decompressed after 600 quench iterations): 12.8 ms per iteration =
+  Verlet rebuilds 3.9 ms (34 rebuilds of 68 ms: cKDTree, query, sort), energy
+  and forces 4.6 ms, two-loop and the rest 4.0 ms; a force evaluation alone
+  takes ~4 ms, cell ordering of the disks saves 3 % of it here (the 400 kB
+  coordinate arrays fit in cache).  Tried:
+  (a) *kernel rewrites*: periodic images fixed per Verlet list, in-place
+  two-loop on a ring of preallocated vectors -- bit for bit the same results,
+  but no measurable gain (N = 50000: 13.0 against 12.5 ms per iteration;
+  N = 5000: 0.80 against 0.82 ms).  A non-identical variant (Verlet skin 0.15,
+  BLAS ``daxpy``, m = 5) takes another chaotic path: N = 5000, seed 1 then
+  needs 5535 quench iterations instead of 3220, reaches ``E/N = 5.7e-18``
+  uncertified at trial 10 and unjams on the next *compression* (290 s, 40
+  trials, not converged).  Since then an unjammed trial above the last
+  state's ``phi`` ends the run (it used to repeat the same deterministic trial
+  up to ``max_minimizations``).  The memory m alone (N = 5000, trial 7 of the
+  run above, L-BFGS part): m = 4: 13392 iterations, 6.0 s; m = 10: 15087,
+  10.0 s; m = 20: 11648, 9.3 s; m = 40: 11047, 13.9 s; but the quench with
+  m = 5: 5301 iterations (3.7 s) against 3220 (2.5 s) -- single chaotic runs.
+  (b) *preconditioned L-BFGS* (``H0 = gamma (K_GN + mu I)^-1``, ``K_GN`` the
+  contact Gauss-Newton Hessian, CHOLMOD, refreshed every 200 iterations):
+  N = 5000, trial 3: 2486 instead of 7012 iterations but 3.9 s instead of
+  4.7 s (``mu = 1e-2``; without the ``gamma`` scaling 9 energy evaluations per
+  iteration); trial 7: 10828 instead of 15087 iterations, 18.6 s instead of
+  10.0 s; quench from random positions: 3959 instead of 3220.  The slow part
+  is not ill-conditioning but creep: at trial 7 the state after the predictor
+  has 9077 contacts, the end state 9622; ``E`` falls by 6 % over 12000
+  iterations while disks move 1e-3 on average (2.7e-2 at most), 100x the
+  overlaps.  A CHOLMOD solve costs 8 ms at N = 50000 (2N unknowns, simplicial),
+  a scalar-Laplacian one 3 ms.
+  (c) *sequential linear programming* (hard-disk jamming, Donev-Torquato-
+  Stillinger: maximise the density subject to linearised non-overlap of the
+  neighbour pairs, moves bounded by 0.1; SciPy HiGHS): N = 5000, dual simplex
+  90-180 s per LP, interior point 3.5-4.5 s; from the quench (rescaled to no
+  overlap) the density creeps by ``|lambda| ~ 1e-6`` per LP (phi 0.84518 ->
+  0.84917 after 60 LPs, not converging).
+  (d) *pressure control*: L-BFGS on the enthalpy ``U + p A`` in (positions,
+  ``sqrt(2N) ln L``), stages ``p = 1e-3, 1e-4, 1e-5, 1e-6, 8.7e-8`` from the
+  0.87 quench.  It cannot unjam, and ``E/N = 1.8 p^2`` holds at every stage
+  (N = 5000, seed 1: ``1.66e-6, 1.75e-8, 1.78e-10, 1.80e-12, 1.366e-14``), so
+  the last stage lands in the window without any bisection: 60.9 s, 94k
+  L-BFGS iterations (5233, 21862, 11248, 17619, 38188 per stage, gradient
+  tolerance ``1e-3 p``), phi = 0.849574.  But the fixed-box end game is the
+  same: 150 RegNewton steps (4.9 s) leave ``max|F| = 7e-11`` (ftol 2.9e-13)
+  and no certificate.  Straight from the quench to ``p = 1e-7``: 100000
+  iterations, ``max|F| = 3.6e-7``.  N = 50000: quench (to ``max|F| = 1e-6``)
+  8485 iterations, 88 s; the first stage (``p = 1e-3``) alone 26750 iterations,
+  178 s (5x the iterations of N = 5000), ``E/N = 1.68e-6``; stopped there.
+  In all variants the cost is set by creep through contact changes near
+  jamming, which takes 10^4-10^5 force evaluations per decade at N = 5000 and
+  more at N = 50000 (at ~13 ms each), while 10 minutes allow ~5e4.  A target
+  of 10 minutes at N = 50000 needs an end game that does not follow the creep
+  with gradient steps.
 """
 from __future__ import annotations
 
@@ -1022,6 +1079,11 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 if quench:
                     raise InputError("the quench did not jam: raise phi_quench")
                 lo = max(lo, phi)
+                if lo >= base["phi"]:
+                    # a *compression* of the last state unjammed: that state (E/N far below the
+                    # window, not certified) is no jammed reference, and the midpoint rule would
+                    # repeat the same deterministic trial until max_minimizations (seen: 29 times)
+                    break
                 phi, unit, e_exp = lo + 0.5 * (base["phi"] - lo), base["unit"], e_aim
                 bil = base["contacts"]
                 continue
