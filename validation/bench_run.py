@@ -13,6 +13,8 @@ Protocol (one process, interleaved so that both sides see the same machine load)
   then LAMMPS FIRE (the tuned settings of ``validation/lammps_ref.py``) minimises
   ``--states`` of that run's constricted states (every k-th constriction, each from the
   previous equilibrium with the new diameters, exactly what the run's Newton solves);
+  FIRE on the run's first 10 constricted states is timed right before and right after
+  each run (from the second repeat on; the mean of the two brackets the run in time);
 * the ratio reported is median(LAMMPS FIRE per minimisation) / median(run per step);
   the per-repeat ratios show the spread.  FIRE's cost grows along the run (its soft modes
   soften as constricted chains form: about 10 ms per minimisation for the first states,
@@ -102,7 +104,23 @@ def main(argv=None):
     rows = []
     system = None
     first_events = None
+
+    def fire_times(states, ks):
+        times, fm = [], []
+        for k in ks:
+            system.update(states[k])
+            out = lammps_minimize(system, "fire", scene["run"]["ftol"])
+            times.append(out["seconds"])
+            fm.append(out["max_force"])
+        return times, fm
+
+    early_states = None
     for rep in range(args.repeats):
+        pre = None
+        if have_lammps and early_states is not None:
+            # FIRE on the first 10 states right before and right after the run: the pair brackets
+            # the run in time, so a drift of the machine's load biases neither side
+            pre, fm_pre = fire_times(early_states, range(len(early_states)))
         res, seconds, equilibria, states = timed_run(net, scene)
         events = [(e.step, e.particle) for e in res.events]
         if first_events is None:
@@ -120,17 +138,12 @@ def main(argv=None):
                 system = LammpsSystem(states[0], extra_diameters=0.6 * np.unique(net.diam))
                 system.update(states[0])
                 lammps_minimize(system, "fire", scene["run"]["ftol"])  # warm-up
-            times, fmax, early = [], [], []
-            for k in pick:
-                system.update(states[k])
-                out = lammps_minimize(system, "fire", scene["run"]["ftol"])
-                times.append(out["seconds"])
-                fmax.append(out["max_force"])
-            for k in range(min(10, len(states))):  # the first constrictions: networks close to the initial one
-                system.update(states[k])
-                out = lammps_minimize(system, "fire", scene["run"]["ftol"])
-                early.append(out["seconds"])
-                fmax.append(out["max_force"])
+            if early_states is None:
+                early_states = states[:10]  # the first constrictions: networks close to the initial one
+            post, fm_post = fire_times(early_states, range(len(early_states)))
+            early = post if pre is None else [0.5 * (a + b) for a, b in zip(pre, post)]
+            times, fmax = fire_times(states, pick)
+            fmax += fm_post + ([] if pre is None else fm_pre)
             row.update({"lammps_fire_ms_median": 1e3 * statistics.median(times),
                         "lammps_fire_states": len(pick), "lammps_fire_max_force": max(fmax),
                         "fire_over_step": statistics.median(times) / (seconds / equilibria),
@@ -159,7 +172,9 @@ def main(argv=None):
         fire10 = statistics.median(r["lammps_fire_first10_ms_median"] for r in rows)
         print(f"LAMMPS FIRE on the run's first 10 constricted states (networks close to the initial one; "
               f"FIRE slows down as constricted chains soften the network): {fire10:.2f} ms -> ratio "
-              f"{fire10 / step:.2f} (per-repeat " + ", ".join(f"{r['fire_first10_over_step']:.2f}" for r in rows) + ")")
+              f"{fire10 / step:.2f} (per-repeat " + ", ".join(f"{r['fire_first10_over_step']:.2f}" for r in rows)
+              + f"; median of the per-repeat ratios "
+              f"{statistics.median(r['fire_first10_over_step'] for r in rows):.2f})")
     stamp = {"date": time.strftime("%Y-%m-%d %H:%M"), "host": f"{platform.node()} ({os.cpu_count()} cpu)"}
     fields = list(rows[0]) + list(stamp)
     with open(args.out, "w", newline="") as fh:
