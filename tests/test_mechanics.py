@@ -219,3 +219,27 @@ def test_pair_list_rebuilds_when_two_displacements_can_close_the_skin():
     lone = pos.copy()
     lone[2, 0] += 0.7 * skin
     assert not far.update(lone)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_sparse_kernels_match_scipy(monkeypatch, compiled):
+    """spkernels (SciPy's compiled routines called directly, or the ``@`` fallback) give the bits
+    of ``A @ x`` for CSR matrices and for RawCSR, vectors and (n, k) blocks."""
+    import scipy.sparse as sp
+
+    from agf_net import spkernels
+
+    if not compiled:
+        monkeypatch.setattr(spkernels, "_st", None)
+    rng = np.random.default_rng(5)
+    A = sp.random(40, 30, density=0.2, random_state=7, format="csr")
+    raw = spkernels.RawCSR(A.data, A.indices, A.indptr, A.shape)
+    x, X = rng.normal(size=30), rng.normal(size=(30, 2))
+    for M in (A, raw):
+        assert np.array_equal(spkernels.csr_matvec(M, x), A @ x)
+        assert np.array_equal(spkernels.csr_matvecs(M, X), A @ X)
+    assert np.array_equal(raw @ x, A @ x) and np.array_equal(raw @ X, A @ X)
+    low = sp.tril(sp.random(30, 30, density=0.2, random_state=8) + sp.identity(30), format="csc")
+    low.sort_indices()
+    full = low + sp.tril(low, -1).T
+    np.testing.assert_allclose(spkernels.lower_symmetric_matvec(low)(x), full @ x, rtol=1e-13, atol=1e-13)
