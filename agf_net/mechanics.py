@@ -13,8 +13,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import pair as pairlaw
-from .spkernels import RawCSR, csr_matvec, csr_matvecs
 from .network import Network, pairs_within
+from .spkernels import RawCSR, csr_matvec, csr_matvecs
 
 
 class PairList:
