@@ -106,8 +106,17 @@ def _contact_distance(net: Network, plist: PairList) -> np.ndarray:
     if c is not None and c[0] is net.diam and c[1] == net.diam.tobytes():  # bytes: a cheap memcmp
         return c[2]
     dij = 0.5 * (np.take(net.diam, plist.i) + np.take(net.diam, plist.j))
-    plist._dij = (net.diam, net.diam.tobytes(), dij)
+    plist._dij = [net.diam, net.diam.tobytes(), dij, None]
     return dij
+
+
+def _curvature(net: Network, plist: PairList) -> np.ndarray:
+    """``V''`` of the pairs (a function of ``d_ij`` only), cached with the contact distances."""
+    dij = _contact_distance(net, plist)
+    c = plist._dij
+    if c[3] is None:
+        c[3] = pairlaw.harmonic_curvature(dij)
+    return c[3]
 
 
 def _geometry(pos, net: Network, plist: PairList):
@@ -174,9 +183,9 @@ def pair_stiffness(pos, net: Network, plist: PairList):
     """2x2 stiffness blocks ``K_p = V'' n n^T + (V'/r)(I - n n^T)`` (P, 2, 2), zero where off."""
     dr, r, dij, on = _geometry(pos, net, plist)
     K = np.empty((len(r), 2, 2))
+    d2e = _curvature(net, plist)
     with np.errstate(divide="ignore", invalid="ignore"):
-        _, de, d2e = pairlaw.harmonic(r, dij)
-        t = de / r
+        t = pairlaw.harmonic_slope(r, dij) / r
         a = (d2e - t) / (r * r)
     dx, dy = dr[:, 0], dr[:, 1]
     kxy = np.where(on, a * dx * dy, 0.0)

@@ -29,7 +29,7 @@ def harmonic(r: np.ndarray, d: np.ndarray, eps: float = 1.0):
     array([0.005])
     """
     e, de = harmonic_force(r, d, eps)
-    return e, de, eps / (d * d)
+    return e, de, harmonic_curvature(d, eps)
 
 
 def harmonic_force(r: np.ndarray, d: np.ndarray, eps: float = 1.0):
@@ -45,3 +45,13 @@ def strain(r: np.ndarray, d: np.ndarray) -> np.ndarray:
     for the harmonic law this is exactly ``sum_j (r_ij/d_ij - 1)``.
     """
     return r / d - 1.0
+
+
+def harmonic_slope(r: np.ndarray, d: np.ndarray, eps: float = 1.0) -> np.ndarray:
+    """``dV/dr`` alone (the same bits as :func:`harmonic_force`'s second result)."""
+    return -eps * (1.0 - r / d) / d
+
+
+def harmonic_curvature(d: np.ndarray, eps: float = 1.0) -> np.ndarray:
+    """``d2V/dr2 = eps / d^2``: constant in ``r`` (a function of the contact distances only)."""
+    return eps / (d * d)

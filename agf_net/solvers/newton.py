@@ -345,19 +345,22 @@ class NewtonSolver:
             def mv(x):
                 return H @ x
         r = -g
-        tol = eta * float(np.sqrt(r @ r))
-        x = np.zeros_like(r)
+        rn_prev = rn = float(np.sqrt(r @ r))
+        tol = eta * rn
+        x = None
         z = self.linear.solve(r)
         p = z.copy()
         rz = float(r @ z)
-        rn_prev = rn = float(np.sqrt(r @ r))
         for k in range(1, self.krylov_maxiter + 1):
             Ap = mv(p)
             pAp = float(p @ Ap)
-            if not (pAp > 0.0 and rz > 0.0 and np.isfinite(pAp)):
+            if not (pAp > 0.0 and rz > 0.0 and math.isfinite(pAp)):
                 return None, k
             a = rz / pAp
-            x += a * p
+            if x is None:
+                x = a * p  # x_0 = 0
+            else:
+                x += a * p
             r -= a * Ap
             rn = float(np.sqrt(r @ r))
             if rn <= tol:
@@ -457,7 +460,7 @@ class NewtonSolver:
             slope = float(g @ step)
             accepted = False
             for _ in range(40):
-                trial = pos + alpha * full
+                trial = pos + full if alpha == 1.0 else pos + alpha * full
                 # the pair list is checked only when the displacement bound could exceed its skin
                 bound = None if disp_bound is None else disp_bound + alpha * longest
                 if bound is None or bound > 0.5 * plist.skin:
@@ -470,7 +473,7 @@ class NewtonSolver:
                 noise = 64 * EPS * max(abs(E), abs(Et), 1e-300)
                 armijo = Et <= E + 1e-4 * alpha * slope
                 roundoff = abs(alpha * slope) < noise and Et - E <= noise and ft < fmax
-                if np.isfinite(Et) and (armijo or roundoff):
+                if math.isfinite(Et) and (armijo or roundoff):
                     accepted = True
                     break
                 alpha *= 0.5
