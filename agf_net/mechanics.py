@@ -303,11 +303,16 @@ class HessianPattern:
         if diag_extra is not None:
             D[:, self._extra_cols] += diag_extra.reshape(-1, 2)
         data[self._diag_dst] = np.take(D.reshape(-1), self._diag_src)
+        return self.store(data)
+
+    def store(self, data: np.ndarray) -> sp.csc_matrix:
+        """The pattern's matrix with ``data`` (in CSC order) written in; built once, then
+        overwritten in place (same pattern: no validation, and a symbolic analysis stays valid)."""
         if self._matrix is None:
             self._matrix = sp.csc_matrix((data, self.indices, self.indptr), shape=(self.nred, self.nred))
             self._matrix.has_sorted_indices = True
         else:
-            self._matrix.data[:] = data  # same pattern: overwrite in place, no validation
+            self._matrix.data[:] = data
         return self._matrix
 
 
@@ -378,16 +383,10 @@ class PatternAssembler:
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """The pattern's matrix (written in place) from the list's blocks ``K`` (P, 2, 2)."""
-        pat = self.pattern
         data = csr_matvec(self._M, K.reshape(-1))
         if diag_extra is not None:
             data[self._extra_dst] += np.take(diag_extra, self._extra_src)
-        if pat._matrix is None:
-            pat._matrix = sp.csc_matrix((data, pat.indices, pat.indptr), shape=(pat.nred, pat.nred))
-            pat._matrix.has_sorted_indices = True
-        else:
-            pat._matrix.data[:] = data
-        return pat._matrix
+        return self.pattern.store(data)
 
 
 def tether_diagonal(net: Network) -> np.ndarray | None:

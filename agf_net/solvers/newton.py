@@ -107,8 +107,7 @@ def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
         return None
     mu = np.where(weak, FLOPPY_SHIFT, 0.0)  # no partner: FLOPPY_SHIFT - 2 * 0
     if owned.size:
-        _, de = pairlaw.harmonic_force(r[owned], dij[owned])
-        t = de / r[owned]
+        t = pairlaw.harmonic_slope(r[owned], dij[owned]) / r[owned]
         mu[owner] = FLOPPY_SHIFT - 2.0 * np.minimum(t, 0.0)
     return np.repeat(mu, 2)
 
