@@ -90,12 +90,7 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     else:
         packing = jammed_packing(pk["n"], np.random.default_rng(pk["seed"]), ratio=pk["size_ratio"],
                                  fraction_small=pk["fraction_small"], progress=progress)
-        net = packing.network(scene["network"]["bond_cutoff"], _boundary(scene))
-        L = net.box.lengths[1]
-        y = net.pos[:, 1]
-        lo, hi = ac["stripe"]
-        state = np.where((y > lo * L) & (y < hi * L), ACTIVE, INACTIVE).astype(np.int8)
-        net = replace(net, state=state)
+        net = network_from_packing(packing, scene)
         info = {"phi": packing.phi, "packing_energy_per_disk": packing.energy_per_disk,
                 "packing_minimizations": packing.minimizations, "packing_converged": packing.converged}
     info.update({"n_disks": net.n, "n_bonds": net.n_bonds,
@@ -107,6 +102,17 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     if nt > info["n_active_initial"]:
         raise InputError(f"'run.n_target' = {nt} exceeds the {info['n_active_initial']} active disks")
     return net, info
+
+
+def network_from_packing(packing, scene: dict) -> Network:
+    """The scene's bonded network (bond cutoff, boundary) on a jammed packing, with the active
+    stripe ``lo L < y < hi L`` by initial position and every other disk inactive."""
+    net = packing.network(scene["network"]["bond_cutoff"], _boundary(scene))
+    L = net.box.lengths[1]
+    y = net.pos[:, 1]
+    lo, hi = scene["activity"]["stripe"]
+    state = np.where((y > lo * L) & (y < hi * L), ACTIVE, INACTIVE).astype(np.int8)
+    return replace(net, state=state)
 
 
 class Equilibrator:

@@ -7,6 +7,7 @@ Usage::
     python validation/bench_packing.py --n 512 5000 50000 --seed 1 2
     python validation/bench_packing.py --n 5000 --method legacy   # force one path
     python validation/bench_packing.py --n 50000 --max-minimizations 3   # stop after 3 trials
+    python validation/bench_packing.py --n 50000 --save-network   # keep it for bench_equilibrium.py
 
 Prints one row per packing (N, seed, method, seconds, minimisations, phi, E/N,
 max|F|, ftol, stable, converged, factorisations, L-BFGS and Newton iterations)
@@ -16,6 +17,9 @@ run separately.  ``--max-minimizations`` stops a long run after that many trials
 its row then shows ``converged = False`` and the state reached (the last trial's
 costs are in the totals).  Each trial minimisation is reported on stderr as it ends.
 Timings are wall-clock on whatever else the machine is running.
+``--save-network`` writes each packing's network of the default scene (bonds, active stripe)
+to ``validation/_work/sa_init_n{N}_p{seed}_px.npz``, the cache that
+``bench_equilibrium.py --sizes N`` and ``speed_accuracy.py`` start from (not committed).
 """
 from __future__ import annotations
 
@@ -38,7 +42,21 @@ FIELDS = ["n", "seed", "method", "seconds", "minimizations", "phi", "energy_per_
           "stable", "converged", "factorizations", "lbfgs_iterations", "newton_iterations", "date", "host"]
 
 
-def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40) -> dict:
+def save_network_of(p, n: int, seed: int) -> Path:
+    """The default scene's network on packing ``p``, where the benchmarks look for it."""
+    from agf_net.io import save_network
+    from agf_net.run import network_from_packing
+    from agf_net.scene import load_scene
+
+    scene = load_scene(overrides={"packing": {"n": n, "seed": seed}})
+    path = Path(__file__).resolve().parent / "_work" / f"sa_init_n{n}_p{seed}_px.npz"
+    path.parent.mkdir(exist_ok=True)
+    save_network(network_from_packing(p, scene), path)
+    return path
+
+
+def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40,
+            save: bool = False) -> dict:
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
@@ -48,6 +66,9 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
 
     p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method,
                        max_minimizations=max_minimizations)
+    if save:
+        print(f"  [N={n} seed={seed}] network saved to {save_network_of(p, n, seed)}"
+              + ("" if p.converged else " (the packing is NOT converged)"), file=sys.stderr, flush=True)
     used = "staged" if "factorizations" in (p.trials[0] if p.trials else {}) else "legacy"
     if not quiet:
         for k, t in enumerate(p.trials, 1):
@@ -93,13 +114,15 @@ def main(argv=None) -> int:
                     help="jammed_packing(method=...); auto: staged from N = 5000 on")
     ap.add_argument("--max-minimizations", type=int, default=40,
                     help="jammed_packing(max_minimizations=...) (default 40); fewer stops a long run early")
+    ap.add_argument("--save-network", action="store_true",
+                    help="write each packing's default-scene network to validation/_work/ (for bench_equilibrium.py)")
     args = ap.parse_args(argv)
     rows = []
     header = f"{'N':>7} {'seed':>4} {'seconds':>9} {'minim.':>6} {'phi':>10} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'stable':>6} {'conv':>5}"
     print(header, flush=True)
     for n in args.n:
         for seed in args.seed:
-            r = run_one(n, seed, args.quiet, args.method, args.max_minimizations)
+            r = run_one(n, seed, args.quiet, args.method, args.max_minimizations, args.save_network)
             rows.append(r)
             print(f"{r['n']:>7} {r['seed']:>4} {r['seconds']:>9.2f} {r['minimizations']:>6} {r['phi']:>10.10} "
                   f"{r['energy_per_disk']:>10} {r['max_force']:>9} {r['ftol']:>8} {str(r['stable']):>6} "
