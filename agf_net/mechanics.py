@@ -9,6 +9,8 @@ Conventions: ``dr_p = x_j - x_i`` for pair ``p = (i, j)``; ``F = -dE/dx``.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -176,7 +178,14 @@ def energy_forces(pos, net: Network, plist: PairList):
 
 def max_force(forces: np.ndarray) -> float:
     """The one convergence measure of agf-net: ``max_i |F_i|``."""
-    return float(np.sqrt(np.max(np.einsum("ij,ij->i", forces, forces)))) if len(forces) else 0.0
+    return math.sqrt(max_norm2(forces)) if len(forces) else 0.0
+
+
+def max_norm2(v: np.ndarray) -> float:
+    """``max_i |v_i|^2`` of an ``(N, 2)`` array (the same bits as an einsum of the rows, at a
+    third of its cost for N ~ 500)."""
+    s = v * v
+    return float((s[:, 0] + s[:, 1]).max())
 
 
 def pair_stiffness(pos, net: Network, plist: PairList):

@@ -344,7 +344,7 @@ class NewtonSolver:
             def mv(x):
                 return H @ x
         r = -g
-        rn_prev = rn = float(np.sqrt(r @ r))
+        rn_prev = rn = math.sqrt(float(r @ r))
         tol = eta * rn
         x = None
         z = self.linear.solve(r)
@@ -361,7 +361,7 @@ class NewtonSolver:
             else:
                 x += a * p
             r -= a * Ap
-            rn = float(np.sqrt(r @ r))
+            rn = math.sqrt(float(r @ r))
             if rn <= tol:
                 return x, k
             # give up early when the last contraction cannot reach tol within krylov_maxiter (CG
@@ -372,7 +372,8 @@ class NewtonSolver:
             rn_prev = rn
             z = self.linear.solve(r)
             rz_new = float(r @ z)
-            p = z + (rz_new / rz) * p
+            p *= rz_new / rz  # p = z + beta p, in place (p is CG's own array)
+            p += z
             rz = rz_new
         return None, k  # not at tol: the caller factorises H
 
@@ -454,7 +455,7 @@ class NewtonSolver:
             full = np.zeros(2 * net.n)
             full[pat.keep] = step
             full = full.reshape(-1, 2)
-            longest = float(np.sqrt(np.max(np.einsum("ij,ij->i", full, full))))
+            longest = math.sqrt(mech.max_norm2(full))
             alpha = min(1.0, self.max_step / longest) if longest > 0 else 1.0
             slope = float(g @ step)
             accepted = False
