@@ -139,8 +139,21 @@ def _geometry(pos, net: Network, plist: PairList):
     dij = _contact_distance(net, plist)
     on = plist.bonded | (r < dij)
     out = (dr, r, dij, on)
-    plist._geom = (key, pos, net.diam, out)
+    plist._geom = (key, pos, net.diam, out, {})
     return out
+
+
+def _pair_coefficient(pos, net: Network, plist: PairList) -> np.ndarray:
+    """``V'(r)/r`` of the interacting pairs, exact zeros elsewhere: the force coefficient, which
+    is also the transverse stiffness of the Hessian blocks.  Cached with the geometry, so that
+    the Hessian at the positions of a force evaluation reuses it (the same bits)."""
+    _, r, dij, on = _geometry(pos, net, plist)
+    derived = plist._geom[4]
+    coef = derived.get("coef")
+    if coef is None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            coef = derived["coef"] = np.where(on, pairlaw.harmonic_slope(r, dij) / r, 0.0)
+    return coef
 
 
 def _tether_disp(pos, net: Network):
@@ -165,7 +178,7 @@ def energy_forces(pos, net: Network, plist: PairList):
     # that do not interact contribute exact zeros, so the sums are those over interacting pairs
     with np.errstate(divide="ignore", invalid="ignore"):
         e, de = pairlaw.harmonic_force(r, dij)
-        coef = np.where(on, de / r, 0.0)
+        coef = plist._geom[4]["coef"] = np.where(on, de / r, 0.0)
     # force on i of each pair (dE/dx_i = -de * n), summed onto the disks by one sparse product
     forces = csr_matvecs(plist.scatter, coef[:, None] * dr)
     total = float(np.sum(e[on]))
@@ -191,17 +204,17 @@ def max_norm2(v: np.ndarray) -> float:
 def pair_stiffness(pos, net: Network, plist: PairList):
     """2x2 stiffness blocks ``K_p = V'' n n^T + (V'/r)(I - n n^T)`` (P, 2, 2), zero where off."""
     dr, r, dij, on = _geometry(pos, net, plist)
+    t = _pair_coefficient(pos, net, plist)  # V'/r, zero where off
     K = np.empty((len(r), 2, 2))
     d2e = _curvature(net, plist)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = pairlaw.harmonic_slope(r, dij) / r
-        a = (d2e - t) / (r * r)
+        a = np.where(on, (d2e - t) / (r * r), 0.0)  # (V'' - V'/r) / r^2, zero where off
     dx, dy = dr[:, 0], dr[:, 1]
-    kxy = np.where(on, a * dx * dy, 0.0)
-    K[:, 0, 0] = np.where(on, a * dx ** 2 + t, 0.0)
+    kxy = a * dx * dy
+    K[:, 0, 0] = a * dx ** 2 + t
     K[:, 0, 1] = kxy
     K[:, 1, 0] = kxy
-    K[:, 1, 1] = np.where(on, a * dy ** 2 + t, 0.0)
+    K[:, 1, 1] = a * dy ** 2 + t
     return K
 
 

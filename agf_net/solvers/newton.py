@@ -50,7 +50,6 @@ import time
 import numpy as np
 
 from .. import mechanics as mech
-from .. import pair as pairlaw
 from ..network import Network
 from .linalg import NotPositiveDefinite, SPDSolver, lower_symmetric_matvec
 from .result import MinimizeResult
@@ -107,7 +106,7 @@ def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
         return None
     mu = np.where(weak, FLOPPY_SHIFT, 0.0)  # no partner: FLOPPY_SHIFT - 2 * 0
     if owned.size:
-        t = pairlaw.harmonic_slope(r[owned], dij[owned]) / r[owned]
+        t = mech._pair_coefficient(pos, net, plist)[owned]  # V'/r of the dangling bonds
         mu[owner] = FLOPPY_SHIFT - 2.0 * np.minimum(t, 0.0)
     return np.repeat(mu, 2)
 
