@@ -63,3 +63,33 @@ def test_same_seed_same_packing_bit_for_bit(staged):
     assert q.phi == staged.phi and q.energy_per_disk == staged.energy_per_disk
     assert q.minimizations == staged.minimizations
     assert [t["energy_per_disk"] for t in q.trials] == [t["energy_per_disk"] for t in staged.trials]
+
+
+def test_run_stops_when_a_compression_of_the_last_state_unjams(monkeypatch):
+    """If a trial *above* the last jammed state's phi comes back unjammed, that state is no jammed
+    reference: the run ends there (not converged) instead of repeating the same deterministic
+    trial up to ``max_minimizations``.  The compression and its unjamming are forced here."""
+    import agf_net.packing as pk
+
+    real_trial, real_next = pk._staged_trial, pk._next_trial
+    seen = []
+
+    def next_trial(phi, e, n, virial, e_aim, max_ratio, lo):
+        new, e_exp = real_next(phi, e, n, virial, e_aim, max_ratio, lo)
+        return (phi * (1 + 1e-4), e_exp) if len(seen) >= 2 else (new, e_exp)  # 3rd trial: compress
+
+    def trial(unit, phi, *args, **kw):
+        out = real_trial(unit, phi, *args, **kw)
+        if len(seen) >= 2 and phi > seen[-1]:
+            out["kind"] = "unjammed"
+        seen.append(phi)
+        return out
+
+    monkeypatch.setattr(pk, "_next_trial", next_trial)
+    monkeypatch.setattr(pk, "_staged_trial", trial)
+    p = jammed_packing(N, np.random.default_rng(7), method="staged", max_minimizations=12)
+    kinds = [t["kind"] for t in p.trials]
+    assert len(p.trials) == 3 and kinds[-1] == "unjammed" and kinds[1] != "unjammed"
+    assert p.trials[2]["phi"] > p.trials[1]["phi"]
+    assert not p.converged
+    assert p.phi == p.trials[1]["phi"]  # the packing returned is the last jammed reference
