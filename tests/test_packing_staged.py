@@ -93,3 +93,22 @@ def test_run_stops_when_a_compression_of_the_last_state_unjams(monkeypatch):
     assert p.trials[2]["phi"] > p.trials[1]["phi"]
     assert not p.converged
     assert p.phi == p.trials[1]["phi"]  # the packing returned is the last jammed reference
+
+
+def test_two_level_candidate_list_equals_a_direct_tree_query():
+    """_Disks filters its outer list (rc + outer) to rc at each rebuild: the same pairs, in the
+    same order, as a tree query at rc -- while the outer list is reused and after it is renewed."""
+    from agf_net.packing import _Disks, box_length
+
+    rng = np.random.default_rng(3)
+    diam = bidisperse_diameters(N)
+    L = box_length(diam, 0.85)
+    pos = rng.random((N, 2)) * L
+    d = _Disks(diam, L)
+    for _ in range(40):
+        d.rebuild(pos)
+        i, j = d._query(pos, d.rc)
+        assert np.array_equal(d.i, i) and np.array_equal(d.j, j)
+        pos = pos + rng.normal(0.0, 0.03, pos.shape)
+    queries = d.queries - 40  # without the direct queries of this test
+    assert d.rebuilds == 40 and 1 < queries < 40
