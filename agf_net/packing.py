@@ -209,6 +209,19 @@ the quench and the minimisers:
   more at N = 50000 (at ~13 ms each), while 10 minutes allow ~5e4.  A target
   of 10 minutes at N = 50000 needs an end game that does not follow the creep
   with gradient steps.
+* Third attempt: a complete run (N = 50000, seed 1, ``bench_packing.py --n 50000``, with the code
+  before the two kernel changes below).  Trial times (s): 102 (quench), 133, 300, 370, 431, 625,
+  465, 429, 526, 754, 759; E/N 7.5e-5, 7.7e-6, 7.5e-7, 7.6e-8, 7.6e-9, 7.4e-10, 7.35e-11,
+  7.35e-12, 7.34e-13, 7.32e-14 and 1.393e-14 -- every 10x step landed within 5 % of its aim, and
+  trial 11 in the window (phi = 0.8517450846) after 4895 s.  That trial and the next (E/N =
+  1.387e-14, 5697 s) were not accepted (not a certified minimum at ``max|F| <= ftol``), and the run
+  was stopped at 95 minutes.  So the staged path does reach the window at N = 50000, in about 80
+  minutes; the end game at the window is what fails, as with pressure control at N = 5000.
+  Since then two changes of :class:`_Disks` that keep every result bit for bit (N = 5000, seed 1:
+  the same packing, sha256 of the positions ``8ade3534f9214a79``): a two-level candidate list and
+  gathers from contiguous coordinate copies.  At N = 50000 they take the energy and forces from
+  6.1 to 4.8 ms and the first 800 quench iterations from 15.5 s to 11.8-13.0 s (interleaved runs);
+  at N = 5000 the whole packing is unchanged within noise (79.7 against 80.9 s).
 """
 from __future__ import annotations
 
