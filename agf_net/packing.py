@@ -773,19 +773,10 @@ class _Disks:
 
     def rebuild(self, pos):
         o = self._outer
-        if o is not None:
-            d = pos - o[0]
-            if float(np.max(d[:, 0] ** 2 + d[:, 1] ** 2)) > (0.5 * self.outer) ** 2:
-                o = None
-        if o is None:
+        if o is None or _moved_beyond(pos, o[0], 0.5 * self.outer):
             o = self._outer = (np.array(pos, dtype=np.float64, copy=True),) + self._query(pos, self.rc + self.outer)
         _, oi, oj = o
-        L = self.L
-        x, y = pos[:, 0], pos[:, 1]
-        dx = x[oj] - x[oi]
-        dx -= L * np.rint(dx * (1.0 / L))
-        dy = y[oj] - y[oi]
-        dy -= L * np.rint(dy * (1.0 / L))
+        dx, dy = self._separations(pos, oi, oj)
         keep = dx * dx + dy * dy <= self.rc * self.rc
         self.i = oi[keep]
         self.j = oj[keep]
@@ -798,19 +789,23 @@ class _Disks:
         if self.ref is None:
             self.rebuild(pos)
             return
-        d = pos - self.ref
-        if float(np.max(d[:, 0] ** 2 + d[:, 1] ** 2)) > (0.5 * self.skin) ** 2:
+        if _moved_beyond(pos, self.ref, 0.5 * self.skin):
             self.rebuild(pos)
 
-    def geometry(self, pos):
-        self.ensure(pos)
+    def _separations(self, pos, i, j):
+        """Minimum-image ``x_j - x_i`` and ``y_j - y_i`` of the pairs ``(i, j)``."""
         L = self.L
         # contiguous coordinate copies: gathers from them cost ~35 % less than from the columns
         x, y = np.ascontiguousarray(pos[:, 0]), np.ascontiguousarray(pos[:, 1])
-        dx = np.take(x, self.j) - np.take(x, self.i)
+        dx = np.take(x, j) - np.take(x, i)
         dx -= L * np.rint(dx * (1.0 / L))
-        dy = np.take(y, self.j) - np.take(y, self.i)
+        dy = np.take(y, j) - np.take(y, i)
         dy -= L * np.rint(dy * (1.0 / L))
+        return dx, dy
+
+    def geometry(self, pos):
+        self.ensure(pos)
+        dx, dy = self._separations(pos, self.i, self.j)
         return dx, dy, np.sqrt(dx * dx + dy * dy)
 
     def contact_keys(self, pos):
@@ -845,6 +840,12 @@ class _Disks:
         xi = 1.0 - r / self.dij
         on = xi > 0
         return float(np.sum(r[on] * xi[on] / self.dij[on]))
+
+
+def _moved_beyond(pos, ref, limit: float) -> bool:
+    """Has any disk moved more than ``limit`` from ``ref``?"""
+    d = pos - ref
+    return float(np.max(d[:, 0] ** 2 + d[:, 1] ** 2)) > limit ** 2
 
 
 def _fmax(F):
