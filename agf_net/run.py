@@ -81,7 +81,7 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     """The bonded network before any relaxation, with states, and info about its making."""
     from .packing import jammed_packing
 
-    pk, ac = scene["packing"], scene["activity"]
+    pk = scene["packing"]
     t0 = time.perf_counter()
     if pk["source"]:
         from .sources import network_from_source

@@ -77,7 +77,9 @@ def relaxed_network(n: int, seed: int = 1, tile: bool = False):
     if path.is_file():
         return load_network(path), None
     t0 = time.perf_counter()
-    shared = work / f"sa_init_n{n}_p{seed}_px.npz"  # the speed-accuracy script's cached network
+    from speed_accuracy import initial_path
+
+    shared = initial_path(n, seed)  # the speed-accuracy script's cached network
     if tile:
         net = tiled_network(k, seed)
     elif shared.is_file():

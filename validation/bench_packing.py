@@ -46,12 +46,13 @@ def save_network_of(p, n: int, seed: int) -> Path:
     """The default scene's network on packing ``p``, where the benchmarks look for it."""
     from agf_net.io import save_network
     from agf_net.run import network_from_packing
-    from agf_net.scene import load_scene
 
-    scene = load_scene(overrides={"packing": {"n": n, "seed": seed}})
-    path = Path(__file__).resolve().parent / "_work" / f"sa_init_n{n}_p{seed}_px.npz"
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from speed_accuracy import initial_path, scene_for
+
+    path = initial_path(n, seed)
     path.parent.mkdir(exist_ok=True)
-    save_network(network_from_packing(p, scene), path)
+    save_network(network_from_packing(p, scene_for(n=n, seed=seed)), path)
     return path
 
 

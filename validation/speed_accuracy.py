@@ -104,10 +104,16 @@ def code_version() -> str:
 
 # ----------------------------------------------------------------------------------------------
 # initial networks (cached)
+def initial_path(n: int = 512, seed: int = 1, boundary: str = "periodic-x") -> Path:
+    """Where the unrelaxed network of a scene's packing is cached (also used by
+    ``bench_equilibrium.py`` and ``bench_packing.py --save-network``)."""
+    tag = "px" if boundary == "periodic-x" else "pxy"
+    return WORK / f"sa_init_n{n}_p{seed}_{tag}.npz"
+
+
 def cached_initial(n: int = 512, seed: int = 1, boundary: str = "periodic-x", make: bool = True):
     """The unrelaxed bonded network with states of the scene's packing, cached in _work/."""
-    tag = "px" if boundary == "periodic-x" else "pxy"
-    path = WORK / f"sa_init_n{n}_p{seed}_{tag}.npz"
+    path = initial_path(n, seed, boundary)
     if path.is_file():
         return load_network(path)
     if not make:
