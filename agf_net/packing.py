@@ -577,12 +577,25 @@ def _finish_trial(out, pos, diam, box, L, opts, ftol, t0) -> None:
         out["kind"] = "unstable"  # not a certified minimum (indefinite or not converged)
 
 
+def _observers(progress, observer):
+    """One callback ``(count, trial)`` for the ``progress`` and ``observer`` arguments (or None)."""
+    if progress is None and observer is None:
+        return None
+
+    def notify(count, trial):
+        if progress is not None:
+            progress(count, trial["phi"], trial["energy_per_disk"])
+        if observer is not None:
+            observer(count, trial)
+    return notify
+
+
 def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: float = 1.1,
                    fraction_small: float = 0.5, phi_start: float = 0.85, dphi: float = 0.005,
                    e_low: float = 1e-14, e_high: float = 2e-14, max_minimizations: int = 40,
                    ftol: float | None = None, progress=None, shift_floor: float = 1e-10,
                    lbfgs_rel: float = 1.0, newton_rel: float = 1e-4, max_ratio: float = 1e4,
-                   method: str = "auto", phi_quench: float = 0.87) -> Packing:
+                   method: str = "auto", phi_quench: float = 0.87, observer=None) -> Packing:
     """A just-jammed, mechanically stable packing of ``n`` disks in a fully periodic square box.
 
     See the module docstring for the protocol.
@@ -608,6 +621,12 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         Tolerance on ``max_i |F_i|`` of the returned packing; default :func:`default_ftol`.
     progress : callable or None
         Called after every minimisation as ``progress(count, phi, energy_per_disk)``.
+    observer : callable or None
+        Called after every minimisation as ``observer(count, trial)`` with that trial's
+        record, a dict (read only) with at least ``phi``, ``L``, ``unit`` ((N, 2) positions
+        in units of the box length), ``pos``, ``kind``, ``energy_per_disk``, ``max_force``,
+        ``ftol`` and ``seconds``: e.g. to checkpoint the states of a long run
+        (``validation/bench_packing.py --checkpoint DIR``).
     shift_floor : float
         Diagonal shift of the Newton Hessians (rattlers); also the stability margin.
     lbfgs_rel : float
@@ -667,7 +686,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         if not 0 < phi_quench < 0.9069:
             raise InputError("need 0 < phi_quench < 0.907")
         return _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimizations, ftol,
-                                      progress, shift_floor, max_ratio, t0)
+                                      _observers(progress, observer), shift_floor, max_ratio, t0)
+    progress = _observers(progress, observer)
     unit = rng.random((n, 2))  # positions in units of the box length
     opts = {"lbfgs_quench": 1e-5, "e_zero": 1e-4 * e_low, "e_check": 1e-2 * e_low,
             "lbfgs_check": 3e-3 * math.sqrt(2.0 * e_low), "lbfgs_rel": float(lbfgs_rel), "lbfgs_maxiter": 200000,
@@ -685,7 +705,7 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
             res["ftol"] = tol
             trials.append(res)
             if progress is not None:
-                progress(len(trials), phi, res["energy_per_disk"])
+                progress(len(trials), res)
             compress = False
             if res["kind"] == "unjammed":
                 lo = max(lo, phi)
@@ -1120,7 +1140,7 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
             res["ftol"] = tol
             trials.append(res)
             if progress is not None:
-                progress(len(trials), phi, res["energy_per_disk"])
+                progress(len(trials), res)
             e = res["energy_per_disk"]
             if res["kind"] == "unjammed":
                 if quench:

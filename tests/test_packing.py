@@ -93,6 +93,20 @@ def test_custom_window_and_progress():
     assert calls[-1][1] == p.phi and calls[-1][2] == pytest.approx(p.energy_per_disk)
 
 
+@pytest.mark.parametrize("method", ["legacy", "staged"])
+def test_observer_sees_every_trial_state(method):
+    """``observer(count, trial)`` gets each trial's record; the returned packing is the last
+    trial's state, so an observer can checkpoint a long run."""
+    seen = []
+    p = jammed_packing(64 if method == "legacy" else 128, np.random.default_rng(3), method=method,
+                       observer=lambda c, t: seen.append((c, t["phi"], t["kind"], t["unit"].copy(), t["L"])))
+    assert [c for c, *_ in seen] == list(range(1, p.minimizations + 1))
+    c, phi, kind, unit, L = seen[-1]
+    assert p.converged and kind == "jammed" and phi == p.phi
+    assert L == pytest.approx(p.box.lengths[0], rel=1e-15)
+    assert np.allclose(unit * L, p.pos, rtol=0, atol=1e-12)
+
+
 def test_network_of_packing(p64):
     net = p64.network()
     assert net.n == 64 and net.n_bonds > 64

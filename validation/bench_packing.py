@@ -8,6 +8,7 @@ Usage::
     python validation/bench_packing.py --n 5000 --method legacy   # force one path
     python validation/bench_packing.py --n 50000 --max-minimizations 3   # stop after 3 trials
     python validation/bench_packing.py --n 50000 --save-network   # keep it for bench_equilibrium.py
+    python validation/bench_packing.py --n 50000 --checkpoint /tmp/ck   # every trial's state to /tmp/ck
 
 Prints one row per packing (N, seed, method, seconds, minimisations, phi, E/N,
 max|F|, ftol, stable, converged, factorisations, L-BFGS and Newton iterations)
@@ -20,6 +21,9 @@ Timings are wall-clock on whatever else the machine is running.
 ``--save-network`` writes each packing's network of the default scene (bonds, active stripe)
 to ``validation/_work/sa_init_n{N}_p{seed}_px.npz``, the cache that
 ``bench_equilibrium.py --sizes N`` and ``speed_accuracy.py`` start from (not committed).
+``--checkpoint DIR`` writes each trial's end state (unit positions, positions, phi, L, kind, E/N,
+max|F|) to ``DIR/n{N}_seed{S}_trial{k:02d}.npz`` as it ends, to study or restart from the states of
+a long run.
 """
 from __future__ import annotations
 
@@ -56,8 +60,24 @@ def save_network_of(p, n: int, seed: int) -> Path:
     return path
 
 
+def checkpointer(directory: Path, n: int, seed: int):
+    """An ``observer`` for :func:`jammed_packing` that writes every trial's state to
+    ``directory/n{N}_seed{S}_trial{k:02d}.npz`` (unit positions, positions, phi, L, kind, E/N,
+    max|F|, ftol, seconds), each file complete or absent (written aside, then renamed)."""
+    directory.mkdir(parents=True, exist_ok=True)
+
+    def observe(count, trial):
+        path = directory / f"n{n}_seed{seed}_trial{count:02d}.npz"
+        tmp = path.with_name(path.stem + ".part.npz")
+        np.savez(tmp, unit=trial["unit"], pos=trial["pos"], phi=trial["phi"], L=trial["L"],
+                 kind=trial["kind"], energy_per_disk=trial["energy_per_disk"],
+                 max_force=trial["max_force"], ftol=trial["ftol"], seconds=trial["seconds"])
+        os.replace(tmp, path)
+    return observe
+
+
 def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40,
-            save: bool = False) -> dict:
+            save: bool = False, checkpoint: Path | None = None) -> dict:
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
@@ -65,8 +85,9 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
             print(f"  [N={n} seed={seed}] trial {count}: phi = {phi:.10f}  E/N = {e:.3e}  "
                   f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
 
+    observer = None if checkpoint is None else checkpointer(checkpoint, n, seed)
     p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method,
-                       max_minimizations=max_minimizations)
+                       max_minimizations=max_minimizations, observer=observer)
     if save:
         print(f"  [N={n} seed={seed}] network saved to {save_network_of(p, n, seed)}"
               + ("" if p.converged else " (the packing is NOT converged)"), file=sys.stderr, flush=True)
@@ -117,13 +138,16 @@ def main(argv=None) -> int:
                     help="jammed_packing(max_minimizations=...) (default 40); fewer stops a long run early")
     ap.add_argument("--save-network", action="store_true",
                     help="write each packing's default-scene network to validation/_work/ (for bench_equilibrium.py)")
+    ap.add_argument("--checkpoint", type=Path, default=None, metavar="DIR",
+                    help="write every trial's state to DIR (n{N}_seed{S}_trial{k}.npz), e.g. for long runs")
     args = ap.parse_args(argv)
     rows = []
     header = f"{'N':>7} {'seed':>4} {'seconds':>9} {'minim.':>6} {'phi':>10} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'stable':>6} {'conv':>5}"
     print(header, flush=True)
     for n in args.n:
         for seed in args.seed:
-            r = run_one(n, seed, args.quiet, args.method, args.max_minimizations, args.save_network)
+            r = run_one(n, seed, args.quiet, args.method, args.max_minimizations, args.save_network,
+                        args.checkpoint)
             rows.append(r)
             print(f"{r['n']:>7} {r['seed']:>4} {r['seconds']:>9.2f} {r['minimizations']:>6} {r['phi']:>10.10} "
                   f"{r['energy_per_disk']:>10} {r['max_force']:>9} {r['ftol']:>8} {str(r['stable']):>6} "
