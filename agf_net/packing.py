@@ -595,7 +595,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
                    e_low: float = 1e-14, e_high: float = 2e-14, max_minimizations: int = 40,
                    ftol: float | None = None, progress=None, shift_floor: float = 1e-10,
                    lbfgs_rel: float = 1.0, newton_rel: float = 1e-4, max_ratio: float = 1e4,
-                   method: str = "auto", phi_quench: float = 0.87, observer=None) -> Packing:
+                   method: str = "auto", phi_quench: float = 0.87, observer=None,
+                   resume=None) -> Packing:
     """A just-jammed, mechanically stable packing of ``n`` disks in a fully periodic square box.
 
     See the module docstring for the protocol.
@@ -627,6 +628,14 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         in units of the box length), ``pos``, ``kind``, ``energy_per_disk``, ``max_force``,
         ``ftol`` and ``seconds``: e.g. to checkpoint the states of a long run
         (``validation/bench_packing.py --checkpoint DIR``).
+    resume : mapping or None
+        Continue a staged run from a checkpointed trial instead of starting from
+        random positions: a mapping with ``unit``, ``phi``, ``kind`` and optionally
+        ``pos`` (e.g. the ``np.load`` of a ``--checkpoint`` file).  That trial is taken
+        as the first one (its record is rebuilt from its state; ``stable`` from its
+        ``kind``); with ``pos`` the run goes on bit for bit as it would have after it,
+        unless a packing fraction known to unjam before it mattered (it is forgotten).  ``rng`` is then not used.  Staged path
+        only; an ``"unjammed"`` trial cannot be resumed from.
     shift_floor : float
         Diagonal shift of the Newton Hessians (rattlers); also the stability margin.
     lbfgs_rel : float
@@ -685,8 +694,11 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
     if method == "staged":
         if not 0 < phi_quench < 0.9069:
             raise InputError("need 0 < phi_quench < 0.907")
+        start = None if resume is None else _resumed_trial(resume, diam, ftol)
         return _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimizations, ftol,
-                                      _observers(progress, observer), shift_floor, max_ratio, t0)
+                                      _observers(progress, observer), shift_floor, max_ratio, t0, start)
+    if resume is not None:
+        raise InputError("resume= continues a staged run (method='staged', or n >= STAGED_FROM)")
     progress = _observers(progress, observer)
     unit = rng.random((n, 2))  # positions in units of the box length
     opts = {"lbfgs_quench": 1e-5, "e_zero": 1e-4 * e_low, "e_check": 1e-2 * e_low,
@@ -1122,9 +1134,40 @@ def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=Fal
 STAGED_STEP_RATIO = math.sqrt(10.0)  # staged path: largest reduction of phi - phi_J per trial (E/N: 10x)
 
 
+def _resumed_trial(record, diam, ftol) -> dict:
+    """The trial record of a checkpointed state (``unit``, ``phi``, ``kind``), for ``resume=``."""
+    n = len(diam)
+    try:
+        unit = np.array(record["unit"], dtype=np.float64)
+        phi = float(record["phi"])
+        kind = str(record["kind"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"resume needs a trial with 'unit', 'phi' and 'kind' ({exc})") from None
+    if unit.shape != (n, 2) or not np.all(np.isfinite(unit)):
+        raise InputError(f"resume: 'unit' must be finite with shape ({n}, 2), got {unit.shape}")
+    if not 0 < phi < 0.9069:
+        raise InputError(f"resume: need 0 < phi < 0.907, got {phi}")
+    if kind not in ("jammed", "converged", "unstable"):
+        raise InputError(f"resume: cannot continue from a trial of kind {kind!r}")
+    L = box_length(diam, phi)
+    box = Box([L, L], [True, True])
+    pos = unit * L
+    if "pos" in record:  # the trial's own positions: the run then continues bit for bit
+        pos = np.array(record["pos"], dtype=np.float64)
+        if pos.shape != (n, 2) or not np.allclose(pos, box.wrap(unit * L), rtol=0, atol=1e-9 * L):
+            raise InputError("resume: 'pos' and 'unit' * L disagree (a record of another box?)")
+    tol = default_ftol(L) if ftol is None else float(ftol)
+    out = {"phi": phi, "L": L, "box": box, "lbfgs_iterations": 0, "newton_iterations": 0,
+           "polish_iterations": 0, "predictor_iterations": 0, "stable": kind != "unstable",
+           "stats": {"factorizations": 0}, "ftol": tol, "resumed": True}
+    _finish_trial(out, box.wrap(pos), diam, box, L, {"e_zero": 0.0}, tol, time.perf_counter())
+    out["kind"] = kind if not (kind == "jammed" and out["max_force"] > tol) else "converged"
+    return out
+
+
 def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimizations, ftol,
-                           progress, shift_floor, max_ratio, t0):
-    unit = rng.random((n, 2))
+                           progress, shift_floor, max_ratio, t0, start=None):
+    unit = rng.random((n, 2)) if start is None else start["unit"]
     # geometric decompression: at most STAGED_STEP_RATIO in phi - phi_J (10x in E/N) per trial
     max_ratio = min(float(max_ratio), STAGED_STEP_RATIO)
     opts = {"lbfgs_quench": 1e-8, "lbfgs_maxiter": 60000, "e_zero": 1e-4 * e_low,
@@ -1132,12 +1175,15 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
             "shift_floor": float(shift_floor)}
     e_aim = math.sqrt(e_low * e_high)
     trials, base, lo, result = [], None, 0.0, None
-    phi, e_exp, bil, quench = float(phi_quench), None, None, True
+    phi, e_exp, bil, quench = float(phi_quench if start is None else start["phi"]), None, None, start is None
     with single_threaded_blas():
         while len(trials) < max_minimizations:
-            tol = default_ftol(box_length(diam, phi)) if ftol is None else float(ftol)
-            res = _staged_trial(unit, phi, diam, tol, e_aim if e_exp is None else e_exp, opts, bil, quench)
-            res["ftol"] = tol
+            if start is not None:
+                res, start = start, None  # the resumed trial stands for the first one
+            else:
+                tol = default_ftol(box_length(diam, phi)) if ftol is None else float(ftol)
+                res = _staged_trial(unit, phi, diam, tol, e_aim if e_exp is None else e_exp, opts, bil, quench)
+                res["ftol"] = tol
             trials.append(res)
             if progress is not None:
                 progress(len(trials), res)

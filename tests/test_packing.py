@@ -1,4 +1,7 @@
 """Jammed packings (agf_net.packing): reproducibility, energy window, force balance, stability."""
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -105,6 +108,42 @@ def test_observer_sees_every_trial_state(method):
     assert p.converged and kind == "jammed" and phi == p.phi
     assert L == pytest.approx(p.box.lengths[0], rel=1e-15)
     assert np.allclose(unit * L, p.pos, rtol=0, atol=1e-12)
+
+
+def test_staged_resume_from_checkpoint_continues_bit_for_bit(tmp_path):
+    """A staged run resumed from a checkpoint file of one of its trials (bench_packing.py
+    --checkpoint) ends in the same packing, bit for bit, with the remaining trials only."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
+    from bench_packing import checkpointer
+
+    p = jammed_packing(128, np.random.default_rng(3), method="staged",
+                       observer=checkpointer(tmp_path, 128, 3))
+    files = sorted(tmp_path.glob("n128_seed3_trial*.npz"))
+    assert len(files) == p.minimizations >= 4 and not list(tmp_path.glob("*.part.npz"))
+    k = 3
+    q = jammed_packing(128, np.random.default_rng(999), method="staged", resume=np.load(files[k - 1]))
+    assert q.converged and np.array_equal(q.pos, p.pos) and q.phi == p.phi
+    assert q.minimizations == p.minimizations - k + 1  # the resumed trial counts as the first
+    assert [t["phi"] for t in q.trials] == [t["phi"] for t in p.trials[k - 1:]]
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"phi": 0.85, "kind": "jammed"}, "unit"),
+    ({"unit": np.zeros((3, 2)), "phi": 0.85, "kind": "jammed"}, "shape"),
+    ({"unit": np.full((128, 2), np.nan), "phi": 0.85, "kind": "jammed"}, "finite"),
+    ({"unit": np.zeros((128, 2)), "phi": 1.2, "kind": "jammed"}, "phi"),
+    ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "unjammed"}, "unjammed"),
+    ({"unit": np.zeros((128, 2)), "pos": np.ones((128, 2)), "phi": 0.85, "kind": "jammed"}, "disagree"),
+])
+def test_resume_rejects_bad_records(bad, match):
+    with pytest.raises(InputError, match=match):
+        jammed_packing(128, np.random.default_rng(1), method="staged", resume=bad)
+
+
+def test_resume_is_staged_only():
+    with pytest.raises(InputError, match="staged"):
+        jammed_packing(64, np.random.default_rng(1), resume={"unit": np.zeros((64, 2)), "phi": 0.85,
+                                                              "kind": "jammed"})
 
 
 def test_network_of_packing(p64):

@@ -9,6 +9,7 @@ Usage::
     python validation/bench_packing.py --n 50000 --max-minimizations 3   # stop after 3 trials
     python validation/bench_packing.py --n 50000 --save-network   # keep it for bench_equilibrium.py
     python validation/bench_packing.py --n 50000 --checkpoint /tmp/ck   # every trial's state to /tmp/ck
+    python validation/bench_packing.py --n 50000 --resume /tmp/ck/n50000_seed1_trial07.npz
 
 Prints one row per packing (N, seed, method, seconds, minimisations, phi, E/N,
 max|F|, ftol, stable, converged, factorisations, L-BFGS and Newton iterations)
@@ -22,8 +23,9 @@ Timings are wall-clock on whatever else the machine is running.
 to ``validation/_work/sa_init_n{N}_p{seed}_px.npz``, the cache that
 ``bench_equilibrium.py --sizes N`` and ``speed_accuracy.py`` start from (not committed).
 ``--checkpoint DIR`` writes each trial's end state (unit positions, positions, phi, L, kind, E/N,
-max|F|) to ``DIR/n{N}_seed{S}_trial{k:02d}.npz`` as it ends, to study or restart from the states of
-a long run.
+max|F|) to ``DIR/n{N}_seed{S}_trial{k:02d}.npz`` as it ends; ``--resume FILE`` continues a staged
+run from such a file (bit for bit as the run would have gone on; its seconds and totals then count
+from the resumed trial).
 """
 from __future__ import annotations
 
@@ -40,6 +42,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agf_net import mechanics as mech  # noqa: E402
+from agf_net.errors import InputError  # noqa: E402
 from agf_net.packing import jammed_packing  # noqa: E402
 
 FIELDS = ["n", "seed", "method", "seconds", "minimizations", "phi", "energy_per_disk", "max_force", "ftol",
@@ -77,7 +80,7 @@ def checkpointer(directory: Path, n: int, seed: int):
 
 
 def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40,
-            save: bool = False, checkpoint: Path | None = None) -> dict:
+            save: bool = False, checkpoint: Path | None = None, resume=None) -> dict:
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
@@ -87,7 +90,7 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
 
     observer = None if checkpoint is None else checkpointer(checkpoint, n, seed)
     p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method,
-                       max_minimizations=max_minimizations, observer=observer)
+                       max_minimizations=max_minimizations, observer=observer, resume=resume)
     if save:
         print(f"  [N={n} seed={seed}] network saved to {save_network_of(p, n, seed)}"
               + ("" if p.converged else " (the packing is NOT converged)"), file=sys.stderr, flush=True)
@@ -140,14 +143,30 @@ def main(argv=None) -> int:
                     help="write each packing's default-scene network to validation/_work/ (for bench_equilibrium.py)")
     ap.add_argument("--checkpoint", type=Path, default=None, metavar="DIR",
                     help="write every trial's state to DIR (n{N}_seed{S}_trial{k}.npz), e.g. for long runs")
+    ap.add_argument("--resume", type=Path, default=None, metavar="FILE",
+                    help="continue a staged run from a --checkpoint file (one --n and --seed)")
     args = ap.parse_args(argv)
+    resume = None
+    if args.resume is not None:
+        if len(args.n) != 1 or len(args.seed) != 1:
+            print("bench_packing: --resume needs exactly one --n and one --seed", file=sys.stderr)
+            return 2
+        try:
+            resume = dict(np.load(args.resume))
+        except (OSError, ValueError) as exc:
+            print(f"bench_packing: cannot read checkpoint {args.resume}: {exc}", file=sys.stderr)
+            return 2
     rows = []
     header = f"{'N':>7} {'seed':>4} {'seconds':>9} {'minim.':>6} {'phi':>10} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'stable':>6} {'conv':>5}"
     print(header, flush=True)
     for n in args.n:
         for seed in args.seed:
-            r = run_one(n, seed, args.quiet, args.method, args.max_minimizations, args.save_network,
-                        args.checkpoint)
+            try:
+                r = run_one(n, seed, args.quiet, args.method, args.max_minimizations, args.save_network,
+                            args.checkpoint, resume)
+            except InputError as exc:
+                print(f"bench_packing: {exc}", file=sys.stderr)
+                return 2
             rows.append(r)
             print(f"{r['n']:>7} {r['seed']:>4} {r['seconds']:>9.2f} {r['minimizations']:>6} {r['phi']:>10.10} "
                   f"{r['energy_per_disk']:>10} {r['max_force']:>9} {r['ftol']:>8} {str(r['stable']):>6} "
