@@ -73,6 +73,12 @@ minimisers are deterministic and run with single-threaded BLAS
 (:func:`single_threaded_blas`), so the same seed gives the same packing bit
 for bit on a given machine and library build.
 
+Long runs.  ``observer(count, trial)`` sees every trial's state as it ends
+(``validation/bench_packing.py --checkpoint DIR`` writes them to files), and
+``resume=`` continues a staged run from such a state: bit for bit as the run
+would have gone on (checked from every trial of an N = 128 run, and at
+N = 50000 for the inputs of trials 3-5).
+
 Large systems (``method="staged"``)
 -----------------------------------
 ``method="auto"`` (the default) runs the protocol above (``method="legacy"``)
