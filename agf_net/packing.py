@@ -228,6 +228,28 @@ the quench and the minimisers:
   gathers from contiguous coordinate copies.  At N = 50000 they take the energy and forces from
   6.1 to 4.8 ms and the first 800 quench iterations from 15.5 s to 11.8-13.0 s (interleaved runs);
   at N = 5000 the whole packing is unchanged within noise (79.7 against 80.9 s).
+* Fourth attempt: the same run on the current code, checkpointed after every trial (the
+  ``observer`` of ``bench_packing.py --checkpoint``, through a scratch wrapper of the same call).
+  It followed the third attempt's trajectory (the same E/N and phi at every trial) in 4683 s to
+  trial 11 (trial times 98, 132, 292, 358, 431, 701, 487, 388, 439, 688, 671 s; the slower ones
+  had other work on the second core).  Every trial from the third on was "unstable" with Newton at
+  its 150-step cap, and trials 10-12 also had L-BFGS at its 60000-iteration cap: trial 11 ended in
+  the window (E/N = 1.3927e-14, phi = 0.8517450846) with max|F| = 7.0e-8, trial 12 (E/N =
+  1.3873e-14) with 4.7e-8.  Resumed from trial 10 (``resume=``) with 600 Newton steps allowed
+  near the window: max|F| = 5.2e-11 after 600 steps (E/N = 1.3810e-14, 1109 s), still not a
+  certified minimum, and the next trial (predictor, 60000 L-BFGS iterations, 600 Newton steps,
+  1287 s) ended at E/N = 1.3479e-14 with max|F| = 1.1e-7: the state keeps creeping (E/N down
+  3 % over these trials).  At N = 5000 the same code needs 17-150 Newton steps per trial, with
+  long plateaus of max|F| before it converges (a rule stopping Newton after 30 steps without a
+  10x gain would have cut 4 of the 5 trials that converged late).  The checkpoints are kept
+  (not committed) in ``validation/_work/ck50k/`` for ``bench_packing.py --resume``.
+  Also tried (scratch, N = 5000, seed 1, trial 6: the one trial there with Newton at its cap;
+  its L-BFGS end state has 6 negative pivots in the LDL^T of ``H + 1e-12 I``, one of them a
+  single-contact disk): (a) steps along the H-conjugate negative-curvature directions of those
+  pivots (``solve_Lt``, ``apply_Pt``), 40 such steps in 110 iterations: E/N down 0.23 %, max|F|
+  still 1e-6-1e-5; (b) moving rattlers (disks left with fewer than 3 contacts by iterated
+  pruning) off their contacts between rounds of Newton steps: E/N still creeping.  Both agree
+  with the diagnosis above: the end states lie on slow rearrangement paths, not next to minima.
 """
 from __future__ import annotations
 
