@@ -662,8 +662,9 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         ``pos`` (e.g. the ``np.load`` of a ``--checkpoint`` file).  That trial is taken
         as the first one (its record is rebuilt from its state; ``stable`` from its
         ``kind``); with ``pos`` the run goes on bit for bit as it would have after it,
-        unless a packing fraction known to unjam before it mattered (it is forgotten).  ``rng`` is then not used.  Staged path
-        only; an ``"unjammed"`` trial cannot be resumed from.
+        unless a packing fraction known to unjam before it mattered (it is forgotten).
+        ``rng`` is then not used.  Staged path only; an ``"unjammed"`` trial cannot be
+        resumed from.
     shift_floor : float
         Diagonal shift of the Newton Hessians (rattlers); also the stability margin.
     lbfgs_rel : float
@@ -1182,7 +1183,7 @@ def _resumed_trial(record, diam, ftol) -> dict:
     pos = unit * L
     if "pos" in record:  # the trial's own positions: the run then continues bit for bit
         pos = np.array(record["pos"], dtype=np.float64)
-        if pos.shape != (n, 2) or not np.allclose(pos, box.wrap(unit * L), rtol=0, atol=1e-9 * L):
+        if pos.shape != (n, 2) or not np.all(np.abs(box.minimum_image(pos - unit * L)) <= 1e-9 * L):
             raise InputError("resume: 'pos' and 'unit' * L disagree (a record of another box?)")
     tol = default_ftol(L) if ftol is None else float(ftol)
     out = {"phi": phi, "L": L, "box": box, "lbfgs_iterations": 0, "newton_iterations": 0,
