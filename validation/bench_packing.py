@@ -33,6 +33,7 @@ import argparse
 import csv
 import os
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -63,24 +64,35 @@ def save_network_of(p, n: int, seed: int) -> Path:
     return path
 
 
-def checkpointer(directory: Path, n: int, seed: int):
+def checkpointer(directory: Path, n: int, seed: int, first: int = 1):
     """An ``observer`` for :func:`jammed_packing` that writes every trial's state to
     ``directory/n{N}_seed{S}_trial{k:02d}.npz`` (unit positions, positions, phi, L, kind, E/N,
-    max|F|, ftol, seconds), each file complete or absent (written aside, then renamed)."""
+    max|F|, ftol, seconds and the trial number k), each file complete or absent (written aside,
+    then renamed).  ``first`` is the number of the run's first trial (of a resumed run: the
+    resumed trial's), so that a resumed run continues the numbering instead of overwriting."""
     directory.mkdir(parents=True, exist_ok=True)
 
     def observe(count, trial):
-        path = directory / f"n{n}_seed{seed}_trial{count:02d}.npz"
+        k = first + count - 1
+        path = directory / f"n{n}_seed{seed}_trial{k:02d}.npz"
         tmp = path.with_name(path.stem + ".part.npz")
         np.savez(tmp, unit=trial["unit"], pos=trial["pos"], phi=trial["phi"], L=trial["L"],
                  kind=trial["kind"], energy_per_disk=trial["energy_per_disk"],
-                 max_force=trial["max_force"], ftol=trial["ftol"], seconds=trial["seconds"])
+                 max_force=trial["max_force"], ftol=trial["ftol"], seconds=trial["seconds"], trial=k)
         os.replace(tmp, path)
     return observe
 
 
+def trial_number(record, path: Path) -> int | None:
+    """The trial number of a checkpoint: its ``trial`` entry, else the ``_trial{k}`` of its name."""
+    if "trial" in record:
+        return int(record["trial"])
+    m = re.search(r"_trial(\d+)", path.name)
+    return int(m.group(1)) if m else None
+
+
 def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40,
-            save: bool = False, checkpoint: Path | None = None, resume=None) -> dict:
+            save: bool = False, checkpoint: Path | None = None, resume=None, first: int = 1) -> dict:
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
@@ -88,7 +100,7 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
             print(f"  [N={n} seed={seed}] trial {count}: phi = {phi:.10f}  E/N = {e:.3e}  "
                   f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
 
-    observer = None if checkpoint is None else checkpointer(checkpoint, n, seed)
+    observer = None if checkpoint is None else checkpointer(checkpoint, n, seed, first)
     p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method,
                        max_minimizations=max_minimizations, observer=observer, resume=resume)
     if save:
@@ -156,6 +168,12 @@ def main(argv=None) -> int:
         except (OSError, ValueError) as exc:
             print(f"bench_packing: cannot read checkpoint {args.resume}: {exc}", file=sys.stderr)
             return 2
+        first = trial_number(resume, args.resume)
+        if first is None and args.checkpoint is not None:
+            print(f"bench_packing: {args.resume} has no trial number: cannot continue its checkpoints",
+                  file=sys.stderr)
+            return 2
+    first = 1 if resume is None else (first or 1)
     rows = []
     header = f"{'N':>7} {'seed':>4} {'seconds':>9} {'minim.':>6} {'phi':>10} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'stable':>6} {'conv':>5}"
     print(header, flush=True)
@@ -163,7 +181,7 @@ def main(argv=None) -> int:
         for seed in args.seed:
             try:
                 r = run_one(n, seed, args.quiet, args.method, args.max_minimizations, args.save_network,
-                            args.checkpoint, resume)
+                            args.checkpoint, resume, first)
             except InputError as exc:
                 print(f"bench_packing: {exc}", file=sys.stderr)
                 return 2
