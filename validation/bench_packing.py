@@ -97,7 +97,7 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
 
     def progress(count, phi, e):
         if not quiet:
-            print(f"  [N={n} seed={seed}] trial {count}: phi = {phi:.10f}  E/N = {e:.3e}  "
+            print(f"  [N={n} seed={seed}] trial {first + count - 1}: phi = {phi:.10f}  E/N = {e:.3e}  "
                   f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr, flush=True)
 
     observer = None if checkpoint is None else checkpointer(checkpoint, n, seed, first)
@@ -108,7 +108,7 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
               + ("" if p.converged else " (the packing is NOT converged)"), file=sys.stderr, flush=True)
     used = "staged" if "factorizations" in (p.trials[0] if p.trials else {}) else "legacy"
     if not quiet:
-        for k, t in enumerate(p.trials, 1):
+        for k, t in enumerate(p.trials, first):
             print(f"  [N={n} seed={seed}] trial {k}: {t['kind']:8s} phi = {t['phi']:.10f}  E/N = "
                   f"{t['energy_per_disk']:.3e}  max|F| = {t['max_force']:.1e}  L-BFGS {t['lbfgs_iterations']}, "
                   f"predictor {t.get('predictor_iterations', 0)}, Newton {t['newton_iterations']}, "
