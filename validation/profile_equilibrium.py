@@ -107,19 +107,19 @@ def main(argv=None) -> int:
     active = np.flatnonzero(net.state == ACTIVE)
     picks = np.random.default_rng(0).choice(active, size=min(args.steps, len(active)), replace=False)
     labels = [p[0] for p in PARTS] + ["Newton loop (the rest)"]
-    per_rep = []
+    m = len(picks)
+    runs, totals = [], []  # per repeat: its Timers; its ms per equilibrium
     for _ in range(args.repeats):
         timers, iters, facs = profile_once(net, picks)
         if timers is None:
             return 3
-        m = len(picks)
-        total = sum(timers.total.values())
-        per_rep.append({lab: (1e3 * timers.total.get(lab, 0.0) / m, timers.total.get(lab, 0.0) / total,
-                              timers.calls.get(lab, 0) / m) for lab in labels} | {"": (1e3 * total / m,)})
-    rows = [{"part": lab, "ms_per_equilibrium": statistics.median(r[lab][0] for r in per_rep),
-             "share": statistics.median(r[lab][1] for r in per_rep), "calls_per_equilibrium": per_rep[0][lab][2]}
+        runs.append(timers)
+        totals.append(1e3 * sum(timers.total.values()) / m)
+    rows = [{"part": lab,
+             "ms_per_equilibrium": statistics.median(1e3 * t.total.get(lab, 0.0) / m for t in runs),
+             "share": statistics.median(t.total.get(lab, 0.0) / sum(t.total.values()) for t in runs),
+             "calls_per_equilibrium": runs[0].calls.get(lab, 0) / m}
             for lab in labels]
-    totals = [r[""][0] for r in per_rep]
     print(f"N = 512, {len(picks)} constrictions, {args.repeats} repeats: {statistics.median(totals):.2f} ms per "
           f"equilibrium (median of the repeats' means, with timers; range {min(totals):.2f}-{max(totals):.2f}), "
           f"{iters / len(picks):.2f} Newton iterations, {facs / len(picks):.2f} factorisations")
