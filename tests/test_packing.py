@@ -125,6 +125,17 @@ def test_staged_resume_from_checkpoint_continues_bit_for_bit(tmp_path):
     assert q.converged and np.array_equal(q.pos, p.pos) and q.phi == p.phi
     assert q.minimizations == p.minimizations - k + 1  # the resumed trial counts as the first
     assert [t["phi"] for t in q.trials] == [t["phi"] for t in p.trials[k - 1:]]
+    # bench_equilibrium.py --packing builds the run's network from such a file
+    from bench_equilibrium import checkpoint_network
+
+    from agf_net.run import network_from_packing
+    from agf_net.scene import load_scene
+
+    net, what = checkpoint_network(files[-1])
+    ref = network_from_packing(p, load_scene())
+    assert "jammed" in what and net.n_bonds == ref.n_bonds > 128
+    assert np.array_equal(net.bonds, ref.bonds) and np.array_equal(net.state, ref.state)
+    assert np.allclose(net.pos, ref.pos, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("bad, match", [

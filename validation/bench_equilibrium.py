@@ -13,7 +13,13 @@ Usage::
     .venv/bin/python validation/bench_equilibrium.py --sizes 512,5000,51200 --tile 51200
 
 ``--tile`` builds the network of that size from a k x k tiling of the N = 512 packing
-(:func:`tiled_network`), for sizes whose own packing is out of reach.
+(:func:`tiled_network`), for sizes whose own packing is out of reach.  ``--packing
+FILE`` builds it instead from a trial state that ``validation/bench_packing.py
+--checkpoint`` wrote (:func:`checkpoint_network`), e.g. an N = 50000 trial in the
+energy window that was not certified a minimum::
+
+    .venv/bin/python validation/bench_equilibrium.py --sizes 50000 --repeats 5 \
+        --packing validation/_work/ck50k/n50000_seed1_trial14.npz
 
 Prints a table and writes ``validation/bench_equilibrium.csv`` (rows of sizes not run
 this time are kept).  Packings are
@@ -69,18 +75,48 @@ def tiled_network(k: int, seed: int = 1):
     return replace(net, state=state)
 
 
-def relaxed_network(n: int, seed: int = 1, tile: bool = False):
+def checkpoint_network(path) -> tuple:
+    """The paper's network (bonds ``r <= 1.1 d_ij``, periodic x, free y, active stripe
+    ``0.25 L < y < 0.75 L``) on a packing trial state written by ``bench_packing.py
+    --checkpoint``; returns ``(network, description)``.  Diameters as the packing's:
+    50:50 bidisperse, ratio 1.1 (:func:`agf_net.packing.bidisperse_diameters`)."""
+    from dataclasses import replace
+
+    from agf_net.box import Box
+    from agf_net.network import Network, build_bonds
+    from agf_net.packing import bidisperse_diameters
+
+    with np.load(path) as d:
+        pos, L = np.array(d["pos"], dtype=float), float(d["L"])
+        what = (f"trial {int(d['trial'])} ({str(d['kind'])}) of a staged packing: phi = "
+                f"{float(d['phi']):.10f}, E/N = {float(d['energy_per_disk']):.4e}, "
+                f"max|F| = {float(d['max_force']):.1e}")
+    diam = bidisperse_diameters(len(pos))
+    box = Box([L, L], (True, False))
+    net = Network(pos, diam, build_bonds(pos, diam, box, 1.1), box)
+    y = net.pos[:, 1]
+    return replace(net, state=np.where((y > 0.25 * L) & (y < 0.75 * L), 1, 0).astype(np.int8)), what
+
+
+def relaxed_network(n: int, seed: int = 1, tile: bool = False, packing=None):
     work = HERE / "_work"
     work.mkdir(exist_ok=True)
     k = int(round(math.sqrt(n / 512)))
-    path = work / (f"relaxed_tiled{k}x{k}_seed{seed}.npz" if tile else f"relaxed_n{n}_seed{seed}.npz")
+    if packing is not None:
+        path = work / f"relaxed_from_{Path(packing).stem}.npz"
+    else:
+        path = work / (f"relaxed_tiled{k}x{k}_seed{seed}.npz" if tile else f"relaxed_n{n}_seed{seed}.npz")
     if path.is_file():
         return load_network(path), None
     t0 = time.perf_counter()
     from speed_accuracy import initial_path
 
     shared = initial_path(n, seed)  # the speed-accuracy script's cached network
-    if tile:
+    if packing is not None:
+        net, _ = checkpoint_network(packing)
+        if net.n != n:
+            raise SystemExit(f"--packing {packing} has {net.n} disks, not {n}")
+    elif tile:
         net = tiled_network(k, seed)
     elif shared.is_file():
         net = load_network(shared)
@@ -126,8 +162,8 @@ def _factor_time(solver, net) -> float:
     return time.perf_counter() - t0
 
 
-def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
-    net, t_make = relaxed_network(n, tile=tile)
+def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, packing=None):
+    net, t_make = relaxed_network(n, tile=tile, packing=packing)
     active = np.flatnonzero(net.state == ACTIVE)
     picks = rng.choice(active, size=repeats, replace=False)
     solver = NewtonSolver(ftol=1e-12)
@@ -169,7 +205,9 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False):
     H, pat = solver._hessian(pos, res.network, plist, fixed)
     t_assembly = timed(lambda: solver._hessian(pos, res.network, plist, fixed), repeats)
     t_forces = timed(lambda: mech.energy_forces(pos, res.network, plist), repeats)
-    row = {"N": net.n, "network": "tiled 512 packing" if tile else "packing", "bonds": net.n_bonds, "dofs": H.shape[0], "nnz_lower": H.nnz,
+    kind = ("tiled 512 packing" if tile else
+            checkpoint_network(packing)[1] if packing is not None else "packing")
+    row = {"N": net.n, "network": kind, "bonds": net.n_bonds, "dofs": H.shape[0], "nnz_lower": H.nnz,
            "equilibrium_ms": 1e3 * statistics.median(times),
            "iterations": statistics.median(iters), "factorizations": statistics.median(facs),
            "max_force": max(fmax), "assembly_ms": 1e3 * t_assembly, "forces_ms": 1e3 * t_forces,
@@ -205,7 +243,14 @@ def main(argv=None):
     ap.add_argument("--out", default=str(HERE / "bench_equilibrium.csv"))
     ap.add_argument("--tile", default="", help="sizes (comma list) to build by tiling the N = 512 "
                     "packing k x k instead of generating a packing of that size (e.g. 51200)")
+    ap.add_argument("--packing", default=None, metavar="FILE",
+                    help="build the network of the (single) size in --sizes from this packing trial "
+                    "state of bench_packing.py --checkpoint")
     args = ap.parse_args(argv)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    if args.packing is not None and (len(sizes) != 1 or not Path(args.packing).is_file()):
+        print("bench_equilibrium: --packing needs one --sizes value and an existing file", file=sys.stderr)
+        return 2
     rng = np.random.default_rng(0)
     rows = []
     cols = ["N", "dofs", "equilibrium_ms", "iterations", "factorizations", "max_force", "factor_ms",
@@ -213,8 +258,8 @@ def main(argv=None):
             "linear_elastic_step_ms", "newton_over_linear_elastic"]
     print(" ".join(f"{c:>14s}" for c in cols))
     tiled = {int(s) for s in args.tile.split(",") if s}
-    for n in [int(s) for s in args.sizes.split(",")]:
-        row = bench(n, args.repeats, rng, tile=n in tiled)
+    for n in sizes:
+        row = bench(n, args.repeats, rng, tile=n in tiled, packing=args.packing)
         rows.append(row)
         print(" ".join(f"{row.get(c, float('nan')):>14.4g}" for c in cols), flush=True)
     keys = list(rows[0])
@@ -235,4 +280,4 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
