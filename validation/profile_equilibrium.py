@@ -14,6 +14,11 @@ Each repeat runs the whole sequence with a fresh solver; the table gives per par
 over the repeats of its ms per equilibrium and of its share of the total, and the calls per
 equilibrium (the same in every repeat).  Writes ``validation/profile_equilibrium.csv``.  The
 timers add about 1 µs per call (a few per cent of the total).
+
+A second table (``validation/profile_equilibrium_steps.csv``) sorts the equilibria of untimed
+passes by what happened in them -- a new Hessian pattern (a non-bonded contact outside it:
+new structure, assembly maps and symbolic analysis), a pair-list rebuild, a second
+factorisation, or none of these ("clean") -- with the median wall time of each kind.
 """
 from __future__ import annotations
 
@@ -95,6 +100,34 @@ def profile_once(net, picks):
     return timers, iters, facs
 
 
+def step_kinds(net, picks, repeats):
+    """Untimed passes (fresh solver each): per equilibrium its wall time and kind."""
+    out = []
+    for _ in range(repeats):
+        solver = newton.NewtonSolver(ftol=1e-12)
+        res = solver.minimize(net)
+        for i in picks:
+            c = constrict(res.network, [int(i)], 0.6)
+            pattern = solver._pattern_id
+            t0 = time.perf_counter()
+            res = solver.minimize(c)
+            dt = time.perf_counter() - t0
+            st = res.stats
+            kind = ("new Hessian pattern" if solver._pattern_id != pattern else
+                    "pair-list rebuild" if st["pair_list_rebuilds"] else
+                    "two or more factorisations" if st["factorizations"] >= 2 else "clean")
+            out.append((kind, 1e3 * dt))
+    return out
+
+
+def kinds_table(steps):
+    kinds = ["clean", "two or more factorisations", "pair-list rebuild", "new Hessian pattern"]
+    return [{"kind": k, "share": sum(1 for s in steps if s[0] == k) / len(steps),
+             "median_ms": statistics.median([t for s, t in steps if s == k]) if any(s == k for s, _ in steps)
+             else float("nan")} for k in kinds] + [
+        {"kind": "all", "share": 1.0, "median_ms": statistics.median(t for _, t in steps)}]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=100, help="constrictions (default 100)")
@@ -127,11 +160,18 @@ def main(argv=None) -> int:
     for r in rows:
         print(f"{r['part']:<66} {r['ms_per_equilibrium']:>7.3f} {100 * r['share']:>5.1f}% "
               f"{r['calls_per_equilibrium']:>8.2f}")
-    with open(args.out, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    print(f"wrote {args.out}")
+    kinds = kinds_table(step_kinds(net, picks, args.repeats))
+    print(f"\nequilibria by kind (untimed passes, {args.repeats} x {m}; a kind is the first that applies)")
+    print(f"{'kind':<30} {'share':>6} {'median ms':>10}")
+    for r in kinds:
+        print(f"{r['kind']:<30} {100 * r['share']:>5.1f}% {r['median_ms']:>10.2f}")
+    steps_out = args.out.with_name(args.out.stem + "_steps.csv")
+    for path, table in ((args.out, rows), (steps_out, kinds)):
+        with open(path, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(table[0]))
+            w.writeheader()
+            w.writerows(table)
+        print(f"wrote {path}")
     return 0
 
 
