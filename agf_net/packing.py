@@ -250,6 +250,17 @@ the quench and the minimisers:
   still 1e-6-1e-5; (b) moving rattlers (disks left with fewer than 3 contacts by iterated
   pruning) off their contacts between rounds of Newton steps: E/N still creeping.  Both agree
   with the diagnosis above: the end states lie on slow rearrangement paths, not next to minima.
+* Fifth attempt (seventh session; scratch scripts, from the in-window trial-14 checkpoint of
+  the fourth attempt, E/N = 1.3777e-14, max|F| = 4.5e-8, ``ftol`` = 9.0e-13): (a) 400 more
+  :class:`_RegNewton` steps (0.9 s each): max|F| 5.4e-11 after 100, then 5.6e-8-7.0e-8, E/N down
+  0.9 %; (b) active-set rounds -- the contacts frozen as two-sided springs (the predictor's
+  ``bilateral``), 8 Newton steps, the contact set renewed -- 9 rounds: 4-17 contacts lost and
+  11-21 gained per round, max|F| 4e-11-1.3e-7, no convergence; (c) rattlers (disks left with
+  fewer than 3 contacts by iterated pruning: 2240) moved off their overlaps with their
+  neighbours fixed, then Newton with their dofs stiffened: max|F| of the backbone 5e-11-1e-7,
+  and moving the rattlers destabilised the state after a few rounds.  The largest residual
+  forces sit on pairs of which one disk has one or two contacts.  The network of the trial-14
+  state serves as the N = 50000 row of ``validation/bench_equilibrium.py --packing``.
 """
 from __future__ import annotations
 
