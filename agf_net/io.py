@@ -17,12 +17,25 @@ REQUIRED = ("pos", "diam", "bonds", "box")
 
 
 def load_network(path) -> Network:
-    """Read and validate a network file; raise :class:`InputError` with one line on any problem."""
+    """Read and validate a network file; raise :class:`InputError` with one line on any problem.
+
+    Besides the checks of INTERFACES.md (required keys, shapes, NaN/inf, bond indices,
+    self-bonds, non-positive diameters or box lengths) a file is rejected when it is a bare
+    ``.npy`` array, when ``pos``, ``diam``, ``box`` or ``stress`` are not real numbers (complex
+    values are not silently cast), or when two disks coincide (minimum-image distance at most
+    ``COINCIDENT``: their pair direction, and so the forces, are undefined).
+    """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     try:
-        with np.load(path, allow_pickle=False) as data:
+        data = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(f"{path}: not a readable .npz file ({exc.__class__.__name__})") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):  # a single .npy array
+        raise InputError(f"{path}: not an .npz archive (a single array: use numpy.savez with named keys)")
+    try:
+        with data:
             arrays = {k: data[k] for k in data.files}
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise InputError(f"{path}: not a readable .npz file ({exc.__class__.__name__})") from None
@@ -36,6 +49,9 @@ def network_from_arrays(arrays: dict) -> Network:
     for key in REQUIRED:
         if key not in arrays:
             raise InputError(f"missing required key '{key}'")
+    for key in ("pos", "diam", "box"):
+        if np.asarray(arrays[key]).dtype.kind not in "iuf":
+            raise InputError(f"{key} must be a real numeric array, got dtype {np.asarray(arrays[key]).dtype}")
     try:
         pos = np.asarray(arrays["pos"], dtype=np.float64)
         diam = np.asarray(arrays["diam"], dtype=np.float64)
@@ -62,11 +78,32 @@ def network_from_arrays(arrays: dict) -> Network:
     box = Box(box_len, periodic.astype(bool))
     state = arrays.get("state")
     anchor, k = arrays.get("tether_anchor"), arrays.get("tether_k")
+    net = Network(pos, diam, bonds, box, state=state, tether_anchor=anchor, tether_k=k)
     if "stress" in arrays:
-        s = np.asarray(arrays["stress"], dtype=np.float64)
-        if s.shape != diam.shape or not np.all(np.isfinite(s)):
-            raise InputError("stress must be finite with shape (N,)")
-    return Network(pos, diam, bonds, box, state=state, tether_anchor=anchor, tether_k=k)
+        s = np.asarray(arrays["stress"])
+        if s.dtype.kind not in "iuf" or s.shape != (net.n,) or not np.all(np.isfinite(s)):
+            raise InputError(f"stress must be finite and real with shape ({net.n},)")
+    _reject_coincident(net)
+    return net
+
+
+COINCIDENT = 1e-12  # disks closer than this (minimum image, small-disk diameters) coincide
+
+
+def _reject_coincident(net: Network) -> None:
+    """Two disks at the same point (to ``COINCIDENT``, e.g. ``x`` and ``x + Lx``) have no pair
+    direction: bad input.  O(N log N): each disk's nearest neighbour in a k-d tree."""
+    from scipy.spatial import cKDTree
+
+    wrapped, boxsize = net.box.kdtree_boxsize(net.pos)
+    dist, idx = cKDTree(wrapped, boxsize=boxsize).query(wrapped, k=2)
+    close = np.flatnonzero(dist[:, 1] <= COINCIDENT)
+    if close.size:
+        i = int(close[0])
+        j = int(idx[i, 1]) if int(idx[i, 1]) != i else int(idx[i, 0])
+        raise InputError(f"disks {min(i, j)} and {max(i, j)} are at the same position (distance "
+                         f"{float(dist[i, 1]):.1e}; {close.size} disk(s) in such pairs): their "
+                         "pair direction is undefined")
 
 
 def network_arrays(net: Network, stress=None) -> dict:

@@ -75,6 +75,16 @@ def _bad_cases(net):
     d = dict(g); d["bonds"] = np.array([[0, 1, 2], [3, 4, 5]]); cases["bonds shape"] = (d, "bonds")
     d = dict(g); d["bonds"] = np.array([[0, 1, 2]]); cases["bonds shape 1x3"] = (d, "bonds")
     d = dict(g); d["periodic"] = np.array(["a", "b"]); cases["periodic type"] = (d, "periodic")
+    # the shape of diam is named even when a (then also mismatched) stress is present
+    d = dict(g); d["diam"] = net.diam[:-1]; d["stress"] = np.zeros(n); cases["diam shape with stress"] = (d, "diam")
+    d = dict(g); d["stress"] = np.zeros(n) + 1j; cases["complex stress"] = (d, "stress")
+    d = dict(g); d["pos"] = net.pos + 0j; cases["complex pos"] = (d, "real")
+    i, j = net.bonds[0]
+    d = dict(g); p = net.pos.copy(); p[j] = p[i]; d["pos"] = p; cases["coincident bonded"] = (d, "same position")
+    keys = set((net.bonds[:, 0] * n + net.bonds[:, 1]).tolist())
+    a, b = next((a, b) for a in range(n) for b in range(a + 1, n) if a * n + b not in keys)
+    d = dict(g); p = net.pos.copy(); p[b] = p[a] + [net.box.lengths[0], 0.0]; d["pos"] = p
+    cases["coincident through the periodic x boundary"] = (d, "same position")
     return cases
 
 
@@ -101,6 +111,12 @@ def test_not_a_file_and_not_npz(tmp_path, capsys):
     assert code == 2 and len(err.strip().splitlines()) == 1
     code, _, err = run_cli(["relax", junk, "--out", tmp_path / "o.npz", "--ftol", "-1"], capsys)
     assert code == 2
+    bare = tmp_path / "bare.npy"  # np.load gives an array, not an archive
+    np.save(bare, np.zeros((4, 2)))
+    for cmd in (["relax", bare, "--out", tmp_path / "o.npz"], ["check", bare], ["analyze", bare]):
+        code, _, err = run_cli(cmd, capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "npz archive" in err, (cmd, err)
+    assert not (tmp_path / "o.npz").exists()
 
 
 def test_non_convergence_exit_3(tmp_path, capsys, net64):
