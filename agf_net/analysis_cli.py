@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import re
 import sys
 from pathlib import Path
@@ -277,6 +278,11 @@ def cmd_analyze(args) -> int:
     if not path.exists():
         raise InputError(f"{path}: no such file or directory")
     if path.is_dir():
+        for target, what in ((path / "analysis.json", "a file"), (path / "figures", "a directory")):
+            if target.exists() and (target.is_dir() if what == "a file" else not target.is_dir()):
+                raise InputError(f"{target} exists and is not {what}: cannot write the analysis")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise InputError(f"{path}: the run directory is not writable (analysis.json goes there)")
         res = analyze_run(path)
         print(_table_header())
         for s in res["snapshots"]:

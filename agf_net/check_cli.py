@@ -1,7 +1,19 @@
 """``agf-net check STATE.npz``: an external equilibrium against the Newton equilibrium."""
 from __future__ import annotations
 
+import argparse
+
 from .cli import EXIT_OK, _positive_float, extra_command, print_json
+
+
+def _positive_int(text):
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--top must be an integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"--top must be at least 1, got {v}")
+    return v
 
 
 def cmd_check(args) -> int:
@@ -26,5 +38,5 @@ def register(sub):
     p = sub.add_parser("check", help="cross-check an externally computed equilibrium")
     p.add_argument("state")
     p.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12)
-    p.add_argument("--top", type=int, default=10, help="size of the tensile/compressive ranking compared")
+    p.add_argument("--top", type=_positive_int, default=10, help="size of the tensile/compressive ranking compared")
     p.set_defaults(func=cmd_check)

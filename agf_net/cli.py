@@ -66,6 +66,9 @@ def cmd_relax(args) -> int:
     from .io import load_network, save_network
     from .solvers import relax
 
+    from .io import check_out_file
+
+    check_out_file(args.out)
     net = load_network(args.input)
     t0 = time.perf_counter()
     res = relax(net, method=args.method, ftol=args.ftol)
@@ -138,6 +141,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("agf-net: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # unwritable, missing or occupied paths (outputs are atomic: none left)
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"agf-net: error: {where}{exc.strerror or exc.__class__.__name__}", file=sys.stderr)
+        return EXIT_INPUT
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -126,6 +126,36 @@ def network_arrays(net: Network, stress=None) -> dict:
     return out
 
 
+def check_out_file(path) -> Path:
+    """Validate an output file argument before any work: :class:`InputError` for an empty
+    path, an existing directory, or a parent that is a file or not writable."""
+    if str(path).strip() == "":
+        raise InputError("--out must name a file, got an empty path")
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"--out {path} is a directory: name the .npz file to write")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"--out {path}: {parent} is not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise InputError(f"--out {path}: {parent} is not writable")
+            break
+    return path
+
+
+_UMASK = None
+
+
+def _file_mode() -> int:
+    """``0o666`` less the process umask (mkstemp's files are 0600)."""
+    global _UMASK
+    if _UMASK is None:
+        _UMASK = os.umask(0)
+        os.umask(_UMASK)
+    return 0o666 & ~_UMASK
+
+
 def atomic_write(path, write_fn, suffix=""):
     """Write through a temporary file in the same folder, then rename into place."""
     path = Path(path)
@@ -134,6 +164,7 @@ def atomic_write(path, write_fn, suffix=""):
     os.close(fd)
     try:
         write_fn(tmp)
+        os.chmod(tmp, _file_mode())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -224,9 +255,11 @@ def read_events(path) -> dict:
                     raise InputError(f"{path}: line {lineno}: non-numeric value") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: unreadable ({exc.__class__.__name__})") from None
-    for c in ("step", "n"):
+    for c in ("step", "n", "particle"):
         v = out[c]
-        if any(b < a for a, b in zip(v, v[1:])):
+        if v and min(v) < 0:
+            raise InputError(f"{path}: column '{c}' has a negative value ({min(v)})")
+        if c != "particle" and any(b < a for a, b in zip(v, v[1:])):
             raise InputError(f"{path}: column '{c}' decreases")
     return out
 

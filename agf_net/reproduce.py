@@ -67,23 +67,39 @@ def _movies(jobs, results):
 
 
 def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) -> dict:
+    """The five runs, figures, movies and ``report.md`` in ``out``: written in a partial
+    directory and renamed into place at the end (nothing is left after a failure)."""
+    from .rundir import OutDir
+    from .scene import load_scene, merge
+
+    t0 = time.perf_counter()
+    target = OutDir(out, overwrite, marker="report.md")
+    base = merge(load_scene(), overrides or {})
+    base = merge(base, {"run": {"n_target": 141, "snapshots": SNAPS, "figures": False}})
+    base = load_scene(overrides=base)  # validate
+    tmp = target.open()
+    try:
+        summary = _reproduce_into(tmp, base, progress, movies, t0)
+        target.commit()
+    except BaseException:
+        target.discard()
+        raise
+    summary["out"] = str(out)
+    return summary
+
+
+def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: float) -> dict:
     from .rundir import execute
     from .run import initial_network
     from .scene import load_scene, merge
 
-    t0 = time.perf_counter()
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = merge(load_scene(), overrides or {})
-    base = merge(base, {"run": {"n_target": 141, "snapshots": SNAPS, "figures": False}})
-    base = load_scene(overrides=base)  # validate
     initial = initial_network(base)
     t_setup = time.perf_counter() - t0
     results, timings = {}, {}
     for beta in BETAS:
         scene = load_scene(overrides=merge(base, {"activity": {"beta": beta}}))
         t = time.perf_counter()
-        res, summary = execute(scene, out / f"beta_{beta:g}", overwrite=overwrite, progress=progress,
+        res, summary = execute(scene, out / f"beta_{beta:g}", progress=progress,
                                figures=False, initial=initial, keep_frames=True)
         results[beta] = res
         timings[beta] = (time.perf_counter() - t, summary)
@@ -151,7 +167,7 @@ def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) 
     write_text(out / "report.md", "\n".join(lines))
     return {"seconds": total, "seconds_setup": t_setup, "seconds_runs": t_runs, "seconds_figures": t_fig,
             "runs": {f"{b:g}": {"n": timings[b][1]["n"], "stop_reason": timings[b][1]["stop_reason"]}
-                     for b in BETAS}, "out": str(out)}
+                     for b in BETAS}}
 
 
 def cmd_reproduce(args) -> int:

@@ -7,6 +7,7 @@ complete: either ``DIR`` holds every file, or only ``DIR.partial-*`` exists
 from __future__ import annotations
 
 import math
+import os
 import shutil
 import tempfile
 import time
@@ -54,21 +55,84 @@ def extremes_csv(extremes) -> str:
     return "\n".join(lines) + "\n"
 
 
-def prepare_dir(out: Path, overwrite: bool) -> Path:
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def check_out_dir(out, overwrite: bool, marker: str) -> Path:
+    """Validate an output directory argument before anything is written.
+
+    Refused (:class:`InputError`): an empty path; the current directory, one of its
+    ancestors, the home directory or ``/`` (``--overwrite`` would delete them); an
+    existing non-directory; a non-empty directory without ``overwrite``; and, with
+    ``overwrite``, a non-empty directory that is not an agf-net output (no ``marker``
+    file in it): only agf-net's own results are ever replaced.
+    """
+    if str(out).strip() == "":
+        raise InputError("--out must name a directory, got an empty path")
     out = Path(out)
+    here, target = Path.cwd().resolve(), out.resolve()
+    if target == here or target in here.parents or target == Path.home().resolve() or target == Path("/"):
+        raise InputError(f"--out {out} is the current directory, one of its parents, the home "
+                         "directory or /: name a new directory for the results")
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out} exists and is not a directory")
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise InputError(f"--out {out} exists and is not empty (use --overwrite)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    return Path(tempfile.mkdtemp(prefix=out.name + ".partial-", dir=out.parent))
+    if out.exists() and any(out.iterdir()):
+        if not overwrite:
+            raise InputError(f"--out {out} exists and is not empty (use --overwrite)")
+        if not (out / marker).is_file():
+            raise InputError(f"--overwrite replaces only agf-net results, and {out} has no {marker}: "
+                             "name another directory")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"--out {out}: {parent} is not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise InputError(f"--out {out}: {parent} is not writable")
+            break
+    return out
 
 
-def commit_dir(tmp: Path, out: Path) -> None:
-    out = Path(out)
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
+class OutDir:
+    """A results directory written in a ``.partial-*`` sibling and renamed into place.
+
+    ``open()`` creates missing parents (remembered) and the partial directory;
+    ``commit()`` replaces ``out`` by it, with the permissions the umask gives (not
+    mkdtemp's 0700); ``discard()`` removes the partial directory and the parents this
+    object created, so a failed command leaves nothing behind.
+    """
+
+    def __init__(self, out, overwrite: bool = False, marker: str = "summary.json"):
+        self.out = check_out_dir(out, overwrite, marker)
+        self.created = []
+        self.tmp = None
+
+    def open(self) -> Path:
+        missing = [p for p in reversed(self.out.parents) if not p.exists()]
+        for p in missing:
+            p.mkdir()
+            self.created.append(p)
+        self.tmp = Path(tempfile.mkdtemp(prefix=self.out.name + ".partial-", dir=self.out.parent))
+        return self.tmp
+
+    def commit(self) -> None:
+        os.chmod(self.tmp, 0o777 & ~_umask())
+        if self.out.exists():
+            shutil.rmtree(self.out)
+        self.tmp.rename(self.out)
+        self.created = []
+
+    def discard(self) -> None:
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+        for p in reversed(self.created):
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        self.created = []
 
 
 def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, figures=None,
@@ -82,8 +146,8 @@ def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, fi
     from .run import initial_network, run_protocol
 
     t_start = time.perf_counter()
-    out = Path(out)
-    tmp = prepare_dir(out, overwrite)
+    target = OutDir(out, overwrite)
+    tmp = target.open()
     try:
         net, info = initial_network(scene) if initial is None else initial
         t_setup = time.perf_counter() - t_start
@@ -112,8 +176,8 @@ def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, fi
         summary["ms_per_equilibrium_step"] = 1e3 * result.seconds["protocol"] / n_eq
         summary["figures"] = figs
         io.write_json(tmp / "summary.json", summary)
-        commit_dir(tmp, out)
+        target.commit()
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        target.discard()
         raise
     return result, summary

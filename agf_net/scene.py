@@ -9,7 +9,7 @@ the key.  ``to_toml`` writes the fully resolved scene (enough to rerun).
 Keys (type, default)
 --------------------
 [packing]
-    n (int, 512) disks; size_ratio (float, 1.1); fraction_small (float, 0.5);
+    n (int, 512) disks, 16 to 10**7; size_ratio (float, 1.1); fraction_small (float, 0.5);
     seed (int, 1) packing seed; source (str, "") a network ``.npz`` or an
     initial-configuration ``.npz`` (``pos``, ``diam``, ``box``) to use instead
     of generating a packing; strip_center, strip_half_width (float, nan):
@@ -26,7 +26,7 @@ Keys (type, default)
 [activity]
     stripe (two floats, [0.25, 0.75]) active band as fractions of L, by the
     initial (packing) position; constriction_factor (float, 0.6); alpha (1.0);
-    p (odd int, 3); beta (float, 1e4); probability (str, "paper" = Eq. 7, or
+    p (odd int, 3); beta (float, 1e4; |beta| <= 1e100); probability (str, "paper" = Eq. 7, or
     "floored" = the authors' 2021 code); stress_scale (float, 0.464676666):
     fixed normalisation of the floored variant; floor (float, 1.0) its cut;
     active_half_width (float, nan): if set, the active disks are those with
@@ -58,6 +58,8 @@ DEFAULTS = {
     "run": {"n_target": 100, "snapshots": [25, 50, 100], "seed": 0, "solver": "newton",
             "ftol": 1e-12, "max_steps": 10**9, "trajectory": True, "figures": True},
 }
+MAX_DISKS = 10**7  # packing.n: far beyond what a packing can be made of in hours here
+MAX_BETA = 1e100  # |activity.beta|: (1 + |beta|) N_A must stay finite in Eq. (7)
 NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width"),
           ("activity", "active_half_width")}
 CHOICES = {("network", "boundary"): ("periodic-x", "periodic-xy"),
@@ -122,8 +124,8 @@ def validate(scene: dict) -> dict:
                 raise InputError(f"'{section}.{key}' must be one of {', '.join(CHOICES[(section, key)])}, "
                                  f"got {value!r}")
     pk, nw, ac, rn = scene["packing"], scene["network"], scene["activity"], scene["run"]
-    if not pk["source"] and pk["n"] < 16:
-        raise InputError(f"'packing.n' must be at least 16, got {pk['n']}")
+    if not pk["source"] and not 16 <= pk["n"] <= MAX_DISKS:
+        raise InputError(f"'packing.n' must be in [16, {MAX_DISKS}], got {pk['n']}")
     if not pk["size_ratio"] >= 1.0:
         raise InputError(f"'packing.size_ratio' must be >= 1, got {pk['size_ratio']}")
     if not 0.0 < pk["fraction_small"] < 1.0 and pk["size_ratio"] != 1.0:
@@ -162,6 +164,9 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'activity.alpha' must be > 0, got {ac['alpha']}")
     if ac["p"] < 1 or ac["p"] % 2 == 0:
         raise InputError(f"'activity.p' must be a positive odd integer, got {ac['p']}")
+    if not abs(ac["beta"]) <= MAX_BETA:
+        raise InputError(f"'activity.beta' must satisfy |beta| <= {MAX_BETA:g} (beyond that, Eq. 7 is "
+                         f"its |beta| -> infinity limit to double precision), got {ac['beta']}")
     if ac["probability"] == "floored" and ac["beta"] <= -1:
         raise InputError(f"'activity.beta' must be > -1 for the floored probability, got {ac['beta']}")
     if not ac["stress_scale"] > 0:

@@ -7,7 +7,9 @@ e1009173) step by step:
 
 1. **Read the source.**  Either a network file (INTERFACES format: it has
    ``bonds``; its bonds, and its ``state`` and tethers when present, are used
-   as they are) or an *initial configuration* with only ``pos``, ``diam`` and
+   as they are -- scene keys they would override, ``activity.active_half_width``
+   or ``active_by = "relaxed"`` with a file ``state`` and ``network.tether_width``
+   with file tethers, are refused rather than silently ignored) or an *initial configuration* with only ``pos``, ``diam`` and
    ``box`` (fully periodic unless it carries ``periodic``; positions anywhere,
    e.g. in ``[-L/2, L/2)``).
 2. **Cut the strip** (``packing.strip_center`` y0 and ``strip_half_width`` h,
@@ -284,6 +286,12 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
     state = src.state[keep] if file_state else None
     anchor = src.tether_anchor[keep] if file_tethers else None
     k = src.tether_k[keep] if file_tethers else None
+    if file_state and (math.isfinite(ac["active_half_width"]) or ac["active_by"] != "initial"):
+        raise InputError(f"packing.source {path} has a 'state' array, which decides the active "
+                         "disks: 'activity.active_half_width' / 'active_by' would have no effect")
+    if file_tethers and nw["tether_width"] > 0:
+        raise InputError(f"packing.source {path} has tethers of its own: 'network.tether_width' "
+                         "would have no effect")
     want_tethers = nw["tether_width"] > 0 and not file_tethers
     if want_tethers and not strip:
         raise InputError("'network.tether_width' needs a strip (packing.strip_center and strip_half_width)")

@@ -43,12 +43,16 @@ def load_sweep(path) -> dict:
     unknown = set(data) - {"sweep", "base", "grid"}
     if unknown:
         raise InputError(f"unknown sweep section [{sorted(unknown)[0]}]; known: sweep, base, grid")
+    for sec in ("sweep", "base", "grid"):
+        if not isinstance(data.get(sec, {}), dict):
+            raise InputError(f"[{sec}] must be a table, got {type(data[sec]).__name__}")
     opts = data.get("sweep", {})
     bad = set(opts) - {"metrics_n"}
     if bad:
         raise InputError(f"unknown key 'sweep.{sorted(bad)[0]}'")
     metrics_n = opts.get("metrics_n", [25, 50, 75, 100, 125, 141])
-    if not (isinstance(metrics_n, list) and all(isinstance(v, int) and v >= 0 for v in metrics_n)):
+    if not (isinstance(metrics_n, list)
+            and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in metrics_n)):
         raise InputError("'sweep.metrics_n' must be a list of non-negative integers")
     base = data.get("base", {})
     load_scene(overrides=base)  # validate early
@@ -161,11 +165,37 @@ def table_csv(rows: list, first=()) -> str:
 
 def sweep(path, out, scheduler=None, workers=None, progress=True) -> dict:
     """Run a sweep file on Dask; return a summary dict."""
+    spec = load_sweep(path)
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
+    out = _sweep_dir(out)
+    made = [p for p in (*reversed(out.parents), out, out / "runs") if not p.exists()]
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    try:
+        return _sweep_in(spec, out, scheduler, workers, progress)
+    except BaseException:
+        # a failed invocation leaves the runs it finished (resumable), but no empty directories
+        for p in reversed(made):
+            try:
+                p.rmdir()
+            except OSError:
+                break
+        raise
+
+
+def _sweep_dir(out) -> Path:
+    """``--out``: a new directory or a sweep directory (one with ``runs/``) to resume."""
+    from .rundir import check_out_dir
+
+    out = Path(out)
+    if out.is_dir() and (out / "runs").is_dir():
+        return out
+    return check_out_dir(out, overwrite=False, marker="table.csv")
+
+
+def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
     from .io import write_text
 
-    spec = load_sweep(path)
-    out = Path(out)
-    (out / "runs").mkdir(parents=True, exist_ok=True)
     groups = {}
     for item in spec["runs"]:
         groups.setdefault(packing_key(item["scene"]), []).append(item)
@@ -176,15 +206,21 @@ def sweep(path, out, scheduler=None, workers=None, progress=True) -> dict:
     if n_todo:
         from dask.distributed import Client, LocalCluster, as_completed
 
+        import logging
+
         cluster = None
         if scheduler:
-            client = Client(scheduler)
+            try:
+                client = Client(scheduler, timeout=10)
+            except (OSError, ValueError, TimeoutError) as exc:
+                raise InputError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0]})") from None
         else:
             import os
 
             nw = workers or os.cpu_count() or 1
+            # worker errors reach the caller as the re-raised exception (one line), not as logs
             cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
+                                   dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
         try:
             futures = {client.submit(run_group, g, spec["metrics_n"], str(out), pure=False): len(g)

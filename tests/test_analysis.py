@@ -424,3 +424,14 @@ def test_cli_analyze_run_bad_events_exit_2(tmp_path, capsys):
     (run2 / "events.csv").unlink()
     code, out, err = run_cli(["analyze", str(run2)], capsys)
     assert code == 2 and "events.csv" in err
+
+
+def test_cli_analyze_negative_n_and_unwritable_targets_exit_2(tmp_path, capsys):
+    run = make_run(tmp_path, "step,n,particle,stress,stress_max\n1,-5,3,0.1,1.0\n")
+    code, out, err = run_cli(["analyze", str(run)], capsys)
+    assert code == 2 and "negative" in err and not (run / "analysis.json").exists()
+    run2 = make_run(tmp_path / "b", "step,n,particle,stress,stress_max\n1,1,3,0.1,1.0\n")
+    (run2 / "figures").write_text("not a directory")
+    code, out, err = run_cli(["analyze", str(run2)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "figures" in err
+    assert not (run2 / "analysis.json").exists()

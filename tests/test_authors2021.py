@@ -301,8 +301,13 @@ def test_network_source_keeps_bonds_states_tethers(tmp_path):
     path = tmp_path / "net.npz"
     np.savez(path, pos=net0.pos, diam=net0.diam, bonds=net0.bonds, box=net0.box.lengths,
              periodic=np.array([True, True]), state=state, tether_anchor=net0.pos + 0.01, tether_k=k)
-    net, info = network_from_source(_scene(path, network={"tether_width": 1.0, "tether_k": 0.5}))
+    net, info = network_from_source(_scene(path))
     assert info["state_from"] == "source file" and info["tethers_from"] == "source file"
+    # scene keys that the file's own tethers / state would override are refused, not ignored
+    with pytest.raises(InputError, match="tethers of its own"):
+        network_from_source(_scene(path, network={"tether_width": 1.0, "tether_k": 0.5}))
+    with pytest.raises(InputError, match="decides the active"):
+        network_from_source(_scene(path, activity={"active_half_width": 2.0}))
     np.testing.assert_array_equal(net.bonds, net0.bonds)
     np.testing.assert_array_equal(net.state, state)
     np.testing.assert_array_equal(net.tether_k, k)

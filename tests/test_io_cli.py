@@ -119,6 +119,24 @@ def test_not_a_file_and_not_npz(tmp_path, capsys):
     assert not (tmp_path / "o.npz").exists()
 
 
+def test_relax_out_paths(tmp_path, capsys, net64):
+    src = write(tmp_path, **good_arrays(net64))
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_text("x")
+    for out in (tmp_path / "adir", tmp_path / "afile" / "o.npz", ""):
+        code, _, err = run_cli(["relax", src, "--out", out], capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (out, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile", "in.npz"]
+    assert not any((tmp_path / "adir").iterdir())
+
+
+@pytest.mark.parametrize("top", ["0", "-5"])
+def test_check_top_must_be_positive(tmp_path, capsys, net64, top):
+    src = write(tmp_path, **good_arrays(net64))
+    code, _, err = run_cli(["check", src, "--top", top], capsys)
+    assert code == 2 and "--top" in err
+
+
 def test_non_convergence_exit_3(tmp_path, capsys, net64):
     src = write(tmp_path, **good_arrays(net64))
     out = tmp_path / "out.npz"

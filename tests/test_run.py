@@ -169,6 +169,8 @@ REFUSED = [
     ("this is = = not toml\n", "TOML"),
     ("[network]\ntether_width = 1.0\ntether_k = 0.03\n", "packing.source"),
     ("[packing]\nfirst_relaxation = \"slow\"\n", "packing.first_relaxation"),
+    ("[packing]\nn = 9223372036854775807\n", "packing.n"),
+    ("[activity]\nbeta = 1e308\n", "activity.beta"),
 ]
 
 
@@ -192,6 +194,65 @@ def test_refused_missing_scene_and_too_large_target(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "run.n_target" in err and not (tmp_path / "o").exists()
     assert not list(tmp_path.glob("o.partial-*"))
+
+
+CHEAP = ["--particles", "64", "--packing-seed", "7", "--n-target", "2", "--quiet", "--no-figures",
+         "--no-trajectory"]
+
+
+@pytest.mark.parametrize("out", [".", "", ".."])
+def test_out_never_the_current_directory_or_a_parent(tmp_path, capsys, monkeypatch, out):
+    """``--out .`` with ``--overwrite`` once replaced the current directory (rmtree)."""
+    work = tmp_path / "work"
+    work.mkdir()
+    (work / "precious.txt").write_text("keep me")
+    monkeypatch.chdir(work)
+    code = main(["run", "--out", out, "--overwrite", *CHEAP])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    assert (work / "precious.txt").read_text() == "keep me"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]
+
+
+def test_overwrite_replaces_only_agf_net_results(tmp_path, capsys, small_run):
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "a.txt").write_text("mine")
+    code = main(["run", "--out", str(other), "--overwrite", *CHEAP])
+    assert code == 2 and "summary.json" in capsys.readouterr().err
+    assert (other / "a.txt").read_text() == "mine"
+    import shutil
+
+    old = tmp_path / "old_run"
+    shutil.copytree(small_run, old)
+    assert main(["run", "--out", str(old), "--overwrite", *CHEAP]) == 0  # a run directory: replaced
+    assert json.loads((old / "summary.json").read_text())["n"] >= 2 and not (old / "figures").exists()
+
+
+def test_failed_run_leaves_no_parent_directories(tmp_path, capsys):
+    out = tmp_path / "a" / "b" / "out"
+    code = main(["run", "--particles", "64", "--packing-seed", "7", "--n-target", "1000", "--out", str(out),
+                 "--quiet"])
+    assert code == 2 and "run.n_target" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists()
+
+
+def test_unusable_out_paths_exit_2(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    for out in (tmp_path / "f", tmp_path / "f" / "sub"):
+        code = main(["run", "--out", str(out), *CHEAP])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]
+
+
+def test_results_readable_as_the_umask_allows(small_run):
+    import os
+
+    mask = os.umask(0)
+    os.umask(mask)
+    assert (small_run.stat().st_mode & 0o777) == 0o777 & ~mask
+    assert ((small_run / "summary.json").stat().st_mode & 0o777) == 0o666 & ~mask
 
 
 def test_negative_beta_flag(tmp_path, capsys):

@@ -56,12 +56,22 @@ def test_sweep_runs_and_resumes(tmp_path, capsys):
     assert sorted(map(strip, again), key=key) == sorted(map(strip, rows), key=key)  # same numbers
 
 
+def test_bad_workers_refused_before_anything_is_written(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text("[base]\npacking = { n = 64 }\nrun = { n_target = 2 }\n")
+    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--workers", "-1", "--quiet"]) == 2
+    assert "--workers" in capsys.readouterr().err and not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("text,word", [
     ("[grid]\n\"activity.beta\" = 3\n", "activity.beta"),
     ("[grid]\n\"beta\" = [1]\n", "section.key"),
     ("[grid]\n\"activity.nope\" = [1]\n", "activity.nope"),
     ("[bogus]\n", "bogus"),
     ("[sweep]\nmetrics_n = \"x\"\n", "metrics_n"),
+    ("[sweep]\nmetrics_n = [true]\n", "metrics_n"),
+    ("sweep = 3\n", "sweep] must be a table"),
+    ("grid = 3\n", "grid] must be a table"),
 ])
 def test_bad_sweep_files(tmp_path, capsys, text, word):
     p = tmp_path / "s.toml"
