@@ -186,7 +186,8 @@ def register(sub):
 
     p = sub.add_parser("reproduce", help="the paper's five scenes and all its figures")
     p.add_argument("--out", required=True)
-    p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing reproduce directory (only one with report.md)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-movies", dest="no_movies", action="store_true")
     add_scene_flags(p)

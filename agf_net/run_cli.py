@@ -91,7 +91,8 @@ def register(sub):
     p = sub.add_parser("run", help="one constriction run (default: the paper's scene)")
     p.add_argument("scene", nargs="?", default=None, help="scene TOML file")
     p.add_argument("--out", required=True, help="run directory to write")
-    p.add_argument("--overwrite", action="store_true", help="replace an existing run directory")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing run directory (only one with summary.json: agf-net results)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", dest="no_figures", action="store_true")
     p.add_argument("--no-trajectory", dest="no_trajectory", action="store_true")
