@@ -134,26 +134,33 @@ def check_out_file(path) -> Path:
     path = Path(path)
     if path.is_dir():
         raise InputError(f"--out {path} is a directory: name the .npz file to write")
-    for parent in path.parents:
+    check_parents(path)
+    return path
+
+
+def check_parents(path: Path) -> None:
+    """The nearest existing ancestor of ``path`` must be a writable directory (what is missing
+    below it can be created)."""
+    for parent in Path(path).parents:
         if parent.exists():
             if not parent.is_dir():
                 raise InputError(f"--out {path}: {parent} is not a directory")
             if not os.access(parent, os.W_OK | os.X_OK):
                 raise InputError(f"--out {path}: {parent} is not writable")
-            break
-    return path
+            return
 
 
 _UMASK = None
 
 
-def _file_mode() -> int:
-    """``0o666`` less the process umask (mkstemp's files are 0600)."""
+def umask() -> int:
+    """The process umask (read once): results get ``0o666`` / ``0o777`` less it, not the
+    ``0600`` / ``0700`` of mkstemp / mkdtemp."""
     global _UMASK
     if _UMASK is None:
         _UMASK = os.umask(0)
         os.umask(_UMASK)
-    return 0o666 & ~_UMASK
+    return _UMASK
 
 
 def atomic_write(path, write_fn, suffix=""):
@@ -164,7 +171,7 @@ def atomic_write(path, write_fn, suffix=""):
     os.close(fd)
     try:
         write_fn(tmp)
-        os.chmod(tmp, _file_mode())
+        os.chmod(tmp, 0o666 & ~umask())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

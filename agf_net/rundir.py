@@ -55,12 +55,6 @@ def extremes_csv(extremes) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
 def check_out_dir(out, overwrite: bool, marker: str) -> Path:
     """Validate an output directory argument before anything is written.
 
@@ -85,13 +79,7 @@ def check_out_dir(out, overwrite: bool, marker: str) -> Path:
         if not (out / marker).is_file():
             raise InputError(f"--overwrite replaces only agf-net results, and {out} has no {marker}: "
                              "name another directory")
-    for parent in out.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(f"--out {out}: {parent} is not a directory")
-            if not os.access(parent, os.W_OK | os.X_OK):
-                raise InputError(f"--out {out}: {parent} is not writable")
-            break
+    io.check_parents(out)
     return out
 
 
@@ -118,7 +106,7 @@ class OutDir:
         return self.tmp
 
     def commit(self) -> None:
-        os.chmod(self.tmp, 0o777 & ~_umask())
+        os.chmod(self.tmp, 0o777 & ~io.umask())
         if self.out.exists():
             shutil.rmtree(self.out)
         self.tmp.rename(self.out)
