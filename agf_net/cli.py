@@ -63,10 +63,8 @@ def _positive_float(name):
 
 # ----------------------------------------------------------------------------
 def cmd_relax(args) -> int:
-    from .io import load_network, save_network
+    from .io import check_out_file, load_network, save_network
     from .solvers import relax
-
-    from .io import check_out_file
 
     check_out_file(args.out)
     net = load_network(args.input)
