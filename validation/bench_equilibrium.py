@@ -22,8 +22,8 @@ energy window that was not certified a minimum::
         --packing validation/_work/ck50k/n50000_seed1_trial14.npz
 
 Prints a table and writes ``validation/bench_equilibrium.csv`` (rows of sizes not run
-this time are kept).  Packings are
-cached in ``validation/_work/`` (not committed).
+this time are kept).  Packings and relaxed networks are cached in ``validation/_work/`` (not
+committed), under names that carry a digest of the package's code (``workcache.py``).
 """
 from __future__ import annotations
 
@@ -43,10 +43,11 @@ sys.path.insert(0, str(HERE.parent))
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.io import load_network, save_network  # noqa: E402
 from agf_net.network import ACTIVE, constrict  # noqa: E402
-from agf_net.run import initial_network  # noqa: E402
-from agf_net.scene import load_scene  # noqa: E402
 from agf_net.solvers.linalg import HAVE_CHOLMOD  # noqa: E402
 from agf_net.solvers.newton import NewtonSolver  # noqa: E402
+
+sys.path.insert(0, str(HERE))
+from workcache import work_path  # noqa: E402
 
 
 def tiled_network(k: int, seed: int = 1):
@@ -99,30 +100,27 @@ def checkpoint_network(path) -> tuple:
 
 
 def relaxed_network(n: int, seed: int = 1, tile: bool = False, packing=None):
-    work = HERE / "_work"
-    work.mkdir(exist_ok=True)
+    """The benchmark's relaxed network and the seconds it took to make (None when it was read
+    from the cache, which is keyed by the package's code: :func:`workcache.work_path`)."""
     k = int(round(math.sqrt(n / 512)))
     if packing is not None:
-        path = work / f"relaxed_from_{Path(packing).stem}.npz"
+        path = work_path(f"relaxed_from_{Path(packing).stem}")
     else:
-        path = work / (f"relaxed_tiled{k}x{k}_seed{seed}.npz" if tile else f"relaxed_n{n}_seed{seed}.npz")
+        path = work_path(f"relaxed_tiled{k}x{k}_seed{seed}" if tile else f"relaxed_n{n}_seed{seed}")
     if path.is_file():
         return load_network(path), None
+    path.parent.mkdir(exist_ok=True)
     t0 = time.perf_counter()
-    from speed_accuracy import initial_path
-
-    shared = initial_path(n, seed)  # the speed-accuracy script's cached network
     if packing is not None:
         net, _ = checkpoint_network(packing)
         if net.n != n:
             raise SystemExit(f"--packing {packing} has {net.n} disks, not {n}")
     elif tile:
         net = tiled_network(k, seed)
-    elif shared.is_file():
-        net = load_network(shared)
     else:
-        scene = load_scene(overrides={"packing": {"n": n, "seed": seed}})
-        net, info = initial_network(scene)
+        from speed_accuracy import cached_initial
+
+        net = cached_initial(n, seed)  # the speed-accuracy script's cached (unrelaxed) network
     res = NewtonSolver(ftol=1e-12, maxiter=200).minimize(net)
     assert res.converged, res.message
     save_network(res.network, path)
@@ -200,7 +198,6 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, pa
     # cost floor on the Hessian of the last equilibrium
     pos = res.network.pos
     plist = solver.pair_list
-    K = mech.pair_stiffness(pos, res.network, plist)
     fixed = solver._fixed_dofs(res.network, pos, plist)
     H, pat = solver._hessian(pos, res.network, plist, fixed)
     t_assembly = timed(lambda: solver._hessian(pos, res.network, plist, fixed), repeats)

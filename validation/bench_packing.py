@@ -20,8 +20,9 @@ its row then shows ``converged = False`` and the state reached (the last trial's
 costs are in the totals).  Each trial minimisation is reported on stderr as it ends.
 Timings are wall-clock on whatever else the machine is running.
 ``--save-network`` writes each packing's network of the default scene (bonds, active stripe)
-to ``validation/_work/sa_init_n{N}_p{seed}_px.npz``, the cache that
-``bench_equilibrium.py --sizes N`` and ``speed_accuracy.py`` start from (not committed).
+to ``validation/_work/sa_init_n{N}_p{seed}_px.<code digest>.npz``, the cache that
+``bench_equilibrium.py --sizes N`` and ``speed_accuracy.py`` start from (not committed; the
+digest of the package's code in the name, ``workcache.py``, retires it when the code changes).
 ``--checkpoint DIR`` writes each trial's end state (unit positions, positions, phi, L, kind, E/N,
 max|F|) to ``DIR/n{N}_seed{S}_trial{k:02d}.npz`` as it ends; ``--resume FILE`` continues a staged
 run from such a file (bit for bit as the run would have gone on; its seconds and totals then count

@@ -51,7 +51,9 @@ from agf_net.scene import default_scene  # noqa: E402
 
 
 def default_network():
-    path = HERE / "_work" / "default_initial_network.npz"
+    from workcache import work_path
+
+    path = work_path("default_initial_network")
     if path.is_file():
         return load_network(path)
     path.parent.mkdir(exist_ok=True)

@@ -482,11 +482,6 @@ def max_displacement(a, b, box) -> float:
 # ----------------------------------------------------------------------------------------------
 # benchmark
 def _relaxed_network():
-    path = HERE / "_work" / "relaxed_n512_seed1.npz"
-    if path.is_file():
-        from agf_net.io import load_network
-
-        return load_network(path)
     from bench_equilibrium import relaxed_network  # noqa: E402  (validation/ is on sys.path)
 
     return relaxed_network(512)[0]

@@ -78,6 +78,9 @@ from agf_net.solvers.linear import LinearElasticNetwork, OneStepSolver  # noqa: 
 from agf_net.solvers.md import DampedMDSolver, default_masses  # noqa: E402
 from agf_net.solvers.newton import NewtonSolver  # noqa: E402
 
+sys.path.insert(0, str(HERE))
+from workcache import work_path  # noqa: E402
+
 BETAS = (1e4, 10.0, -1e4)
 SNAPS = (25, 50, 100)
 METRICS = ("mean_constricted_neighbors", "frac_neighbors_3plus", "largest_fraction")
@@ -106,9 +109,10 @@ def code_version() -> str:
 # initial networks (cached)
 def initial_path(n: int = 512, seed: int = 1, boundary: str = "periodic-x") -> Path:
     """Where the unrelaxed network of a scene's packing is cached (also used by
-    ``bench_equilibrium.py`` and ``bench_packing.py --save-network``)."""
+    ``bench_equilibrium.py`` and ``bench_packing.py --save-network``), keyed by the package's
+    code (:func:`workcache.work_path`)."""
     tag = "px" if boundary == "periodic-x" else "pxy"
-    return WORK / f"sa_init_n{n}_p{seed}_{tag}.npz"
+    return work_path(f"sa_init_n{n}_p{seed}_{tag}")
 
 
 def cached_initial(n: int = 512, seed: int = 1, boundary: str = "periodic-x", make: bool = True):
@@ -486,7 +490,7 @@ def main(argv=None):
     if not args.no_5000:
         big = cached_initial(5000, make=False)
         if big is None:
-            msg = ("N=5000: no cached packing (validation/_work/sa_init_n5000_p1_px.npz); a 5000-disk "
+            msg = (f"N=5000: no cached packing ({initial_path(5000).relative_to(REPO)}); a 5000-disk "
                    "jammed packing takes many minutes on this machine -> skipped")
             log("\n== 5. " + msg)
             notes_global.append(msg)

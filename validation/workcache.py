@@ -1,0 +1,42 @@
+"""Cached networks of the validation scripts, keyed by the code that made them.
+
+The benchmarks cache packings and relaxed networks in ``validation/_work/`` (git-ignored), because
+a packing takes seconds (N = 512) to minutes (N = 5000).  A cache file must never outlive the code
+that produced it: until the eighth session the N = 512 benchmarks read a ``relaxed_n512_seed1.npz``
+made by an early packing protocol (1249 bonds; the current code makes 1257 from the same seed),
+so their committed numbers were not what a fresh clone measures.  Every cache path therefore
+carries :func:`code_digest`, a hash of the package's source and data files: after any change of
+``agf_net`` the old files are simply no longer found, and the network is rebuilt.
+
+Usage::
+
+    from workcache import work_path
+    path = work_path("relaxed_n512_seed1")   # validation/_work/relaxed_n512_seed1.<digest>.npz
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+WORK = HERE / "_work"
+PACKAGE = HERE.parent / "agf_net"
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """First 12 hex digits of the sha256 over the package's ``*.py`` and ``data/*`` files
+    (relative path and bytes, in sorted order)."""
+    h = hashlib.sha256()
+    files = sorted(p for p in PACKAGE.rglob("*") if p.is_file()
+                   and (p.suffix == ".py" or p.parent.name == "data") and "__pycache__" not in p.parts)
+    for p in files:
+        h.update(p.relative_to(PACKAGE).as_posix().encode() + b"\0")
+        h.update(p.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
+
+
+def work_path(stem: str, suffix: str = ".npz") -> Path:
+    """``validation/_work/<stem>.<code digest><suffix>`` (the directory is not created)."""
+    return WORK / f"{stem}.{code_digest()}{suffix}"
