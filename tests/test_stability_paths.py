@@ -395,3 +395,36 @@ def test_equilibrator_escapes_a_saddle_and_records_it():
         return
     assert min_eig(out) > -1e-8
     assert any("saddle" in f["failure"] for f in eq.fallbacks)
+
+
+def test_certificate_allows_the_curvature_of_a_residual_near_a_mechanism(monkeypatch):
+    """A ring of unit disks at rest spacing is a minimum with zero modes (transverse zig-zags
+    cost only quartic energy).  Moving one disk by e along the ring leaves max|F| = 2e and
+    a negative eigenvalue -sqrt(3) e: the residual of an end point that stopped at
+    ftol ~ 2e next to that minimum, not a saddle.  The certificate allows curvatures down
+    to -CURVATURE_PER_FORCE max|F|, and still rejects the compressed ring's saddle."""
+    from agf_net.solvers import newton
+    from agf_net.solvers.result import MinimizeResult
+
+    n, e = 8, 1e-6
+    pos = np.column_stack([np.arange(n, dtype=float), np.full(n, 1.0)])
+    pos[0, 0] += e
+    bonds = np.sort(np.array([[i, (i + 1) % n] for i in range(n)]), axis=1)
+    net = Network(pos, np.ones(n), bonds, Box([float(n), 5.0], (True, False)))
+    E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
+    f = mech.max_force(F)
+    assert f == pytest.approx(2 * e, rel=1e-6)
+    assert min_eig(net) == pytest.approx(-np.sqrt(3) * e, rel=1e-3)
+    res = MinimizeResult(net, E, f, 1, True, "converged", [f], "md", {})
+    assert NewtonSolver().certify(res) and res.stats["certified"]
+    with monkeypatch.context() as m:  # without the residual's slack the same state is a "saddle"
+        m.setattr(newton, "CURVATURE_PER_FORCE", 0.0)
+        assert not NewtonSolver().certify(res)
+    # the compressed ring's straight state (forces ~ 0 by symmetry, curvature -0.2-ish): a saddle
+    ring = compressed_ring()
+    straight = ring.with_positions(np.column_stack([0.8 * np.arange(6), np.full(6, 1.0)]))
+    E, F = mech.energy_forces(straight.pos, straight, mech.PairList(straight))
+    f = mech.max_force(F)
+    assert f < 1e-12 and min_eig(straight) < -0.1
+    res = MinimizeResult(straight, E, f, 1, True, "converged", [f], "md", {})
+    assert not NewtonSolver().certify(res)

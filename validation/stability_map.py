@@ -587,7 +587,9 @@ def findings(md_out, w0):
     out = []
     b5, bad5 = largest_stable(md_out, 0.5)
     sig = [r for r in ROWS if r["section"] == "md" and r["case"] == "b=0.5" and r["value"] == bad5]
-    out.append(f"* **Damped MD (b = 0.5)**: stable and converging up to dt = {b5:g} (h omega_max = {b5 * w0:.2f}); "
+    upto = (f"stable and converging up to dt = {b5:g} (h omega_max = {b5 * w0:.2f})" if math.isfinite(b5)
+            else "not converged at the smallest time step scanned")
+    out.append(f"* **Damped MD (b = 0.5)**: {upto}; "
                f"at dt = {bad5:g}: {sig[0]['outcome'] if sig else '?'} ({sig[0]['message'][:200] if sig else ''}). "
                "Far beyond the limit the energy guard fires within a few steps (`stopped_by = unstable`, "
                "the last finite checked state returned).")

@@ -9,8 +9,10 @@ first-order methods into reported ones:
   stationary state).  O(1), always on.
 * :func:`certify_minimum` -- one Cholesky factorisation of the pinned Hessian at
   the end point (:meth:`NewtonSolver.certify`): a stationary point with a
-  negative eigenvalue below ``-1e-10 max|H_ii|`` is a saddle (e.g. a straight
-  compressed chain reached from a symmetric start).  One factorisation, cheap
+  negative eigenvalue below ``-max(1e-10 max|H_ii|, 10 max|F|)`` is a saddle (e.g.
+  a straight compressed chain reached from a symmetric start); eigenvalues
+  between that and zero are what a residual ``max|F|`` next to a mechanism of
+  the minimum gives (see :meth:`NewtonSolver.certify`).  One factorisation, cheap
   next to the thousands of force evaluations of a first-order method.
 
 Both mark the result as not converged and say why in its message.

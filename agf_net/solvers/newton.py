@@ -59,6 +59,7 @@ EPS = np.finfo(float).eps
 
 ZERO_MODE_SHIFT = 1e-10  # relative diagonal floor of every factorisation (with floppy_shift)
 FLOPPY_SHIFT = 1e-8  # local shift of dangling disks, relative to the bond stiffness eps/d^2 ~ 1
+CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force (1/d, d the small diameter)
 
 
 def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
@@ -283,15 +284,34 @@ class NewtonSolver:
 
         Factorises the pinned Hessian at the final positions (with the local
         shift of dangling disks, see :func:`floppy_diagonal`) plus
-        ``tolerance * max|H_ii|`` on the diagonal, reusing the pattern and the
-        symbolic analysis; records the answer in ``res.stats["certified"]``.
-        The factorisation is kept as the preconditioner of the next minimisation.
+        ``max(tolerance * max|H_ii|, CURVATURE_PER_FORCE * res.max_force)`` on
+        the diagonal, reusing the pattern and the symbolic analysis; records the
+        answer in ``res.stats["certified"]``.  The factorisation is kept as the
+        preconditioner of the next minimisation.
+
+        The second term makes the certificate consistent with the tolerance the
+        end point was reached to.  A state that is stationary only to
+        ``max|F| = f`` lies near, not at, the minimum it approaches; along a
+        mechanism of that minimum (a zero mode, e.g. a chain of disks whose bonds
+        are at rest length) the residual bond tensions, of order ``f``, give the
+        Hessian eigenvalues of order ``+-f`` (the geometric stiffness ``V'(r)/r``).
+        Measured on the default network at n = 100: damped MD to ``f = 9.9e-7``
+        ends with an eigenvalue of ``-8.8e-8`` on such a three-disk mechanism, and
+        Newton from there reaches a certified minimum in 2 iterations, moving no
+        disk by more than 1e-4; in a ring of disks at rest spacing with one disk
+        moved by ``e`` along the ring, ``f = 2e`` and the lowest eigenvalue is
+        ``-sqrt(3) e`` (tests).  ``CURVATURE_PER_FORCE = 10`` leaves a margin over
+        both.  A genuine saddle has a negative curvature set by the prestress (a
+        compressed chain: ``-f_chain / r``), far below ``-10 f``.  For Newton's own
+        end points (``f <= 1e-12``) the term is below the first.
         """
         net = res.network
         plist = self._pair_list(net)
         fixed = self._fixed_dofs(net, net.pos, plist)
         H, pat = self._hessian(net.pos, net, plist, fixed)
         tiny = tolerance * float(np.max(np.abs(H.diagonal())))
+        if math.isfinite(res.max_force):
+            tiny = max(tiny, CURVATURE_PER_FORCE * float(res.max_force))
         try:
             self.linear.factorize(H, self._pattern_id, tiny)
             ok = True
