@@ -64,3 +64,18 @@ def test_benchmark_caches_are_keyed():
 
     workcache.code_digest.cache_clear()
     assert initial_path(512, 1).name == f"sa_init_n512_p1_px.{workcache.code_digest()}.npz"
+
+
+def test_work_path_removes_the_files_of_other_code_versions(fake_package, tmp_path, monkeypatch):
+    monkeypatch.setattr(workcache, "WORK", tmp_path / "_work")
+    work = workcache.WORK
+    work.mkdir()
+    d = digest()
+    stale = work / "relaxed_n512_seed1.0123456789ab.npz"
+    other_stem = work / "relaxed_n5000_seed1.0123456789ab.npz"
+    keep = [work / "relaxed_n512_seed1.npz", work / "relaxed_n512_seed1.notadigest.npz", other_stem]
+    for p in [stale, *keep]:
+        p.write_bytes(b"x")
+    p = workcache.work_path("relaxed_n512_seed1")
+    assert p == work / f"relaxed_n512_seed1.{d}.npz"
+    assert not stale.exists() and all(q.exists() for q in keep)

@@ -38,5 +38,13 @@ def code_digest() -> str:
 
 
 def work_path(stem: str, suffix: str = ".npz") -> Path:
-    """``validation/_work/<stem>.<code digest><suffix>`` (the directory is not created)."""
-    return WORK / f"{stem}.{code_digest()}{suffix}"
+    """``validation/_work/<stem>.<code digest><suffix>`` (the directory is not created).
+
+    Files of the same stem made by other versions of the code are deleted: they can never be
+    read again."""
+    digest = code_digest()
+    for old in WORK.glob(f"{stem}.*{suffix}"):
+        tag = old.name[len(stem) + 1:len(old.name) - len(suffix)]
+        if len(tag) == len(digest) and tag != digest and all(c in "0123456789abcdef" for c in tag):
+            old.unlink(missing_ok=True)
+    return WORK / f"{stem}.{digest}{suffix}"
