@@ -22,6 +22,7 @@ def fake_package(tmp_path, monkeypatch):
     (pkg / "__pycache__").mkdir()
     (pkg / "__pycache__" / "a.cpython-311.pyc").write_bytes(b"\0")
     monkeypatch.setattr(workcache, "PACKAGE", pkg)
+    monkeypatch.setattr(workcache, "WORK", tmp_path / "_work")  # never the real cache
     workcache.code_digest.cache_clear()
     yield pkg
     workcache.code_digest.cache_clear()
@@ -57,17 +58,18 @@ def test_work_path_carries_the_digest(fake_package):
     assert workcache.work_path("relaxed_n512_seed1") != p
 
 
-def test_benchmark_caches_are_keyed():
+def test_benchmark_caches_are_keyed(tmp_path, monkeypatch):
     # the real package: every cache path of the benchmarks goes through work_path
     from bench_equilibrium import relaxed_network  # noqa: F401  (imports cleanly)
     from speed_accuracy import initial_path
+
+    monkeypatch.setattr(workcache, "WORK", tmp_path / "_work")  # never the real cache
 
     workcache.code_digest.cache_clear()
     assert initial_path(512, 1).name == f"sa_init_n512_p1_px.{workcache.code_digest()}.npz"
 
 
-def test_work_path_removes_the_files_of_other_code_versions(fake_package, tmp_path, monkeypatch):
-    monkeypatch.setattr(workcache, "WORK", tmp_path / "_work")
+def test_work_path_removes_the_files_of_other_code_versions(fake_package):
     work = workcache.WORK
     work.mkdir()
     d = digest()
