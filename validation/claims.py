@@ -257,11 +257,15 @@ def main(argv=None):
     ap.add_argument("--report-only", action="store_true")
     args = ap.parse_args(argv)
     work = HERE / "claims"
-    work.mkdir(exist_ok=True)
     seconds = None
     if not args.report_only:
         from agf_net.sweep import sweep
 
+        # validation/claims/ holds the committed outputs (sweep.toml, table.csv, seconds.txt) but not
+        # runs/ (git-ignored): make it a sweep directory, which `sweep` resumes (finished runs in
+        # runs/ are kept; in a fresh clone there are none).  Without runs/ the sweep refuses the
+        # non-empty directory, as `agf-net sweep --out` does.
+        (work / "runs").mkdir(parents=True, exist_ok=True)
         sweep_file = work / "sweep.toml"
         write_sweep_file(sweep_file, args.packings)
         t0 = time.perf_counter()
