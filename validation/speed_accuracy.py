@@ -64,7 +64,6 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-WORK = HERE / "_work"
 sys.path.insert(0, str(REPO))
 
 from agf_net import mechanics as mech  # noqa: E402
@@ -122,7 +121,7 @@ def cached_initial(n: int = 512, seed: int = 1, boundary: str = "periodic-x", ma
         return load_network(path)
     if not make:
         return None
-    WORK.mkdir(exist_ok=True)
+    path.parent.mkdir(exist_ok=True)
     net, _ = initial_network(scene_for(n=n, seed=seed, boundary=boundary))
     save_network(net, path)
     return load_network(path)  # exactly what later runs load
