@@ -124,7 +124,9 @@ def relaxed_network(n: int, seed: int = 1, tile: bool = False, packing=None):
     res = NewtonSolver(ftol=1e-12, maxiter=200).minimize(net)
     assert res.converged, res.message
     save_network(res.network, path)
-    return res.network, time.perf_counter() - t0
+    # exactly what later runs load (the file stores wrapped positions: the in-memory network would
+    # give other round-off, and the first run another constriction path than the later ones)
+    return load_network(path), time.perf_counter() - t0
 
 
 def timed(fn, repeats):
@@ -207,6 +209,7 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, pa
     row = {"N": net.n, "network": kind, "bonds": net.n_bonds, "dofs": H.shape[0], "nnz_lower": H.nnz,
            "equilibrium_ms": 1e3 * statistics.median(times),
            "iterations": statistics.median(iters), "factorizations": statistics.median(facs),
+           "factorizations_mean": statistics.mean(facs),
            "max_force": max(fmax), "assembly_ms": 1e3 * t_assembly, "forces_ms": 1e3 * t_forces,
            "linear_elastic_step_ms": 1e3 * statistics.median(le_times),
            "newton_over_linear_elastic": statistics.median(times) / statistics.median(le_times),
@@ -250,7 +253,8 @@ def main(argv=None):
         return 2
     rng = np.random.default_rng(0)
     rows = []
-    cols = ["N", "dofs", "equilibrium_ms", "iterations", "factorizations", "max_force", "factor_ms",
+    cols = ["N", "dofs", "equilibrium_ms", "iterations", "factorizations", "factorizations_mean",
+            "max_force", "factor_ms",
             "analyze_ms", "solve_ms", "assembly_ms", "forces_ms", "factorization_equivalents",
             "linear_elastic_step_ms", "newton_over_linear_elastic"]
     print(" ".join(f"{c:>14s}" for c in cols))
