@@ -1,7 +1,7 @@
 """The validation scripts' cache is keyed by the package's code (validation/workcache.py).
 
-Until the eighth session the N = 512 benchmarks read a cached network made by an early packing
-protocol (1249 bonds where the current code makes 1257); these tests pin the rule that retires
+Until the eighth session the N = 512 benchmarks read a cached network made by an earlier version of
+the packing code (1249 bonds where the current code makes 1257); these tests pin the rule that retires
 such files.
 """
 import sys

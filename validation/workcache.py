@@ -3,7 +3,7 @@
 The benchmarks cache packings and relaxed networks in ``validation/_work/`` (git-ignored), because
 a packing takes seconds (N = 512) to minutes (N = 5000).  A cache file must never outlive the code
 that produced it: until the eighth session the N = 512 benchmarks read a ``relaxed_n512_seed1.npz``
-made by an early packing protocol (1249 bonds; the current code makes 1257 from the same seed),
+made by an earlier version of the packing code (1249 bonds; the current code makes 1257 from the same seed),
 so their committed numbers were not what a fresh clone measures.  Every cache path therefore
 carries :func:`code_digest`, a hash of the package's source and data files: after any change of
 ``agf_net`` the old files are simply no longer found, and the network is rebuilt.
