@@ -6,7 +6,8 @@ that produced it: until the eighth session the N = 512 benchmarks read a ``relax
 made by an earlier version of the packing code (1249 bonds; the current code makes 1257 from the same seed),
 so their committed numbers were not what a fresh clone measures.  Every cache path therefore
 carries :func:`code_digest`, a hash of the package's source and data files: after any change of
-``agf_net`` the old files are simply no longer found, and the network is rebuilt.
+``agf_net`` the old files are no longer read (:func:`work_path` deletes them), and the network is
+rebuilt.
 
 Usage::
 
