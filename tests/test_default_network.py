@@ -1,0 +1,86 @@
+"""The default network itself (N = 512, packing seed 1, the scene of ``agf-net run``) at equilibrium.
+
+``test_newton.py`` checks "a minimum with exactly two zero modes" on a 64-disk network, where it
+holds.  The default network has more: its relaxed Hessian has four zero modes, the two
+translations, the turning of a disk that hangs on a single bond (disk 159) and a three-disk
+mechanism (disks 451, 30 and 14, with 3, 2 and 2 bonds).  Both extra modes are floppy modes of the bond
+network, not a numerical artefact: here they are counted independently, by the rank of the
+rigidity (compatibility) matrix of the interacting pairs (Maxwell-Calladine: its null space is
+the set of first-order motions that stretch no pair), and the Hessian is checked to vanish on
+that null space (the floppy parts carry no tension) and to be positive on its complement.
+"""
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from agf_net import mechanics as mech
+from agf_net.run import initial_network
+from agf_net.scene import load_scene
+from agf_net.solvers import relax
+
+
+@pytest.fixture(scope="module")
+def default_eq():
+    net, info = initial_network(load_scene(None))  # ~9 s: the N = 512 packing of seed 1
+    res = relax(net, ftol=1e-12)
+    assert res.converged and res.max_force <= 1e-12
+    return res.network, info
+
+
+def rigidity_matrix(net) -> np.ndarray:
+    """``(P, 2N)`` dense: row p is ``u_p . (v_j - v_i)``, the first-order stretch of pair p."""
+    plist = mech.PairList(net)
+    dr, r, _, on = mech._geometry(net.pos, net, plist)
+    pairs, u = plist.pairs[on], dr[on] / r[on, None]
+    R = np.zeros((len(pairs), 2 * net.n))
+    rows = np.arange(len(pairs))
+    for c in (0, 1):
+        R[rows, 2 * pairs[:, 1] + c] = u[:, c]
+        R[rows, 2 * pairs[:, 0] + c] = -u[:, c]
+    return R
+
+
+def test_default_network_equilibrium_is_a_minimum_whose_zero_modes_are_its_floppy_modes(default_eq):
+    net, info = default_eq
+    assert net.n == 512 and info["packing_converged"]
+    H = mech.hessian(net).toarray()
+    w, V = sla.eigh(H)
+    scale = np.abs(w).max()
+    assert w[0] > -1e-10 * scale, "negative eigenvalue at the default equilibrium"
+    n_zero = int(np.sum(np.abs(w) < 1e-9 * scale))
+
+    R = rigidity_matrix(net)
+    _, s, vt = sla.svd(R)
+    rank = int(np.sum(s > 1e-9 * s.max()))
+    floppy = vt[rank:].T  # (2N, 2N - rank): motions that stretch no interacting pair
+    assert n_zero == 2 * net.n - rank, (n_zero, 2 * net.n - rank)
+    assert n_zero > 2  # this network is not just rigid up to translations (see the docstring)
+
+    # the two translations are floppy, and H vanishes on the whole floppy space (no tension there)
+    t = np.zeros((2 * net.n, 2))
+    t[0::2, 0] = t[1::2, 1] = 1.0 / np.sqrt(net.n)
+    assert np.linalg.norm(t - floppy @ (floppy.T @ t)) < 1e-8
+    assert np.abs(floppy.T @ H @ floppy).max() < 1e-9 * scale
+    # the zero eigenvectors of H span the same space (principal angles ~ 0)
+    zero_vecs = V[:, np.abs(w) < 1e-9 * scale]
+    assert sla.subspace_angles(zero_vecs, floppy).max() < 1e-6
+
+
+def test_default_network_extra_zero_modes_are_local(default_eq):
+    """Beyond the translations, every zero mode lives on a handful of disks with few bonds."""
+    net, _ = default_eq
+    H = mech.hessian(net).toarray()
+    w, V = sla.eigh(H)
+    scale = np.abs(w).max()
+    Z = V[:, np.abs(w) < 1e-9 * scale]
+    t = np.zeros((2 * net.n, 2))
+    t[0::2, 0] = t[1::2, 1] = 1.0 / np.sqrt(net.n)
+    Z = Z - t @ (t.T @ Z)  # remove the translations
+    q, s, _ = sla.svd(Z, full_matrices=False)
+    q = q[:, s > 1e-6]
+    assert q.shape[1] == Z.shape[1] - 2
+    weight = (q ** 2).sum(axis=1).reshape(-1, 2).sum(axis=1)  # per disk, over the extra modes
+    degree = np.bincount(net.bonds.ravel(), minlength=net.n)
+    carriers = np.flatnonzero(weight > 1e-3 * weight.max())
+    assert len(carriers) <= 3 * q.shape[1]
+    assert np.all(degree[carriers] <= 3), degree[carriers]
