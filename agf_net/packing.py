@@ -261,6 +261,26 @@ the quench and the minimisers:
   and moving the rattlers destabilised the state after a few rounds.  The largest residual
   forces sit on pairs of which one disk has one or two contacts.  The network of the trial-14
   state serves as the N = 50000 row of ``validation/bench_equilibrium.py --packing``.
+* Why the end game creeps (ninth session; scratch scripts, from the in-window trial-11
+  checkpoint of the eighth session: E/N = 1.3927e-14, max|F| = 7.0e-8).  (a) The contact
+  network is isostatic: 95819 contacts; iterated pruning of disks with fewer than 3 contacts
+  leaves a backbone of 47762 disks with 95524 contacts, 2 more than ``2 (N_b - 1)``.  The ten
+  largest forces (2.7e-8-7.0e-8) sit on five rattler-backbone contact pairs.  (b) The state is a
+  saddle, not a slowly converging minimum: the backbone's own Hessian (its contacts only) has 4
+  negative eigenvalues (-3.7e-8 to -1.2e-8) besides the two translations, and the full Hessian
+  at least 16 (-9.1e-8 to -1.6e-8; shift-invert Lanczos, 7 s): rattlers sliding off a single
+  contact (participation 1) and extended modes (participation 300-7000) centred on disks
+  squeezed between two contacts.  (c) Along every one of them the energy falls only for
+  displacements below about 1e-6 (by ~1e-21 per disk) and rises from 1e-5 on, where contacts
+  (overlaps ~1e-7) open and close: a landscape rough on the overlap scale, which no step
+  longer than ~1e-6 can follow, hence the creep.  Eigenvector-following steps therefore find
+  no descent at 1e-6-1e-2.  (d) The backbone contacts frozen as two-sided springs and relaxed by
+  Newton (34 iterations, 39 s) move disks by up to 8e-3 and end with 11117 of the 95524 springs
+  tensile: the frozen network is not the packing's.  (e) Two rounds of 2000 L-BFGS iterations and
+  20 regularised Newton steps (50 s per round) lower E/N by 0.07 % per round and leave
+  max|F| at 3e-8-4e-8 with the backbone below isostatic (excess -2).  A certified packing at this
+  window and N therefore needs rearrangements of the contact network, which first-order creep
+  (10^4-10^5 force evaluations per decade) and Newton alike pay for one contact change at a time.
 """
 from __future__ import annotations
 
