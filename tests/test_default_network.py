@@ -21,10 +21,20 @@ from agf_net.solvers import relax
 
 @pytest.fixture(scope="module")
 def default_eq():
+    """The relaxed default network, its build info and the dense spectrum of its Hessian."""
     net, info = initial_network(load_scene(None))  # ~9 s: the N = 512 packing of seed 1
     res = relax(net, ftol=1e-12)
     assert res.converged and res.max_force <= 1e-12
-    return res.network, info
+    H = mech.hessian(res.network).toarray()
+    w, V = sla.eigh(H)
+    return res.network, info, H, w, V
+
+
+def translations(n: int) -> np.ndarray:
+    """``(2N, 2)`` orthonormal rigid translations in x and y."""
+    t = np.zeros((2 * n, 2))
+    t[0::2, 0] = t[1::2, 1] = 1.0 / np.sqrt(n)
+    return t
 
 
 def rigidity_matrix(net) -> np.ndarray:
@@ -41,10 +51,8 @@ def rigidity_matrix(net) -> np.ndarray:
 
 
 def test_default_network_equilibrium_is_a_minimum_whose_zero_modes_are_its_floppy_modes(default_eq):
-    net, info = default_eq
+    net, info, H, w, V = default_eq
     assert net.n == 512 and info["packing_converged"]
-    H = mech.hessian(net).toarray()
-    w, V = sla.eigh(H)
     scale = np.abs(w).max()
     assert w[0] > -1e-10 * scale, "negative eigenvalue at the default equilibrium"
     n_zero = int(np.sum(np.abs(w) < 1e-9 * scale))
@@ -57,8 +65,7 @@ def test_default_network_equilibrium_is_a_minimum_whose_zero_modes_are_its_flopp
     assert n_zero > 2  # this network is not just rigid up to translations (see the docstring)
 
     # the two translations are floppy, and H vanishes on the whole floppy space (no tension there)
-    t = np.zeros((2 * net.n, 2))
-    t[0::2, 0] = t[1::2, 1] = 1.0 / np.sqrt(net.n)
+    t = translations(net.n)
     assert np.linalg.norm(t - floppy @ (floppy.T @ t)) < 1e-8
     assert np.abs(floppy.T @ H @ floppy).max() < 1e-9 * scale
     # the zero eigenvectors of H span the same space (principal angles ~ 0)
@@ -68,13 +75,9 @@ def test_default_network_equilibrium_is_a_minimum_whose_zero_modes_are_its_flopp
 
 def test_default_network_extra_zero_modes_are_local(default_eq):
     """Beyond the translations, every zero mode lives on a handful of disks with few bonds."""
-    net, _ = default_eq
-    H = mech.hessian(net).toarray()
-    w, V = sla.eigh(H)
-    scale = np.abs(w).max()
-    Z = V[:, np.abs(w) < 1e-9 * scale]
-    t = np.zeros((2 * net.n, 2))
-    t[0::2, 0] = t[1::2, 1] = 1.0 / np.sqrt(net.n)
+    net, _, _, w, V = default_eq
+    Z = V[:, np.abs(w) < 1e-9 * np.abs(w).max()]
+    t = translations(net.n)
     Z = Z - t @ (t.T @ Z)  # remove the translations
     q, s, _ = sla.svd(Z, full_matrices=False)
     q = q[:, s > 1e-6]
