@@ -109,7 +109,6 @@ def relaxed_network(n: int, seed: int = 1, tile: bool = False, packing=None):
         path = work_path(f"relaxed_tiled{k}x{k}_seed{seed}" if tile else f"relaxed_n{n}_seed{seed}")
     if path.is_file():
         return load_network(path), None
-    path.parent.mkdir(exist_ok=True)
     t0 = time.perf_counter()
     if packing is not None:
         net, _ = checkpoint_network(packing)

@@ -56,7 +56,6 @@ def default_network():
     path = work_path("default_initial_network")
     if path.is_file():
         return load_network(path)
-    path.parent.mkdir(exist_ok=True)
     net, _ = initial_network(default_scene())
     save_network(net, path)
     return net

@@ -121,7 +121,6 @@ def cached_initial(n: int = 512, seed: int = 1, boundary: str = "periodic-x", ma
         return load_network(path)
     if not make:
         return None
-    path.parent.mkdir(exist_ok=True)
     net, _ = initial_network(scene_for(n=n, seed=seed, boundary=boundary))
     save_network(net, path)
     return load_network(path)  # exactly what later runs load

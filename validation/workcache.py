@@ -39,11 +39,12 @@ def code_digest() -> str:
 
 
 def work_path(stem: str, suffix: str = ".npz") -> Path:
-    """``validation/_work/<stem>.<code digest><suffix>`` (the directory is not created).
+    """``validation/_work/<stem>.<code digest><suffix>``; creates ``validation/_work/``.
 
     Files of the same stem made by other versions of the code are deleted: they can never be
     read again."""
     digest = code_digest()
+    WORK.mkdir(exist_ok=True)
     for old in WORK.glob(f"{stem}.*{suffix}"):
         tag = old.name[len(stem) + 1:len(old.name) - len(suffix)]
         if len(tag) == len(digest) and tag != digest and all(c in "0123456789abcdef" for c in tag):
