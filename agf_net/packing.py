@@ -128,159 +128,17 @@ the quench and the minimisers:
   unjammed; capping the intermediate Newton at 20 steps left those trials
   uncertified and the end game then took 6-10 trials at the window, 112-117 s
   in all).
-* Costs measured (2-core machine, other core busy; ``validation/bench_packing.py``):
-  N = 5000, seed 1: 84 s, 11 trials, 821 factorisations, 69k L-BFGS iterations
-  (the former few-large-steps protocol: 83 s, 6 trials, 571 factorisations,
-  108k L-BFGS iterations; legacy: > 25 min).  Single runs are chaotic: the
-  same protocol with the step ratio 3.1623 instead of ``sqrt(10)`` took 68 s.
-  N = 50000, seed 1: *not* reached.  The first three of about eleven trials
-  (``--max-minimizations 3``) took 577 s and end at ``E/N = 7.5e-7``, seven
-  decades above the window: quench 105 s (10257 L-BFGS iterations); trial 2
-  (10x in ``E/N``) 143 s, 8113 L-BFGS iterations, 66 factorisations; trial 3
-  329 s, 13983 L-BFGS iterations, 170 factorisations (Newton at its cap).  At
-  N = 5000 the same two trials take 4 s and 7 s (3429 and 7012 L-BFGS
-  iterations, 30 and 31 factorisations).  A full run would take well over
-  30 min.  The former protocol stopped unconverged after 58 min (quench 101 s,
-  first decompression 480 s, trials 3-5 at the caps, 900-1030 s each).
-* Where the time goes.  Per trial, N = 50000 costs 35-50x N = 5000: an L-BFGS
-  iteration takes 12.5 ms (force evaluation 7.6 ms, the two-loop recursion
-  ~5 ms, memory bound) against ~0.7 ms, a CHOLMOD factorisation 0.75 s, and
-  the iteration counts grow with N (more rearrangements per trial).  Near the
-  window the L-BFGS end states lie on slow relaxation paths, not next to
-  minima: from a state at ``E/N = 1.07e-13``, ``max|F| = 4e-10`` (N = 5000),
-  60000 more L-BFGS iterations (43 s) lower ``E`` by 3.4 % and are still
-  going, 150 Newton steps (4.5 s) by 0.3 % with ``max|F|`` jumping between
-  1e-11 and 1e-7 (every step changes contacts), FIRE (60000 steps) by < 0.01 %.
-  Also tried without success: Newton on the true energy right after the
-  predictor (``max|F|`` stays at ``1e-3``-``1e-5``); an active-set Newton
-  (contacts frozen as two-sided springs, set updated after each solve: the
-  inner solves do not converge in 30 steps and the set changes by thousands of
-  contacts per round after a decompression).  A spatial (cell) ordering of
-  the disks makes force evaluations at N = 50000 35 % cheaper (4.6 ms instead
-  of 7.1 ms) but changes the chaotic trajectory and was not kept.
-* Second attempt (N = 50000 in 10 min; not reached, nothing kept but the guard
-  below).  Measured on the otherwise idle 2-core machine, one core:
-  N = 5000, seed 1 runs the same 11 trials bit for bit in 69-74 s (84 s above: a
-  busier machine); N = 50000, ``--max-minimizations 3``: the same three trials
-  in 549 s (101, 136, 312 s), ``E/N = 7.5e-7``.  Profile at N = 50000 (600 L-BFGS iterations of a state
-  0.2 % decompressed after 600 quench iterations): 12.8 ms per iteration =
-  Verlet rebuilds 3.9 ms (34 rebuilds of 68 ms: cKDTree, query, sort), energy
-  and forces 4.6 ms, two-loop and the rest 4.0 ms; a force evaluation alone
-  takes ~4 ms, cell ordering of the disks saves 3 % of it here (the 400 kB
-  coordinate arrays fit in cache).  Tried:
-  (a) *kernel rewrites*: periodic images fixed per Verlet list, in-place
-  two-loop on a ring of preallocated vectors -- bit for bit the same results,
-  but no measurable gain (N = 50000: 13.0 against 12.5 ms per iteration;
-  N = 5000: 0.80 against 0.82 ms).  A non-identical variant (Verlet skin 0.15,
-  BLAS ``daxpy``, m = 5) takes another chaotic path: N = 5000, seed 1 then
-  needs 5535 quench iterations instead of 3220, reaches ``E/N = 5.7e-18``
-  uncertified at trial 10 and unjams on the next *compression* (290 s, 40
-  trials, not converged).  Since then an unjammed trial above the last
-  state's ``phi`` ends the run (it used to repeat the same deterministic trial
-  up to ``max_minimizations``).  The memory m alone (N = 5000, trial 7 of the
-  run above, L-BFGS part): m = 4: 13392 iterations, 6.0 s; m = 10: 15087,
-  10.0 s; m = 20: 11648, 9.3 s; m = 40: 11047, 13.9 s; but the quench with
-  m = 5: 5301 iterations (3.7 s) against 3220 (2.5 s) -- single chaotic runs.
-  (b) *preconditioned L-BFGS* (``H0 = gamma (K_GN + mu I)^-1``, ``K_GN`` the
-  contact Gauss-Newton Hessian, CHOLMOD, refreshed every 200 iterations):
-  N = 5000, trial 3: 2486 instead of 7012 iterations but 3.9 s instead of
-  4.7 s (``mu = 1e-2``; without the ``gamma`` scaling 9 energy evaluations per
-  iteration); trial 7: 10828 instead of 15087 iterations, 18.6 s instead of
-  10.0 s; quench from random positions: 3959 instead of 3220.  The slow part
-  is not ill-conditioning but creep: at trial 7 the state after the predictor
-  has 9077 contacts, the end state 9622; ``E`` falls by 6 % over 12000
-  iterations while disks move 1e-3 on average (2.7e-2 at most), 100x the
-  overlaps.  A CHOLMOD solve costs 8 ms at N = 50000 (2N unknowns, simplicial),
-  a scalar-Laplacian one 3 ms.
-  (c) *sequential linear programming* (hard-disk jamming, Donev-Torquato-
-  Stillinger: maximise the density subject to linearised non-overlap of the
-  neighbour pairs, moves bounded by 0.1; SciPy HiGHS): N = 5000, dual simplex
-  90-180 s per LP, interior point 3.5-4.5 s; from the quench (rescaled to no
-  overlap) the density creeps by ``|lambda| ~ 1e-6`` per LP (phi 0.84518 ->
-  0.84917 after 60 LPs, not converging).
-  (d) *pressure control*: L-BFGS on the enthalpy ``U + p A`` in (positions,
-  ``sqrt(2N) ln L``), stages ``p = 1e-3, 1e-4, 1e-5, 1e-6, 8.7e-8`` from the
-  0.87 quench.  It cannot unjam, and ``E/N = 1.8 p^2`` holds at every stage
-  (N = 5000, seed 1: ``1.66e-6, 1.75e-8, 1.78e-10, 1.80e-12, 1.366e-14``), so
-  the last stage lands in the window without any bisection: 60.9 s, 94k
-  L-BFGS iterations (5233, 21862, 11248, 17619, 38188 per stage, gradient
-  tolerance ``1e-3 p``), phi = 0.849574.  But the fixed-box end game is the
-  same: 150 RegNewton steps (4.9 s) leave ``max|F| = 7e-11`` (ftol 2.9e-13)
-  and no certificate.  Straight from the quench to ``p = 1e-7``: 100000
-  iterations, ``max|F| = 3.6e-7``.  N = 50000: quench (to ``max|F| = 1e-6``)
-  8485 iterations, 88 s; the first stage (``p = 1e-3``) alone 26750 iterations,
-  178 s (5x the iterations of N = 5000), ``E/N = 1.68e-6``; stopped there.
-  In all variants the cost is set by creep through contact changes near
-  jamming, which takes 10^4-10^5 force evaluations per decade at N = 5000 and
-  more at N = 50000 (at ~13 ms each), while 10 minutes allow ~5e4.  A target
-  of 10 minutes at N = 50000 needs an end game that does not follow the creep
-  with gradient steps.
-* Third attempt: a complete run (N = 50000, seed 1, ``bench_packing.py --n 50000``, with the code
-  before the two kernel changes below).  Trial times (s): 102 (quench), 133, 300, 370, 431, 625,
-  465, 429, 526, 754, 759; E/N 7.5e-5, 7.7e-6, 7.5e-7, 7.6e-8, 7.6e-9, 7.4e-10, 7.35e-11,
-  7.35e-12, 7.34e-13, 7.32e-14 and 1.393e-14 -- every 10x step landed within 5 % of its aim, and
-  trial 11 in the window (phi = 0.8517450846) after 4895 s.  That trial and the next (E/N =
-  1.387e-14, 5697 s) were not accepted (not a certified minimum at ``max|F| <= ftol``), and the run
-  was stopped at 95 minutes.  So the staged path does reach the window at N = 50000, in about 80
-  minutes; the end game at the window is what fails, as with pressure control at N = 5000.
-  Since then two changes of :class:`_Disks` that keep every result bit for bit (N = 5000, seed 1:
-  the same packing, sha256 of the positions ``8ade3534f9214a79``): a two-level candidate list and
-  gathers from contiguous coordinate copies.  At N = 50000 they take the energy and forces from
-  6.1 to 4.8 ms and the first 800 quench iterations from 15.5 s to 11.8-13.0 s (interleaved runs);
-  at N = 5000 the whole packing is unchanged within noise (79.7 against 80.9 s).
-* Fourth attempt: the same run on the current code, checkpointed after every trial (the
-  ``observer`` of ``bench_packing.py --checkpoint``, through a scratch wrapper of the same call).
-  It followed the third attempt's trajectory (the same E/N and phi at every trial) in 4683 s to
-  trial 11 (trial times 98, 132, 292, 358, 431, 701, 487, 388, 439, 688, 671 s; the slower ones
-  had other work on the second core).  Every trial from the third on was "unstable" with Newton at
-  its 150-step cap, and trials 10-12 also had L-BFGS at its 60000-iteration cap: trial 11 ended in
-  the window (E/N = 1.3927e-14, phi = 0.8517450846) with max|F| = 7.0e-8, trial 12 (E/N =
-  1.3873e-14) with 4.7e-8.  Resumed from trial 10 (``resume=``) with 600 Newton steps allowed
-  near the window: max|F| = 5.2e-11 after 600 steps (E/N = 1.3810e-14, 1109 s), still not a
-  certified minimum, and the next trial (predictor, 60000 L-BFGS iterations, 600 Newton steps,
-  1287 s) ended at E/N = 1.3479e-14 with max|F| = 1.1e-7: the state keeps creeping (E/N down
-  3 % over these trials).  At N = 5000 the same code needs 17-150 Newton steps per trial, with
-  long plateaus of max|F| before it converges (a rule stopping Newton after 30 steps without a
-  10x gain would have cut 4 of the 5 trials that converged late).  The checkpoints are kept
-  (not committed) in ``validation/_work/ck50k/`` for ``bench_packing.py --resume``.
-  Also tried (scratch, N = 5000, seed 1, trial 6: the one trial there with Newton at its cap;
-  its L-BFGS end state has 6 negative pivots in the LDL^T of ``H + 1e-12 I``, one of them a
-  single-contact disk): (a) steps along the H-conjugate negative-curvature directions of those
-  pivots (``solve_Lt``, ``apply_Pt``), 40 such steps in 110 iterations: E/N down 0.23 %, max|F|
-  still 1e-6-1e-5; (b) moving rattlers (disks left with fewer than 3 contacts by iterated
-  pruning) off their contacts between rounds of Newton steps: E/N still creeping.  Both agree
-  with the diagnosis above: the end states lie on slow rearrangement paths, not next to minima.
-* Fifth attempt (seventh session; scratch scripts, from the in-window trial-14 checkpoint of
-  the fourth attempt, E/N = 1.3777e-14, max|F| = 4.5e-8, ``ftol`` = 9.0e-13): (a) 400 more
-  :class:`_RegNewton` steps (0.9 s each): max|F| 5.4e-11 after 100, then 5.6e-8-7.0e-8, E/N down
-  0.9 %; (b) active-set rounds -- the contacts frozen as two-sided springs (the predictor's
-  ``bilateral``), 8 Newton steps, the contact set renewed -- 9 rounds: 4-17 contacts lost and
-  11-21 gained per round, max|F| 4e-11-1.3e-7, no convergence; (c) rattlers (disks left with
-  fewer than 3 contacts by iterated pruning: 2240) moved off their overlaps with their
-  neighbours fixed, then Newton with their dofs stiffened: max|F| of the backbone 5e-11-1e-7,
-  and moving the rattlers destabilised the state after a few rounds.  The largest residual
-  forces sit on pairs of which one disk has one or two contacts.  The network of the trial-14
-  state serves as the N = 50000 row of ``validation/bench_equilibrium.py --packing``.
-* Why the end game creeps (ninth session; scratch scripts, from the in-window trial-11
-  checkpoint of the eighth session: E/N = 1.3927e-14, max|F| = 7.0e-8).  (a) The contact
-  network is isostatic: 95819 contacts; iterated pruning of disks with fewer than 3 contacts
-  leaves a backbone of 47762 disks with 95524 contacts, 2 more than ``2 (N_b - 1)``.  The ten
-  largest forces (2.7e-8-7.0e-8) sit on five rattler-backbone contact pairs.  (b) The state is a
-  saddle, not a slowly converging minimum: the backbone's own Hessian (its contacts only) has 4
-  negative eigenvalues (-3.7e-8 to -1.2e-8) besides the two translations, and the full Hessian
-  at least 16 (-9.1e-8 to -1.6e-8; shift-invert Lanczos, 7 s): rattlers sliding off a single
-  contact (participation 1) and extended modes (participation 300-7000) centred on disks
-  squeezed between two contacts.  (c) Along every one of them the energy falls only for
-  displacements below about 1e-6 (by ~1e-21 per disk) and rises from 1e-5 on, where contacts
-  (overlaps ~1e-7) open and close: a landscape rough on the overlap scale, which no step
-  longer than ~1e-6 can follow, hence the creep.  Eigenvector-following steps therefore find
-  no descent at 1e-6-1e-2.  (d) The backbone contacts frozen as two-sided springs and relaxed by
-  Newton (34 iterations, 39 s) move disks by up to 8e-3 and end with 11117 of the 95524 springs
-  tensile: the frozen network is not the packing's.  (e) Two rounds of 2000 L-BFGS iterations and
-  20 regularised Newton steps (50 s per round) lower E/N by 0.07 % per round and leave
-  max|F| at 3e-8-4e-8 with the backbone below isostatic (excess -2).  A certified packing at this
-  window and N therefore needs rearrangements of the contact network, which first-order creep
-  (10^4-10^5 force evaluations per decade) and Newton alike pay for one contact change at a time.
+* Costs (2-core machine, ``validation/bench_packing.py``): N = 5000, seed 1: 69-84 s,
+  11 trials, about 820 factorisations, certified (the legacy path: > 25 min).  N = 50000,
+  seed 1: the quench and ten decompressions reach the energy window at trial 11
+  (E/N = 1.393e-14, phi = 0.8517450846) after 78-82 min, and no trial at the window has
+  been certified: max|F| stays at 5e-11-1e-7 (``ftol`` = 9e-13) after 150-600 Newton steps,
+  while the state keeps creeping.  By the Hessian's inertia these states are unconverged,
+  not saddles: no eigenvalue lies below ``-CURVATURE_PER_FORCE * max|F|``
+  (``validation/packing_inertia.py``).  The attempts to converge N = 50000, and to do it in
+  10 minutes, with their measurements are in ``validation/packing_large_n.md``.
+* A trial that unjams at a packing fraction above the last state's ends the run (repeating
+  the same deterministic trial could not change its outcome).
 """
 from __future__ import annotations
 

@@ -1,0 +1,145 @@
+"""How far from a minimum are the trials of a packing run?  Hessian inertia of checkpointed states.
+
+For every ``bench_packing.py --checkpoint`` file given, this counts the eigenvalues of the
+packing's Hessian (purely repulsive, fully periodic, one disk pinned as in
+:func:`agf_net.packing.polish`) below three thresholds, by Sylvester's law of inertia: the
+number of negative pivots of CHOLMOD's simplicial ``LDL^T`` of ``H + t I`` is the number of
+eigenvalues of ``H`` below ``-t``.  The thresholds are
+
+* ``t = 1e-10``, the packing's stability certificate (``shift_floor``);
+* ``t = max|F|`` of the state;
+* ``t = CURVATURE_PER_FORCE * max|F|``, the slack of :meth:`NewtonSolver.certify`: a state
+  stationary only to ``max|F| = f`` has Hessian eigenvalues of order ``+-f`` along the
+  mechanisms of the minimum it approaches, so eigenvalues above ``-10 f`` do not show that it
+  is a saddle, only that it is not converged.
+
+It also reports the contacts, the rattlers (disks left with fewer than 3 contacts by iterated
+pruning) and the backbone's excess contacts ``Z_b - 2 (N_b - 1)`` (0: isostatic).
+
+Usage::
+
+    python validation/bench_packing.py --n 5000 --checkpoint /tmp/ck5k --out /tmp/bp.csv
+    python validation/packing_inertia.py /tmp/ck5k/*.npz validation/_work/ck50k/*.npz \\
+        [--out validation/packing_inertia.csv]
+
+The checkpoints do not store the diameters: they are those of :func:`bidisperse_diameters`
+with the defaults (50:50, ratio 1.1), as in every run of ``bench_packing.py``.  Needs
+scikit-sparse (CHOLMOD); at N = 50,000 one file takes about 2 s per threshold.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agf_net import mechanics as mech  # noqa: E402
+from agf_net.box import Box  # noqa: E402
+from agf_net.network import Network  # noqa: E402
+from agf_net.packing import bidisperse_diameters  # noqa: E402
+from agf_net.solvers.newton import CURVATURE_PER_FORCE  # noqa: E402
+
+FIELDS = ["file", "n", "trial", "kind", "phi", "energy_per_disk", "max_force", "ftol", "contacts",
+          "rattlers", "backbone_excess", "below_1e-10", "below_max_force", "below_10_max_force"]
+
+
+def load_state(path: Path):
+    """``(pos, diam, box, record)`` of a checkpoint file."""
+    z = np.load(path)
+    pos = np.asarray(z["pos"], dtype=np.float64)
+    L = float(z["L"])
+    rec = {k: z[k].item() if z[k].ndim == 0 else z[k] for k in z.files if k not in ("pos", "unit")}
+    return pos, bidisperse_diameters(len(pos)), Box([L, L], [True, True]), rec
+
+
+def contact_hessian(pos, diam, box):
+    """Lower-triangle pinned Hessian (CSC) of the overlapping pairs, and the contact pairs."""
+    net = Network(pos, diam, np.zeros((0, 2), np.int64), box)
+    plist = mech.PairList(net, skin=0.1)
+    K = mech.pair_stiffness(pos, net, plist)
+    on = np.flatnonzero(K.reshape(len(K), 4).any(axis=1))
+    deg = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
+    p = int(np.argmax(deg))  # pin the disk with most contacts, as polish() does
+    pat = mech.HessianPattern(plist.i[on], plist.j[on], net.n, (2 * p, 2 * p + 1), lower=True)
+    return pat.assemble(K[on]), plist.pairs[on]
+
+
+def negative_count(H, shift: float) -> int:
+    """Eigenvalues of ``H`` below ``-shift``: negative pivots of the simplicial LDL^T of ``H + shift I``."""
+    from sksparse import cholmod
+
+    f = cholmod.analyze(H, mode="simplicial")
+    f.cholesky_inplace(H, beta=shift)
+    d = f.D()
+    if not np.all(np.isfinite(d)):
+        raise ArithmeticError("LDL^T broke down (a zero pivot): inertia unknown")
+    return int(np.sum(d < 0))
+
+
+def backbone(pairs: np.ndarray, n: int):
+    """``(rattlers, excess)``: disks pruned for fewer than 3 contacts, and ``Z_b - 2 (N_b - 1)``."""
+    alive = np.ones(n, dtype=bool)
+    while True:
+        keep = alive[pairs[:, 0]] & alive[pairs[:, 1]]
+        deg = np.bincount(pairs[keep].ravel(), minlength=n)
+        drop = alive & (deg < 3)
+        if not drop.any():
+            break
+        alive &= ~drop
+    nb = int(alive.sum())
+    return n - nb, int(keep.sum()) - 2 * (nb - 1) if nb else 0
+
+
+def analyse(path: Path) -> dict:
+    pos, diam, box, rec = load_state(path)
+    H, pairs = contact_hessian(pos, diam, box)
+    f = float(rec.get("max_force", np.nan))
+    rattlers, excess = backbone(pairs, len(pos))
+    return {"file": path.name, "n": len(pos), "trial": rec.get("trial", ""), "kind": rec.get("kind", ""),
+            "phi": rec.get("phi", ""), "energy_per_disk": rec.get("energy_per_disk", ""), "max_force": f,
+            "ftol": rec.get("ftol", ""), "contacts": len(pairs), "rattlers": rattlers,
+            "backbone_excess": excess, "below_1e-10": negative_count(H, 1e-10),
+            "below_max_force": negative_count(H, max(f, 1e-300)),
+            "below_10_max_force": negative_count(H, max(CURVATURE_PER_FORCE * f, 1e-300))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("files", nargs="+", type=Path, help="bench_packing.py --checkpoint files")
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "packing_inertia.csv")
+    args = ap.parse_args(argv)
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError:
+        print("packing_inertia: needs scikit-sparse (CHOLMOD) for the LDL^T inertia", file=sys.stderr)
+        return 2
+    rows = []
+    head = f"{'file':32s} {'kind':>9s} {'E/N':>10s} {'max|F|':>9s} {'contacts':>8s} {'ratt':>5s} " \
+           f"{'excess':>6s} {'<-1e-10':>7s} {'<-f':>5s} {'<-10f':>5s}"
+    print(head)
+    for path in args.files:
+        try:
+            row = analyse(path)
+        except (OSError, KeyError, ValueError, ArithmeticError) as exc:
+            print(f"packing_inertia: {path}: {exc}", file=sys.stderr)
+            return 2
+        rows.append(row)
+        print(f"{row['file']:32s} {row['kind']:>9s} {float(row['energy_per_disk']):10.3e} "
+              f"{row['max_force']:9.2e} {row['contacts']:8d} {row['rattlers']:5d} {row['backbone_excess']:6d} "
+              f"{row['below_1e-10']:7d} {row['below_max_force']:5d} {row['below_10_max_force']:5d}", flush=True)
+    tmp = args.out.with_name(args.out.name + ".part")
+    with open(tmp, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+    tmp.replace(args.out)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
