@@ -332,6 +332,18 @@ def distance_to_jamming(phi: float, energy: float, virial: float) -> float:
     return 4.0 * phi * energy / virial if virial > 0 else 0.0
 
 
+def pinned_contact_pattern(plist: mech.PairList, on: np.ndarray, n: int, lower: bool = True):
+    """Hessian pattern of the contact pairs ``on`` (indices into ``plist``), one disk pinned.
+
+    The pinned disk is the one with most contacts (never a rattler); pinning removes the two
+    translations of the fully periodic packing.  This is the matrix the stability
+    certificate of :func:`polish` factorises.
+    """
+    deg = np.bincount(plist.pairs[on].ravel(), minlength=n)
+    p = int(np.argmax(deg))
+    return mech.HessianPattern(plist.i[on], plist.j[on], n, (2 * p, 2 * p + 1), lower=lower)
+
+
 def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int = 30):
     """Newton steps accepted on the decrease of ``|F|``; returns ``(net, E, max|F|, stable, iterations)``.
 
@@ -357,10 +369,7 @@ def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int =
             if len(on) == 0:  # no contact at all: nothing to factorise
                 stable = True
                 break
-            deg = np.bincount(plist.pairs[on].ravel(), minlength=n)
-            p = int(np.argmax(deg))
-            pat = mech.HessianPattern(plist.i[on], plist.j[on], n, (2 * p, 2 * p + 1),
-                                      lower=lin.lower_only)
+            pat = pinned_contact_pattern(plist, on, n, lower=lin.lower_only)
             on_prev, key = on, key + 1
         H = pat.assemble(K[on])
         try:

@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.box import Box  # noqa: E402
 from agf_net.network import Network  # noqa: E402
-from agf_net.packing import bidisperse_diameters  # noqa: E402
+from agf_net.packing import bidisperse_diameters, pinned_contact_pattern  # noqa: E402
 from agf_net.solvers.newton import CURVATURE_PER_FORCE  # noqa: E402
 
 FIELDS = ["file", "n", "trial", "kind", "phi", "energy_per_disk", "max_force", "ftol", "contacts",
@@ -62,9 +62,7 @@ def contact_hessian(pos, diam, box):
     plist = mech.PairList(net, skin=0.1)
     K = mech.pair_stiffness(pos, net, plist)
     on = np.flatnonzero(K.reshape(len(K), 4).any(axis=1))
-    deg = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
-    p = int(np.argmax(deg))  # pin the disk with most contacts, as polish() does
-    pat = mech.HessianPattern(plist.i[on], plist.j[on], net.n, (2 * p, 2 * p + 1), lower=True)
+    pat = pinned_contact_pattern(plist, on, net.n)  # the matrix of polish()'s certificate
     return pat.assemble(K[on]), plist.pairs[on]
 
 
