@@ -11,6 +11,7 @@ import json
 import math
 import sys
 import time
+import warnings
 
 from .errors import ConvergenceError, InputError
 
@@ -124,9 +125,16 @@ def _load_extra_commands():
                 raise
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None):
+    """``warnings.showwarning`` of the command line: ``agf-net: warning: <message>``, one line."""
+    print(f"agf-net: warning: {message}", file=sys.stderr if file is None else file)
+
+
 def main(argv=None) -> int:
     _load_extra_commands()
     parser = build_parser()
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warning
     try:
         args = parser.parse_args(argv)
         return args.func(args)
@@ -143,6 +151,8 @@ def main(argv=None) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"agf-net: error: {where}{exc.strerror or exc.__class__.__name__}", file=sys.stderr)
         return EXIT_INPUT
+    finally:
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":  # pragma: no cover

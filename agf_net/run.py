@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -90,6 +91,8 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     else:
         packing = jammed_packing(pk["n"], np.random.default_rng(pk["seed"]), ratio=pk["size_ratio"],
                                  fraction_small=pk["fraction_small"], progress=progress)
+        if not packing.converged:
+            warn_unconverged_packing(packing)
         net = network_from_packing(packing, scene)
         info = {"phi": packing.phi, "packing_energy_per_disk": packing.energy_per_disk,
                 "packing_minimizations": packing.minimizations, "packing_converged": packing.converged}
@@ -102,6 +105,19 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     if nt > info["n_active_initial"]:
         raise InputError(f"'run.n_target' = {nt} exceeds the {info['n_active_initial']} active disks")
     return net, info
+
+
+def warn_unconverged_packing(packing) -> None:
+    """Say (``RuntimeWarning``) that a packing is not a certified jammed state in its window.
+
+    Its network is still usable (every state of a run is relaxed exactly), but the packing
+    is not what the protocol promises; ``summary.json`` records ``packing_converged``.
+    """
+    warnings.warn(f"the packing of {packing.n} disks is not a certified jammed state (E/N = "
+                  f"{packing.energy_per_disk:.3e}, max|F| = {packing.max_force:.1e} against ftol "
+                  f"{packing.ftol:.1e}, stability certificate {'passed' if packing.stable else 'failed'}, "
+                  f"after {packing.minimizations} trials); its network is used anyway",
+                  RuntimeWarning, stacklevel=3)
 
 
 def network_from_packing(packing, scene: dict) -> Network:

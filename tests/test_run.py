@@ -299,3 +299,30 @@ def test_failed_fallback_raises(net64):
     with pytest.raises(ConvergenceError):
         eq(replace(net64, state=np.zeros(net64.n, np.int8)))
     assert eq.fallbacks and not eq.fallbacks[0]["converged"]
+
+
+def test_unconverged_packing_is_said_on_one_line_and_recorded(tmp_path, capsys, monkeypatch, packing64):
+    """A packing that is not a certified jammed state is used, but never silently."""
+    import dataclasses
+
+    import agf_net.packing
+
+    def uncertified(*args, **kwargs):
+        return dataclasses.replace(packing64, converged=False, stable=False)
+
+    monkeypatch.setattr(agf_net.packing, "jammed_packing", uncertified)
+    out = tmp_path / "r"
+    code = main(["run", "--out", str(out), "--particles", "64", "--n-target", "3", "--snapshots", "1",
+                 "--quiet", "--no-trajectory", "--no-figures"])
+    assert code == 0
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(lines) == 1 and lines[0].startswith("agf-net: warning: the packing of 64 disks is not a "
+                                                   "certified jammed state")
+    assert "stability certificate failed" in lines[0]
+    assert json.loads((out / "summary.json").read_text())["packing_converged"] is False
+    # a certified packing says nothing
+    monkeypatch.undo()
+    code = main(["run", "--out", str(tmp_path / "ok"), "--particles", "64", "--packing-seed", "7",
+                 "--n-target", "3", "--snapshots", "1", "--quiet", "--no-trajectory", "--no-figures"])
+    assert code == 0 and "warning" not in capsys.readouterr().err
