@@ -90,10 +90,11 @@ def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) 
 
 def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: float) -> dict:
     from .rundir import execute
-    from .run import initial_network
+    from .run import initial_network, packing_progress
     from .scene import load_scene, merge
 
-    initial = initial_network(base)
+    with packing_progress(base, progress) as tick:
+        initial = initial_network(base, progress=tick)
     t_setup = time.perf_counter() - t0
     results, timings = {}, {}
     for beta in BETAS:

@@ -7,6 +7,7 @@ and writes a run directory.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 import warnings
@@ -76,6 +77,24 @@ class RunResult:
 # ----------------------------------------------------------------------------
 def _boundary(scene) -> tuple:
     return (True, True) if scene["network"]["boundary"] == "periodic-xy" else (True, False)
+
+
+@contextlib.contextmanager
+def packing_progress(scene: dict, show: bool = True):
+    """A ``progress`` callback for :func:`initial_network`: a tqdm bar, one tick per packing trial.
+
+    Yields None (no bar) when ``show`` is false or the scene reads its network from a file.
+    """
+    if not show or scene["packing"]["source"]:
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(desc=f"packing N={scene['packing']['n']}", unit="trial", leave=False) as bar:
+        def tick(count, phi, e):
+            bar.update(1)
+            bar.set_postfix(phi=f"{phi:.6f}", E_per_N=f"{e:.1e}")
+        yield tick
 
 
 def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:

@@ -131,13 +131,17 @@ def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, fi
     on one packing); ``keep_frames`` keeps every equilibrium in the result
     (default: when figures are drawn).
     """
-    from .run import initial_network, run_protocol
+    from .run import initial_network, packing_progress, run_protocol
 
     t_start = time.perf_counter()
     target = OutDir(out, overwrite)
     tmp = target.open()
     try:
-        net, info = initial_network(scene) if initial is None else initial
+        if initial is None:
+            with packing_progress(scene, progress) as tick:
+                net, info = initial_network(scene, progress=tick)
+        else:
+            net, info = initial
         t_setup = time.perf_counter() - t_start
         observers = [SnapshotWriter(tmp)]
         if scene["run"]["trajectory"]:

@@ -326,3 +326,12 @@ def test_unconverged_packing_is_said_on_one_line_and_recorded(tmp_path, capsys, 
     code = main(["run", "--out", str(tmp_path / "ok"), "--particles", "64", "--packing-seed", "7",
                  "--n-target", "3", "--snapshots", "1", "--quiet", "--no-trajectory", "--no-figures"])
     assert code == 0 and "warning" not in capsys.readouterr().err
+
+
+def test_packing_shows_progress_unless_quiet(tmp_path, capsys):
+    args = ["run", "--particles", "64", "--packing-seed", "7", "--n-target", "2", "--snapshots", "1",
+            "--no-trajectory", "--no-figures"]
+    assert main(args + ["--out", str(tmp_path / "a")]) == 0
+    assert "packing N=64" in capsys.readouterr().err
+    assert main(args + ["--out", str(tmp_path / "b"), "--quiet"]) == 0
+    assert "packing" not in capsys.readouterr().err
