@@ -66,16 +66,25 @@ def contact_hessian(pos, diam, box):
     return pat.assemble(K[on]), plist.pairs[on]
 
 
-def negative_count(H, shift: float) -> int:
-    """Eigenvalues of ``H`` below ``-shift``: negative pivots of the simplicial LDL^T of ``H + shift I``."""
+def negative_counts(H, shifts) -> list:
+    """Eigenvalues of ``H`` below ``-t`` for each ``t`` of ``shifts``: the negative pivots of the
+    simplicial LDL^T of ``H + t I`` (one symbolic analysis for all of them)."""
     from sksparse import cholmod
 
     f = cholmod.analyze(H, mode="simplicial")
-    f.cholesky_inplace(H, beta=shift)
-    d = f.D()
-    if not np.all(np.isfinite(d)):
-        raise ArithmeticError("LDL^T broke down (a zero pivot): inertia unknown")
-    return int(np.sum(d < 0))
+    counts = []
+    for t in shifts:
+        f.cholesky_inplace(H, beta=t)
+        d = f.D()
+        if not np.all(np.isfinite(d)):
+            raise ArithmeticError("LDL^T broke down (a zero pivot): inertia unknown")
+        counts.append(int(np.sum(d < 0)))
+    return counts
+
+
+def negative_count(H, shift: float) -> int:
+    """Eigenvalues of ``H`` below ``-shift`` (:func:`negative_counts` for one shift)."""
+    return negative_counts(H, [shift])[0]
 
 
 def backbone(pairs: np.ndarray, n: int):
@@ -97,12 +106,12 @@ def analyse(path: Path) -> dict:
     H, pairs = contact_hessian(pos, diam, box)
     f = float(rec.get("max_force", np.nan))
     rattlers, excess = backbone(pairs, len(pos))
+    below = negative_counts(H, [1e-10, max(f, 1e-300), max(CURVATURE_PER_FORCE * f, 1e-300)])
     return {"file": path.name, "n": len(pos), "trial": rec.get("trial", ""), "kind": rec.get("kind", ""),
             "phi": rec.get("phi", ""), "energy_per_disk": rec.get("energy_per_disk", ""), "max_force": f,
             "ftol": rec.get("ftol", ""), "contacts": len(pairs), "rattlers": rattlers,
-            "backbone_excess": excess, "below_1e-10": negative_count(H, 1e-10),
-            "below_max_force": negative_count(H, max(f, 1e-300)),
-            "below_10_max_force": negative_count(H, max(CURVATURE_PER_FORCE * f, 1e-300))}
+            "backbone_excess": excess, "below_1e-10": below[0], "below_max_force": below[1],
+            "below_10_max_force": below[2]}
 
 
 def main(argv=None) -> int:
