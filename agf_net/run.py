@@ -109,7 +109,8 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
         net, info = network_from_source(scene, first_relaxation=pk["first_relaxation"])
     else:
         packing = jammed_packing(pk["n"], np.random.default_rng(pk["seed"]), ratio=pk["size_ratio"],
-                                 fraction_small=pk["fraction_small"], progress=progress)
+                                 fraction_small=pk["fraction_small"], e_low=pk["energy_window"][0],
+                                 e_high=pk["energy_window"][1], progress=progress)
         if not packing.converged:
             warn_unconverged_packing(packing)
         net = network_from_packing(packing, scene)

@@ -27,12 +27,23 @@ def _int_list(text):
         raise argparse.ArgumentTypeError(f"not a comma-separated list of integers: {text!r}") from None
 
 
+def _float_pair(text):
+    try:
+        values = [float(t) for t in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 2:
+        raise argparse.ArgumentTypeError(f"not two comma-separated numbers LOW,HIGH: {text!r}")
+    return values
+
+
 FLAG_KEYS = {  # flag dest -> (section, key)
     "beta": ("activity", "beta"),
     "n_target": ("run", "n_target"),
     "seed": ("run", "seed"),
     "packing_seed": ("packing", "seed"),
     "particles": ("packing", "n"),
+    "packing_window": ("packing", "energy_window"),
     "solver": ("run", "solver"),
     "ftol": ("run", "ftol"),
     "snapshots": ("run", "snapshots"),
@@ -61,6 +72,8 @@ def add_scene_flags(p):
     p.add_argument("--seed", type=_int, help="constriction randomness seed")
     p.add_argument("--packing-seed", dest="packing_seed", type=_int, help="packing seed")
     p.add_argument("--particles", type=_int, help="number of disks N")
+    p.add_argument("--packing-window", dest="packing_window", type=_float_pair, metavar="LOW,HIGH",
+                   help="energy window LOW <= E/N <= HIGH of the packing (default 1e-14,2e-14)")
     p.add_argument("--solver", help="equilibrium method (newton, fire, md, ...)")
     p.add_argument("--ftol", type=_float, help="tolerance on max_i |F_i|")
     p.add_argument("--snapshots", type=_int_list, help="comma-separated snapshot n values")

@@ -10,7 +10,11 @@ Keys (type, default)
 --------------------
 [packing]
     n (int, 512) disks, 16 to 10**7; size_ratio (float, 1.1); fraction_small (float, 0.5);
-    seed (int, 1) packing seed; source (str, "") a network ``.npz`` or an
+    seed (int, 1) packing seed; energy_window (two floats, [1e-14, 2e-14]): the
+    window ``low <= E/N <= high`` of the packing's residual energy per disk
+    (``0 < low < high <= 1e-3``; a wider or higher window trades how close to
+    jamming the packing is for time, see ``validation/packing_window.md``);
+    source (str, "") a network ``.npz`` or an
     initial-configuration ``.npz`` (``pos``, ``diam``, ``box``) to use instead
     of generating a packing; strip_center, strip_half_width (float, nan):
     cut the strip ``|y - y0| <= h`` of the source (periodic x, free y);
@@ -49,7 +53,8 @@ from pathlib import Path
 from .errors import InputError
 
 DEFAULTS = {
-    "packing": {"n": 512, "size_ratio": 1.1, "fraction_small": 0.5, "seed": 1, "source": "",
+    "packing": {"n": 512, "size_ratio": 1.1, "fraction_small": 0.5, "seed": 1,
+                "energy_window": [1e-14, 2e-14], "source": "",
                 "strip_center": math.nan, "strip_half_width": math.nan, "first_relaxation": "newton"},
     "network": {"bond_cutoff": 1.1, "boundary": "periodic-x", "tether_width": 0.0, "tether_k": 0.0},
     "activity": {"stripe": [0.25, 0.75], "constriction_factor": 0.6, "alpha": 1.0, "p": 3,
@@ -59,6 +64,7 @@ DEFAULTS = {
             "ftol": 1e-12, "max_steps": 10**9, "trajectory": True, "figures": True},
 }
 MAX_DISKS = 10**7  # packing.n: far beyond what a packing can be made of in hours here
+MAX_WINDOW = 1e-3  # packing.energy_window: above ~1e-3 eps per disk a state is compressed, not "just jammed"
 MAX_BETA = 1e100  # |activity.beta|: (1 + |beta|) N_A must stay finite in Eq. (7)
 NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width"),
           ("activity", "active_half_width")}
@@ -132,6 +138,11 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'packing.fraction_small' must be in (0, 1), got {pk['fraction_small']}")
     if pk["seed"] < 0:
         raise InputError(f"'packing.seed' must be >= 0, got {pk['seed']}")
+    pk["energy_window"] = _number_pair(pk["energy_window"], "packing.energy_window")
+    low, high = pk["energy_window"]
+    if not 0.0 < low < high <= MAX_WINDOW:
+        raise InputError(f"'packing.energy_window' must satisfy 0 < low < high <= {MAX_WINDOW:g}, "
+                         f"got {pk['energy_window']!r}")
     if math.isfinite(pk["strip_half_width"]) != math.isfinite(pk["strip_center"]):
         raise InputError("'packing.strip_center' and 'packing.strip_half_width' go together")
     if math.isfinite(pk["strip_half_width"]) and pk["strip_half_width"] <= 0:
@@ -151,13 +162,10 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'activity.active_half_width' must be positive, got {ac['active_half_width']}")
     if not 1.0 <= nw["bond_cutoff"] < 2.0:
         raise InputError(f"'network.bond_cutoff' must be in [1, 2), got {nw['bond_cutoff']}")
-    stripe = ac["stripe"]
-    if len(stripe) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in stripe):
-        raise InputError(f"'activity.stripe' must be two numbers [low, high], got {stripe!r}")
-    lo, hi = float(stripe[0]), float(stripe[1])
+    ac["stripe"] = _number_pair(ac["stripe"], "activity.stripe")
+    lo, hi = ac["stripe"]
     if not (0.0 <= lo < hi <= 1.0):
-        raise InputError(f"'activity.stripe' must satisfy 0 <= low < high <= 1, got {stripe!r}")
-    ac["stripe"] = [lo, hi]
+        raise InputError(f"'activity.stripe' must satisfy 0 <= low < high <= 1, got {ac['stripe']!r}")
     if not 0.0 < ac["constriction_factor"] < 1.0:
         raise InputError(f"'activity.constriction_factor' must be in (0, 1), got {ac['constriction_factor']}")
     if not ac["alpha"] > 0:
@@ -189,6 +197,13 @@ def validate(scene: dict) -> dict:
     if rn["solver"] not in run_solvers:
         raise InputError(f"'run.solver' must be one of {', '.join(run_solvers)}, got {rn['solver']!r}")
     return scene
+
+
+def _number_pair(value, name: str) -> list:
+    """``[low, high]`` as two floats; InputError naming the key if it is not two numbers."""
+    if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        raise InputError(f"'{name}' must be two numbers [low, high], got {value!r}")
+    return [float(value[0]), float(value[1])]
 
 
 def read_toml(path, kind: str = "scene") -> dict:

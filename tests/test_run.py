@@ -171,6 +171,13 @@ REFUSED = [
     ("[packing]\nfirst_relaxation = \"slow\"\n", "packing.first_relaxation"),
     ("[packing]\nn = 9223372036854775807\n", "packing.n"),
     ("[activity]\nbeta = 1e308\n", "activity.beta"),
+    ("[packing]\nenergy_window = [2e-14, 1e-14]\n", "packing.energy_window"),
+    ("[packing]\nenergy_window = [0.0, 1e-14]\n", "packing.energy_window"),
+    ("[packing]\nenergy_window = [1e-4, 1e-2]\n", "packing.energy_window"),
+    ("[packing]\nenergy_window = [1e-14]\n", "packing.energy_window"),
+    ("[packing]\nenergy_window = [1e-14, \"x\"]\n", "packing.energy_window"),
+    ("[packing]\nenergy_window = [1e-14, inf]\n", "packing.energy_window"),
+    ("[activity]\nstripe = [0.25]\n", "activity.stripe"),
 ]
 
 
@@ -335,3 +342,24 @@ def test_packing_shows_progress_unless_quiet(tmp_path, capsys):
     assert "packing N=64" in capsys.readouterr().err
     assert main(args + ["--out", str(tmp_path / "b"), "--quiet"]) == 0
     assert "packing" not in capsys.readouterr().err
+
+
+def test_packing_window_flag_reaches_that_window(tmp_path, capsys):
+    """``--packing-window`` (scene key ``packing.energy_window``) is the packing's window."""
+    out = tmp_path / "w"
+    code = main(["run", "--out", str(out), "--particles", "64", "--packing-seed", "7", "--n-target", "2",
+                 "--snapshots", "1", "--packing-window", "1e-8,2e-8", "--quiet", "--no-trajectory",
+                 "--no-figures"])
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert 1e-8 <= summary["packing_energy_per_disk"] <= 2e-8 and summary["packing_converged"]
+    assert "energy_window = [1e-08, 2e-08]" in (out / "scene.toml").read_text()
+    default = load_scene()["packing"]["energy_window"]
+    assert default == [1e-14, 2e-14]
+    capsys.readouterr()
+    for bad in ("1e-8", "1e-8,x", "2e-8,1e-8"):
+        code = main(["run", "--out", str(tmp_path / "bad"), "--particles", "64", "--packing-window", bad,
+                     "--quiet"])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "window" in err
+        assert not (tmp_path / "bad").exists()

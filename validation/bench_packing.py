@@ -10,6 +10,7 @@ Usage::
     python validation/bench_packing.py --n 50000 --save-network   # keep it for bench_equilibrium.py
     python validation/bench_packing.py --n 50000 --checkpoint /tmp/ck   # every trial's state to /tmp/ck
     python validation/bench_packing.py --n 50000 --resume /tmp/ck/n50000_seed1_trial07.npz
+    python validation/bench_packing.py --n 50000 --window 5e-6 1e-5 --out /tmp/w.csv   # another window
 
 Prints one row per packing (N, seed, method, seconds, minimisations, phi, E/N,
 max|F|, ftol, stable, converged, factorisations, L-BFGS and Newton iterations)
@@ -26,7 +27,8 @@ digest of the package's code in the name, ``workcache.py``, retires it when the 
 ``--checkpoint DIR`` writes each trial's end state (unit positions, positions, phi, L, kind, E/N,
 max|F|) to ``DIR/n{N}_seed{S}_trial{k:02d}.npz`` as it ends; ``--resume FILE`` continues a staged
 run from such a file (bit for bit as the run would have gone on; its seconds and totals then count
-from the resumed trial).
+from the resumed trial).  ``--window LOW HIGH`` asks for another energy window ``LOW <= E/N <= HIGH``
+(``jammed_packing(e_low=, e_high=)``; default ``1e-14 2e-14``); the CSV records the window of each row.
 """
 from __future__ import annotations
 
@@ -47,7 +49,7 @@ from agf_net import mechanics as mech  # noqa: E402
 from agf_net.errors import InputError  # noqa: E402
 from agf_net.packing import jammed_packing  # noqa: E402
 
-FIELDS = ["n", "seed", "method", "seconds", "minimizations", "phi", "energy_per_disk", "max_force", "ftol",
+FIELDS = ["n", "seed", "method", "e_low", "e_high", "seconds", "minimizations", "phi", "energy_per_disk", "max_force", "ftol",
           "stable", "converged", "factorizations", "lbfgs_iterations", "newton_iterations", "date", "host"]
 
 
@@ -93,7 +95,8 @@ def trial_number(record, path: Path) -> int | None:
 
 
 def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40,
-            save: bool = False, checkpoint: Path | None = None, resume=None, first: int = 1) -> dict:
+            save: bool = False, checkpoint: Path | None = None, resume=None, first: int = 1,
+            window: tuple = (1e-14, 2e-14)) -> dict:
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
@@ -103,7 +106,8 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
 
     observer = None if checkpoint is None else checkpointer(checkpoint, n, seed, first)
     p = jammed_packing(n, np.random.default_rng(seed), progress=progress, method=method,
-                       max_minimizations=max_minimizations, observer=observer, resume=resume)
+                       max_minimizations=max_minimizations, observer=observer, resume=resume,
+                       e_low=window[0], e_high=window[1])
     if save:
         print(f"  [N={n} seed={seed}] network saved to {save_network_of(p, n, seed)}"
               + ("" if p.converged else " (the packing is NOT converged)"), file=sys.stderr, flush=True)
@@ -118,7 +122,8 @@ def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_mi
     # independent check of the returned state
     net = p.repulsive_network()
     E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
-    return {"n": n, "seed": seed, "method": used, "seconds": round(p.seconds, 2), "minimizations": p.minimizations,
+    return {"n": n, "seed": seed, "method": used, "e_low": f"{window[0]:.1e}", "e_high": f"{window[1]:.1e}",
+            "seconds": round(p.seconds, 2), "minimizations": p.minimizations,
             "phi": f"{p.phi:.8f}", "energy_per_disk": f"{E / n:.4e}", "max_force": f"{mech.max_force(F):.2e}",
             "ftol": f"{p.ftol:.1e}", "stable": p.stable, "converged": p.converged,
             "factorizations": sum(t.get("factorizations", 0) for t in p.trials) if used == "staged" else "",
@@ -133,8 +138,11 @@ def write_csv(path: Path, rows: list[dict]) -> None:
     if path.exists():
         with open(path, newline="") as fh:
             old = list(csv.DictReader(fh))
-    done = {(str(r["n"]), str(r["seed"]), str(r.get("method") or "")) for r in rows}
-    keep = [r for r in old if (r.get("n"), r.get("seed"), r.get("method") or "legacy") not in done]
+    def key(r):  # rows of the default window written before the window had columns have none
+        return (str(r["n"]), str(r["seed"]), str(r.get("method") or "legacy"),
+                r.get("e_low") or "1.0e-14", r.get("e_high") or "2.0e-14")
+    done = {key(r) for r in rows}
+    keep = [r for r in old if key(r) not in done]
     allrows = sorted(keep + rows, key=lambda r: (int(r["n"]), int(r["seed"])))
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=FIELDS, extrasaction="ignore")
@@ -158,6 +166,8 @@ def main(argv=None) -> int:
                     help="write every trial's state to DIR (n{N}_seed{S}_trial{k}.npz), e.g. for long runs")
     ap.add_argument("--resume", type=Path, default=None, metavar="FILE",
                     help="continue a staged run from a --checkpoint file (one --n and --seed)")
+    ap.add_argument("--window", type=float, nargs=2, default=[1e-14, 2e-14], metavar=("LOW", "HIGH"),
+                    help="energy window LOW <= E/N <= HIGH of the packing (default 1e-14 2e-14)")
     args = ap.parse_args(argv)
     resume = None
     if args.resume is not None:
@@ -182,7 +192,7 @@ def main(argv=None) -> int:
         for seed in args.seed:
             try:
                 r = run_one(n, seed, args.quiet, args.method, args.max_minimizations, args.save_network,
-                            args.checkpoint, resume, first)
+                            args.checkpoint, resume, first, tuple(args.window))
             except InputError as exc:
                 print(f"bench_packing: {exc}", file=sys.stderr)
                 return 2
