@@ -125,6 +125,13 @@ def test_staged_resume_from_checkpoint_continues_bit_for_bit(tmp_path):
     assert q.converged and np.array_equal(q.pos, p.pos) and q.phi == p.phi
     assert q.minimizations == p.minimizations - k + 1  # the resumed trial counts as the first
     assert [t["phi"] for t in q.trials] == [t["phi"] for t in p.trials[k - 1:]]
+    # resumed with checkpoints into the same directory: the file resumed from keeps its own
+    # trial's record (seconds included); the later trials are written again, not as resumed
+    before = files[k - 1].read_bytes()
+    jammed_packing(128, np.random.default_rng(999), method="staged", resume=np.load(files[k - 1]),
+                   observer=checkpointer(tmp_path, 128, 3, first=k))
+    assert files[k - 1].read_bytes() == before
+    assert not bool(np.load(files[k])["resumed"]) and np.array_equal(np.load(files[-1])["pos"], p.pos)
     # bench_equilibrium.py --packing builds the run's network from such a file
     from bench_equilibrium import checkpoint_network
 

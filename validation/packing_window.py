@@ -19,9 +19,10 @@ Usage::
         /tmp/ckw6/*.npz [--out validation/packing_window.csv] [--figure validation/packing_window.png]
 
 Each file's run is its directory; the cumulative seconds add up the ``seconds`` of the files of
-that directory up to the trial (a trial written by a resumed run records only its own, short,
-resumption: such times are marked ``resumed`` and later cumulative times are left empty).
-Needs scikit-sparse (CHOLMOD) for the inertia.
+that directory up to the trial.  The checkpoint of the trial a run was resumed from records only
+the resumption's seconds when an older ``bench_packing.py`` overwrote it (it no longer does; newer
+files say ``resumed``): such a file, or one named by ``--resumed FILE``, shows ``resumed`` and the
+cumulative times from it on are left empty.  Needs scikit-sparse (CHOLMOD) for the inertia.
 """
 from __future__ import annotations
 
@@ -41,7 +42,6 @@ from packing_inertia import contact_hessian, load_state, negative_counts  # noqa
 FIELDS = ["run", "file", "n", "trial", "phi", "energy_per_disk", "max_force", "ftol", "seconds",
           "cumulative_seconds", "below_1e-10", "certified", "bonds", "bonds_missing", "bonds_extra",
           "bond_difference"]
-RESUMED_BELOW = 1.0  # s: a trial shorter than this after the first is a resumption record
 
 
 def bond_keys(pos, diam, box) -> np.ndarray:
@@ -57,7 +57,7 @@ def compare_bonds(keys, ref_keys) -> tuple:
     return int(missing), int(extra)
 
 
-def analyse(path: Path, ref_keys: np.ndarray | None) -> dict:
+def analyse(path: Path, ref_keys: np.ndarray | None, resumed: bool = False) -> dict:
     pos, diam, box, rec = load_state(path)
     H, _ = contact_hessian(pos, diam, box)
     below = negative_counts(H, [1e-10])[0]
@@ -65,7 +65,8 @@ def analyse(path: Path, ref_keys: np.ndarray | None) -> dict:
     row = {"run": path.parent.name, "file": path.name, "n": len(pos), "trial": int(rec.get("trial", -1)),
            "phi": f"{rec['phi']:.10f}", "energy_per_disk": f"{rec['energy_per_disk']:.4e}",
            "max_force": f"{rec['max_force']:.2e}", "ftol": f"{rec['ftol']:.1e}",
-           "seconds": round(float(rec["seconds"]), 1), "below_1e-10": below,
+           "seconds": "resumed" if resumed or bool(rec.get("resumed", False)) else round(float(rec["seconds"]), 1),
+           "below_1e-10": below,
            "certified": bool(rec["max_force"] <= rec["ftol"] and below == 0), "bonds": keys.size}
     if ref_keys is not None:
         missing, extra = compare_bonds(keys, ref_keys)
@@ -75,16 +76,15 @@ def analyse(path: Path, ref_keys: np.ndarray | None) -> dict:
 
 
 def add_cumulative(rows: list[dict]) -> None:
-    """``cumulative_seconds`` per run directory, in trial order; empty after a resumption record."""
+    """``cumulative_seconds`` per run directory, in trial order; empty from a resumption record on."""
     by_run: dict = {}
     for r in rows:
         by_run.setdefault(r["run"], []).append(r)
     for run in by_run.values():
         total = 0.0
         for r in sorted(run, key=lambda r: r["trial"]):
-            if total is not None and r["trial"] > 1 and r["seconds"] < RESUMED_BELOW:
-                total = None  # a resumed trial: its own time is not recorded
-                r["seconds"] = "resumed"
+            if r["seconds"] == "resumed":
+                total = None  # the trial's own time is not recorded
             if total is not None:
                 total += r["seconds"]
             r["cumulative_seconds"] = "" if total is None else round(total, 1)
@@ -142,10 +142,13 @@ def main(argv=None) -> int:
     ap.add_argument("--reference", type=Path, action="append", default=[],
                     help="state whose bond network the files of its N are compared with (repeatable)")
     here = Path(__file__).resolve().parent
+    ap.add_argument("--resumed", type=Path, action="append", default=[],
+                    help="a file whose seconds are those of a resumption, not of its trial (repeatable)")
     ap.add_argument("--out", type=Path, default=here / "packing_window.csv")
     ap.add_argument("--figure", type=Path, default=here / "packing_window.png")
     args = ap.parse_args(argv)
     try:
+        resumed = {p.resolve() for p in args.resumed}
         refs = {}
         for path in args.reference:
             pos, diam, box, _ = load_state(path)
@@ -153,7 +156,7 @@ def main(argv=None) -> int:
         rows = []
         for path in args.files:
             n = int(np.load(path)["pos"].shape[0])
-            rows.append(analyse(path, refs.get(n)))
+            rows.append(analyse(path, refs.get(n), path.resolve() in resumed))
     except (OSError, KeyError, ValueError) as exc:
         print(f"packing_window: cannot read a checkpoint: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,79 @@
+"""validation/packing_window.py: cost, certificate and bond network of the trials of a packing run."""
+import csv
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
+
+pytest.importorskip("sksparse.cholmod")
+
+import packing_window as pw  # noqa: E402
+
+
+def brute_force_bonds(pos, diam, L, cutoff=1.1):
+    """Every pair by the minimum image of a fully periodic square box, in plain Python."""
+    n = len(pos)
+    out = set()
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = pos[j] - pos[i]
+            d -= L * np.round(d / L)
+            if np.hypot(*d) <= cutoff * 0.5 * (diam[i] + diam[j]):
+                out.add((i, j))
+    return out
+
+
+@pytest.fixture(scope="module")
+def run64(tmp_path_factory):
+    from agf_net.packing import jammed_packing
+    from bench_packing import checkpointer
+
+    d = tmp_path_factory.mktemp("ck64")
+    p = jammed_packing(64, np.random.default_rng(7), observer=checkpointer(d, 64, 7))
+    assert p.converged
+    return d, sorted(d.glob("*.npz")), p
+
+
+def test_trials_against_the_window_state(run64, tmp_path):
+    d, files, p = run64
+    assert len(files) >= 2  # several trials, else nothing is compared
+    out, fig = tmp_path / "w.csv", tmp_path / "w.png"
+    assert pw.main([str(f) for f in files] + ["--reference", str(files[-1]), "--out", str(out),
+                                                 "--figure", str(fig)]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == len(files) and fig.stat().st_size > 0
+    last = rows[-1]
+    assert last["certified"] == "True" and float(last["bond_difference"]) == 0.0
+    assert 1e-14 <= float(last["energy_per_disk"]) <= 2e-14
+    cum = [float(r["cumulative_seconds"]) for r in rows]
+    assert cum == sorted(cum)
+    # the bond counts against an independent all-pairs computation, for every trial
+    for f, r in zip(files, rows):
+        pos, diam, box, _ = pw.load_state(f)
+        ref = brute_force_bonds(*pw.load_state(files[-1])[:2], box.lengths[0]) if f == files[0] else ref
+        mine = brute_force_bonds(pos, diam, box.lengths[0])
+        assert int(r["bonds"]) == len(mine)
+        assert (int(r["bonds_missing"]), int(r["bonds_extra"])) == (len(ref - mine), len(mine - ref))
+
+
+def test_compare_bonds_counts_both_ways():
+    assert pw.compare_bonds(np.array([1, 2, 5]), np.array([2, 3, 5, 7])) == (2, 1)
+
+
+def test_resumed_trial_stops_the_clock():
+    rows = [{"run": "a", "trial": k, "seconds": s} for k, s in ((1, 10.0), (2, 5.0), (3, "resumed"), (4, 7.0))]
+    rows.append({"run": "b", "trial": 1, "seconds": 2.0})
+    pw.add_cumulative(rows)
+    assert [r["cumulative_seconds"] for r in rows] == [10.0, 15.0, "", "", 2.0]
+
+
+def test_bad_file_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.npz"
+    bad.write_text("not a checkpoint")
+    out = tmp_path / "x.csv"
+    assert pw.main([str(bad), "--out", str(out), "--figure", str(tmp_path / "x.png")]) == 2
+    assert "packing_window:" in capsys.readouterr().err
+    assert not out.exists() and not (tmp_path / "x.png").exists()
