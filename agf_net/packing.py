@@ -139,6 +139,14 @@ the quench and the minimisers:
   10 minutes, with their measurements are in ``validation/packing_large_n.md``.
 * A trial that unjams at a packing fraction above the last state's ends the run (repeating
   the same deterministic trial could not change its outcome).
+* A trial that ends in the window but unfinished (not a certified minimum at ``ftol``) is
+  continued at the same ``phi``: up to ``STAGED_CONTINUATIONS = 2`` more rounds of Newton
+  (and the polish) from its positions, with no predictor and no L-BFGS, before the run
+  re-aims.  Re-aiming from such a state started over with a decompression and L-BFGS: at
+  N = 50,000 with the window ``[5e-7, 1e-6]`` the in-window trial 3 (max|F| = 7.6e-6 after 150
+  Newton steps) was followed by a re-aimed trial 4 that ended as unfinished (2.6e-5, 280 s),
+  whereas 10 more Newton steps from trial 3 reach 1e-11 (``validation/packing_window.md``).
+  Runs whose in-window trial is certified (N = 5000 at the default window) are unchanged.
 """
 from __future__ import annotations
 
@@ -1019,17 +1027,23 @@ class _RegNewton:
         return pos, E, fm, it, bool(fm <= ftol)
 
 
-def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False):
-    """One trial of the large-N path; same result dict as :func:`_minimise`."""
+def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
+    """One trial of the large-N path; same result dict as :func:`_minimise`.
+
+    ``resume_pos``: continue the Newton minimisation of an unfinished trial at the same ``phi``
+    from these positions (no predictor, no L-BFGS).
+    """
     t0 = time.perf_counter()
     n = len(diam)
     L = box_length(diam, phi)
     box = Box([L, L], [True, True])
     disks = _Disks(diam, L)
     rn = _RegNewton(disks, opts["shift_floor"])
-    pos = unit * L
+    pos = unit * L if resume_pos is None else np.array(resume_pos, dtype=np.float64)
     out = {"phi": phi, "L": L, "box": box, "lbfgs_iterations": 0, "newton_iterations": 0,
            "polish_iterations": 0, "predictor_iterations": 0, "stable": False}
+    if resume_pos is not None:
+        return _staged_newton(out, rn, disks, pos, disks.energy_forces(pos)[0] / n, ftol, opts, t0, final=True)
     if bilateral is not None and len(bilateral):
         # predictor: the contacts of the last jammed state as two-sided springs
         disks.bilateral = bilateral
@@ -1040,18 +1054,26 @@ def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=Fal
     pos, E, fm, its = _lbfgs(disks, pos, f_l, opts["lbfgs_maxiter"])
     out["lbfgs_iterations"] = its
     e = E / n
+    if e < opts["e_zero"]:  # unjammed: no Newton
+        out["stats"] = dict(rn.stats)
+        _finish_trial(out, box.wrap(pos), diam, box, L, opts, ftol, t0)
+        return out
+    return _staged_newton(out, rn, disks, pos, e, ftol, opts, t0, final=e <= opts["e_final"])
+
+
+def _staged_newton(out, rn, disks, pos, e, ftol, opts, t0, final):
+    """Steps (3)-(4) of a staged trial: regularised Newton, then (near the window) the polish."""
+    box, L, diam = out["box"], out["L"], disks.diam
     stable = False
-    if e >= opts["e_zero"]:
-        final = e <= opts["e_final"]
-        tol = ftol if final else max(ftol, 1e-6 * math.sqrt(2.0 * e))
-        pos, E, fm, its, conv = rn.minimize(pos, tol, opts["newton_maxiter"])
-        out["newton_iterations"] = its
-        if final or conv:
-            net = Network(box.wrap(pos), diam, np.zeros((0, 2), np.int64), box)
-            net, E, fm, stable, its = polish(net, ftol, opts["shift_floor"])
-            out["polish_iterations"] = its
-            pos = net.pos
-            stable = stable and (fm <= tol)
+    tol = ftol if final else max(ftol, 1e-6 * math.sqrt(2.0 * e))
+    pos, E, fm, its, conv = rn.minimize(pos, tol, opts["newton_maxiter"])
+    out["newton_iterations"] = its
+    if final or conv:
+        net = Network(box.wrap(pos), diam, np.zeros((0, 2), np.int64), box)
+        net, E, fm, stable, its = polish(net, ftol, opts["shift_floor"])
+        out["polish_iterations"] = its
+        pos = net.pos
+        stable = stable and (fm <= tol)
     out["stable"] = stable
     out["stats"] = dict(rn.stats)
     _finish_trial(out, box.wrap(pos), diam, box, L, opts, ftol, t0)
@@ -1059,6 +1081,7 @@ def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=Fal
 
 
 STAGED_STEP_RATIO = math.sqrt(10.0)  # staged path: largest reduction of phi - phi_J per trial (E/N: 10x)
+STAGED_CONTINUATIONS = 2  # staged path: Newton rounds added at one phi to an unfinished trial in the window
 
 
 def _resumed_trial(record, diam, ftol) -> dict:
@@ -1103,14 +1126,17 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
     e_aim = math.sqrt(e_low * e_high)
     trials, base, lo, result = [], None, 0.0, None
     phi, e_exp, bil, quench = float(phi_quench if start is None else start["phi"]), None, None, start is None
+    cont, continued = None, 0  # positions of an in-window trial to go on minimising, and how often
     with single_threaded_blas():
         while len(trials) < max_minimizations:
             if start is not None:
                 res, start = start, None  # the resumed trial stands for the first one
             else:
                 tol = default_ftol(box_length(diam, phi)) if ftol is None else float(ftol)
-                res = _staged_trial(unit, phi, diam, tol, e_aim if e_exp is None else e_exp, opts, bil, quench)
+                res = _staged_trial(unit, phi, diam, tol, e_aim if e_exp is None else e_exp, opts, bil, quench,
+                                    resume_pos=cont)
                 res["ftol"] = tol
+                res["continued"] = cont is not None
             trials.append(res)
             if progress is not None:
                 progress(len(trials), res)
@@ -1133,6 +1159,13 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
             if e_low <= e <= e_high and res["kind"] == "jammed":
                 result = res
                 break
+            cont = None
+            if e_low <= e <= e_high and continued < STAGED_CONTINUATIONS:
+                # in the window but not a certified minimum at ftol: go on with Newton at this phi
+                # (a new trial from this unfinished state would start over with L-BFGS)
+                cont, continued = res["pos"], continued + 1
+                continue
+            continued = 0
             new, e_exp = _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, lo)
             phi, unit, bil = new, res["unit"], res["contacts"]
     summary = [{k: t[k] for k in _TRIAL_KEYS + ("predictor_iterations",)}

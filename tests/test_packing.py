@@ -1,5 +1,6 @@
 """Jammed packings (agf_net.packing): reproducibility, energy window, force balance, stability."""
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -223,3 +224,32 @@ def test_auto_is_legacy_below_staged_from(p64):
     assert np.array_equal(q.pos, p64.pos)
     with pytest.raises(InputError):
         jammed_packing(64, np.random.default_rng(11), method="bogus")
+
+
+def test_staged_unfinished_trial_in_the_window_is_continued_at_its_phi(p_staged, monkeypatch):
+    """A staged trial that lands in the window unfinished (here: made so, by undoing its last
+    Newton work with a small displacement) is minimised further at the same phi -- Newton from
+    its positions, no predictor and no L-BFGS -- instead of being re-aimed from scratch."""
+    import agf_net.packing as pk
+
+    real = pk._staged_trial
+    spoiled = []
+
+    def staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
+        out = real(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
+        if resume_pos is None and not spoiled and 1e-14 <= out["energy_per_disk"] <= 2e-14:
+            pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
+            out["stable"] = False
+            pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
+            assert out["kind"] == "unstable" and out["max_force"] > ftol
+            spoiled.append(out)
+        return out
+
+    monkeypatch.setattr(pk, "_staged_trial", staged_trial)
+    q = jammed_packing(256, np.random.default_rng(1), method="staged")
+    assert len(spoiled) == 1 and q.converged
+    last, before = q.trials[-1], q.trials[-2]
+    assert last["phi"] == before["phi"] == spoiled[0]["phi"] == q.phi
+    assert last["lbfgs_iterations"] == 0 and last["predictor_iterations"] == 0 and last["newton_iterations"] >= 1
+    assert q.minimizations == p_staged.minimizations + 1
+    assert np.max(np.abs(q.box.minimum_image(q.pos - p_staged.pos))) < 1e-6  # the same minimum
