@@ -59,6 +59,18 @@ def test_trials_against_the_window_state(run64, tmp_path):
         assert (int(r["bonds_missing"]), int(r["bonds_extra"])) == (len(ref - mine), len(mine - ref))
 
 
+def test_reference_only_for_its_own_size_and_seed(run64, tmp_path):
+    d, files, _ = run64
+    other = tmp_path / "n64_seed8_trial01.npz"  # the same state under another seed's name
+    other.write_bytes(files[0].read_bytes())
+    out = tmp_path / "w.csv"
+    assert pw.main([str(files[0]), str(other), "--reference", str(files[-1]), "--out", str(out),
+                    "--figure", str(tmp_path / "w.png")]) == 0
+    rows = list(csv.DictReader(out.open()))
+    assert rows[0]["bond_difference"] != "" and rows[1]["bond_difference"] == ""
+    assert pw.run_key(other, 64) == (64, 8) and pw.run_key(tmp_path / "x.npz", 64) == (64, None)
+
+
 def test_compare_bonds_counts_both_ways():
     assert pw.compare_bonds(np.array([1, 2, 5]), np.array([2, 3, 5, 7])) == (2, 1)
 

@@ -8,7 +8,7 @@ what each window costs.  For every ``bench_packing.py --checkpoint`` file it rep
 * whether the state would pass the packing's certificate: ``max|F| <= ftol`` and no Hessian
   eigenvalue below ``-1e-10`` (Sylvester inertia, :func:`packing_inertia.negative_counts`);
 * its bond network against that of the reference state of the same N and seed (a state in
-  the default window): bonds in one network and not in the other, as a fraction of the
+  the default window; the seed is read from the file name, ``n{N}_seed{S}_trial{k}.npz``): bonds in one network and not in the other, as a fraction of the
   reference's bonds.  Bonds are taken fully periodic, before the paper's strip geometry.
 
 Usage::
@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import re
 import sys
 from pathlib import Path
 
@@ -39,9 +40,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agf_net.network import build_bonds  # noqa: E402
 from packing_inertia import contact_hessian, load_state, negative_counts  # noqa: E402
 
-FIELDS = ["run", "file", "n", "trial", "phi", "energy_per_disk", "max_force", "ftol", "seconds",
+FIELDS = ["run", "file", "n", "seed", "trial", "phi", "energy_per_disk", "max_force", "ftol", "seconds",
           "cumulative_seconds", "below_1e-10", "certified", "bonds", "bonds_missing", "bonds_extra",
           "bond_difference"]
+
+
+def run_key(path: Path, n: int) -> tuple:
+    """``(N, seed)`` of a checkpoint (the seed from its name ``n{N}_seed{S}_...``, else None)."""
+    m = re.search(r"_seed(\d+)_", path.name)
+    return n, int(m.group(1)) if m else None
 
 
 def bond_keys(pos, diam, box) -> np.ndarray:
@@ -62,7 +69,8 @@ def analyse(path: Path, ref_keys: np.ndarray | None, resumed: bool = False) -> d
     H, _ = contact_hessian(pos, diam, box)
     below = negative_counts(H, [1e-10])[0]
     keys = bond_keys(pos, diam, box)
-    row = {"run": path.parent.name, "file": path.name, "n": len(pos), "trial": int(rec.get("trial", -1)),
+    row = {"run": path.parent.name, "file": path.name, "n": len(pos), "seed": run_key(path, len(pos))[1],
+           "trial": int(rec.get("trial", -1)),
            "phi": f"{rec['phi']:.10f}", "energy_per_disk": f"{rec['energy_per_disk']:.4e}",
            "max_force": f"{rec['max_force']:.2e}", "ftol": f"{rec['ftol']:.1e}",
            "seconds": "resumed" if resumed or bool(rec.get("resumed", False)) else round(float(rec["seconds"]), 1),
@@ -76,10 +84,11 @@ def analyse(path: Path, ref_keys: np.ndarray | None, resumed: bool = False) -> d
 
 
 def add_cumulative(rows: list[dict]) -> None:
-    """``cumulative_seconds`` per run directory, in trial order; empty from a resumption record on."""
+    """``cumulative_seconds`` per run (directory, N, seed), in trial order; empty from a
+    resumption record on."""
     by_run: dict = {}
     for r in rows:
-        by_run.setdefault(r["run"], []).append(r)
+        by_run.setdefault(_series(r), []).append(r)
     for run in by_run.values():
         total = 0.0
         for r in sorted(run, key=lambda r: r["trial"]):
@@ -90,6 +99,10 @@ def add_cumulative(rows: list[dict]) -> None:
             r["cumulative_seconds"] = "" if total is None else round(total, 1)
 
 
+def _series(r) -> tuple:
+    return r["run"], r.get("n"), r.get("seed")
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -97,13 +110,14 @@ def plot(rows: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4.2))
-    runs = sorted({(r["n"], r["run"]) for r in rows})
-    for k, (n, run) in enumerate(runs):
-        pts = sorted((r for r in rows if r["run"] == run), key=lambda r: r["trial"])
+    runs = sorted({_series(r) for r in rows}, key=lambda s: (s[1], s[0], s[2] is None, s[2] or 0))
+    for k, series in enumerate(runs):
+        run, n, seed = series
+        pts = sorted((r for r in rows if _series(r) == series), key=lambda r: r["trial"])
         e = np.array([float(r["energy_per_disk"]) for r in pts])
         ok = np.array([r["certified"] for r in pts])
         color = f"C{k}"
-        label = f"N = {n} ({run})"
+        label = f"N = {n}, seed {seed} ({run})"
         t = [(ei, float(r["cumulative_seconds"]) / 60, c) for ei, r, c in zip(e, pts, ok)
              if r["cumulative_seconds"] != ""]
         if t:
@@ -129,7 +143,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax1.set_title("cost (filled: certified, open: not)")
     ax1.legend(fontsize=7)
     ax2.set_yscale("log")
-    ax2.set_ylabel("bonds differing from the reference / its bonds")
+    ax2.set_ylabel("bonds differing from the reference / its bonds (0 drawn at 1e-6)")
     ax2.set_title("bond network against the default-window state")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -140,7 +154,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("files", nargs="+", type=Path, help="bench_packing.py --checkpoint files")
     ap.add_argument("--reference", type=Path, action="append", default=[],
-                    help="state whose bond network the files of its N are compared with (repeatable)")
+                    help="state whose bond network the files of its N and seed are compared with (repeatable)")
     here = Path(__file__).resolve().parent
     ap.add_argument("--resumed", type=Path, action="append", default=[],
                     help="a file whose seconds are those of a resumption, not of its trial (repeatable)")
@@ -152,20 +166,20 @@ def main(argv=None) -> int:
         refs = {}
         for path in args.reference:
             pos, diam, box, _ = load_state(path)
-            refs[len(pos)] = bond_keys(pos, diam, box)
+            refs[run_key(path, len(pos))] = bond_keys(pos, diam, box)
         rows = []
         for path in args.files:
             n = int(np.load(path)["pos"].shape[0])
-            rows.append(analyse(path, refs.get(n), path.resolve() in resumed))
+            rows.append(analyse(path, refs.get(run_key(path, n)), path.resolve() in resumed))
     except (OSError, KeyError, ValueError) as exc:
         print(f"packing_window: cannot read a checkpoint: {exc}", file=sys.stderr)
         return 2
     add_cumulative(rows)
-    print(f"{'run':>10} {'N':>6} {'trial':>5} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'cert':>5} "
+    print(f"{'run':>12} {'N':>6} {'seed':>4} {'trial':>5} {'E/N':>10} {'max|F|':>9} {'ftol':>8} {'cert':>5} "
           f"{'minutes':>8} {'bond diff':>9}")
     for r in rows:
         cum = r["cumulative_seconds"]
-        print(f"{r['run']:>10} {r['n']:>6} {r['trial']:>5} {r['energy_per_disk']:>10} {r['max_force']:>9} "
+        print(f"{r['run']:>12} {r['n']:>6} {str(r['seed']):>4} {r['trial']:>5} {r['energy_per_disk']:>10} {r['max_force']:>9} "
               f"{r['ftol']:>8} {str(r['certified']):>5} {cum / 60 if cum != '' else float('nan'):>8.1f} "
               f"{r.get('bond_difference', ''):>9}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
