@@ -1,0 +1,50 @@
+"""validation/window_claims.py: paired comparison of two claims ensembles."""
+import csv
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
+
+import window_claims as wc  # noqa: E402
+from claims import BETAS, METRICS  # noqa: E402
+
+
+def write_table(path, shift=0.0, seeds=8):
+    keys = [k for k, _ in METRICS]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["run_id", "packing.seed", "activity.beta", "n_requested", "n_star"] + keys)
+        w.writeheader()
+        for s in range(1, seeds + 1):
+            for beta in BETAS:
+                for n in (50, 100, 141):
+                    row = {"run_id": f"{s}-{beta}", "packing.seed": s, "activity.beta": beta, "n_requested": n,
+                           "n_star": 100 + s}
+                    for k in keys:  # per-seed value, the same in both tables up to the shift
+                        row[k] = 0.1 * s + 0.01 * n + (shift if k == keys[0] and beta == BETAS[0] else 0.0)
+                    w.writerow(row)
+
+
+def test_identical_tables_differ_nowhere_and_a_shift_is_found(tmp_path):
+    ref, same, shifted = tmp_path / "ref.csv", tmp_path / "same.csv", tmp_path / "shift.csv"
+    write_table(ref)
+    write_table(same)
+    write_table(shifted, shift=0.5)
+    out = tmp_path / "o.md"
+    assert wc.main([str(same), "--reference", str(ref), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "0 of " in text and "CI excludes" not in text.split("|---|")[1]
+    assert wc.main([str(shifted), "--reference", str(ref), "--out", str(out)]) == 0
+    flagged = [ln for ln in out.read_text().splitlines() if "CI excludes 0" in ln]
+    assert len(flagged) == 3 and all(ln.startswith("| 10000 |") for ln in flagged)  # n = 50, 100, 141
+    assert "0.500" in flagged[0]
+
+
+def test_unpaired_or_bad_tables_exit_2(tmp_path, capsys):
+    ref, other = tmp_path / "ref.csv", tmp_path / "other.csv"
+    write_table(ref)
+    write_table(other, seeds=0)  # header only: nothing to pair
+    out = tmp_path / "o.md"
+    assert wc.main([str(other), "--reference", str(ref), "--out", str(out)]) == 2
+    assert wc.main([str(tmp_path / "none.csv"), "--reference", str(ref), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("window_claims:") == 2 and not out.exists()
