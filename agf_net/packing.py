@@ -1043,7 +1043,7 @@ def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=Fal
     out = {"phi": phi, "L": L, "box": box, "lbfgs_iterations": 0, "newton_iterations": 0,
            "polish_iterations": 0, "predictor_iterations": 0, "stable": False}
     if resume_pos is not None:
-        return _staged_newton(out, rn, disks, pos, disks.energy_forces(pos)[0] / n, ftol, opts, t0, final=True)
+        return _staged_newton(out, rn, disks, pos, ftol, ftol, opts, t0, final=True)
     if bilateral is not None and len(bilateral):
         # predictor: the contacts of the last jammed state as two-sided springs
         disks.bilateral = bilateral
@@ -1058,14 +1058,16 @@ def _staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=Fal
         out["stats"] = dict(rn.stats)
         _finish_trial(out, box.wrap(pos), diam, box, L, opts, ftol, t0)
         return out
-    return _staged_newton(out, rn, disks, pos, e, ftol, opts, t0, final=e <= opts["e_final"])
+    final = e <= opts["e_final"]
+    tol = ftol if final else max(ftol, 1e-6 * math.sqrt(2.0 * e))
+    return _staged_newton(out, rn, disks, pos, tol, ftol, opts, t0, final)
 
 
-def _staged_newton(out, rn, disks, pos, e, ftol, opts, t0, final):
-    """Steps (3)-(4) of a staged trial: regularised Newton, then (near the window) the polish."""
+def _staged_newton(out, rn, disks, pos, tol, ftol, opts, t0, final):
+    """Steps (3)-(4) of a staged trial: regularised Newton to ``tol``, then the polish to ``ftol``
+    (near the window, ``final``, or when Newton converged)."""
     box, L, diam = out["box"], out["L"], disks.diam
     stable = False
-    tol = ftol if final else max(ftol, 1e-6 * math.sqrt(2.0 * e))
     pos, E, fm, its, conv = rn.minimize(pos, tol, opts["newton_maxiter"])
     out["newton_iterations"] = its
     if final or conv:

@@ -49,8 +49,9 @@ from agf_net import mechanics as mech  # noqa: E402
 from agf_net.errors import InputError  # noqa: E402
 from agf_net.packing import jammed_packing  # noqa: E402
 
-FIELDS = ["n", "seed", "method", "e_low", "e_high", "seconds", "minimizations", "phi", "energy_per_disk", "max_force", "ftol",
-          "stable", "converged", "factorizations", "lbfgs_iterations", "newton_iterations", "date", "host"]
+FIELDS = ["n", "seed", "method", "e_low", "e_high", "seconds", "minimizations", "phi", "energy_per_disk",
+          "max_force", "ftol", "stable", "converged", "factorizations", "lbfgs_iterations", "newton_iterations",
+          "date", "host"]
 
 
 def save_network_of(p, n: int, seed: int) -> Path:

@@ -8,8 +8,8 @@ what each window costs.  For every ``bench_packing.py --checkpoint`` file it rep
 * whether the state would pass the packing's certificate: ``max|F| <= ftol`` and no Hessian
   eigenvalue below ``-1e-10`` (Sylvester inertia, :func:`packing_inertia.negative_counts`);
 * its bond network against that of the reference state of the same N and seed (a state in
-  the default window; the seed is read from the file name, ``n{N}_seed{S}_trial{k}.npz``): bonds in one network and not in the other, as a fraction of the
-  reference's bonds.  Bonds are taken fully periodic, before the paper's strip geometry.
+  the default window; the seed is read from the file name, ``n{N}_seed{S}_trial{k}.npz``):
+  bonds in one network and not in the other, as a fraction of the reference's bonds.  Bonds are taken fully periodic, before the paper's strip geometry.
 
 Usage::
 
@@ -73,7 +73,8 @@ def analyse(path: Path, ref_keys: np.ndarray | None, resumed: bool = False) -> d
            "trial": int(rec.get("trial", -1)),
            "phi": f"{rec['phi']:.10f}", "energy_per_disk": f"{rec['energy_per_disk']:.4e}",
            "max_force": f"{rec['max_force']:.2e}", "ftol": f"{rec['ftol']:.1e}",
-           "seconds": "resumed" if resumed or bool(rec.get("resumed", False)) else round(float(rec["seconds"]), 1),
+           "seconds": ("resumed" if resumed or bool(rec.get("resumed", False))
+                       else round(float(rec["seconds"]), 1)),
            "below_1e-10": below,
            "certified": bool(rec["max_force"] <= rec["ftol"] and below == 0), "bonds": keys.size}
     if ref_keys is not None:
@@ -179,8 +180,8 @@ def main(argv=None) -> int:
           f"{'minutes':>8} {'bond diff':>9}")
     for r in rows:
         cum = r["cumulative_seconds"]
-        print(f"{r['run']:>12} {r['n']:>6} {str(r['seed']):>4} {r['trial']:>5} {r['energy_per_disk']:>10} {r['max_force']:>9} "
-              f"{r['ftol']:>8} {str(r['certified']):>5} {cum / 60 if cum != '' else float('nan'):>8.1f} "
+        print(f"{r['run']:>12} {r['n']:>6} {str(r['seed']):>4} {r['trial']:>5} {r['energy_per_disk']:>10} "
+              f"{r['max_force']:>9} {r['ftol']:>8} {str(r['certified']):>5} {cum / 60 if cum != '' else float('nan'):>8.1f} "
               f"{r.get('bond_difference', ''):>9}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(args.out.name + ".part")
