@@ -1138,7 +1138,6 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 res = _staged_trial(unit, phi, diam, tol, e_aim if e_exp is None else e_exp, opts, bil, quench,
                                     resume_pos=cont)
                 res["ftol"] = tol
-                res["continued"] = cont is not None
             trials.append(res)
             if progress is not None:
                 progress(len(trials), res)

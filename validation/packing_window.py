@@ -9,7 +9,8 @@ what each window costs.  For every ``bench_packing.py --checkpoint`` file it rep
   eigenvalue below ``-1e-10`` (Sylvester inertia, :func:`packing_inertia.negative_counts`);
 * its bond network against that of the reference state of the same N and seed (a state in
   the default window; the seed is read from the file name, ``n{N}_seed{S}_trial{k}.npz``):
-  bonds in one network and not in the other, as a fraction of the reference's bonds.  Bonds are taken fully periodic, before the paper's strip geometry.
+  bonds in one network and not in the other, as a fraction of the reference's bonds.  Bonds
+  are taken fully periodic, before the paper's strip geometry.
 
 Usage::
 
@@ -64,12 +65,15 @@ def compare_bonds(keys, ref_keys) -> tuple:
     return int(missing), int(extra)
 
 
-def analyse(path: Path, ref_keys: np.ndarray | None, resumed: bool = False) -> dict:
+def analyse(path: Path, refs: dict, resumed: bool = False) -> dict:
+    """The row of one checkpoint; ``refs`` maps :func:`run_key` to the reference's bond keys."""
     pos, diam, box, rec = load_state(path)
     H, _ = contact_hessian(pos, diam, box)
     below = negative_counts(H, [1e-10])[0]
     keys = bond_keys(pos, diam, box)
-    row = {"run": path.parent.name, "file": path.name, "n": len(pos), "seed": run_key(path, len(pos))[1],
+    key = run_key(path, len(pos))
+    ref_keys = refs.get(key)
+    row = {"run": path.parent.name, "file": path.name, "n": len(pos), "seed": key[1],
            "trial": int(rec.get("trial", -1)),
            "phi": f"{rec['phi']:.10f}", "energy_per_disk": f"{rec['energy_per_disk']:.4e}",
            "max_force": f"{rec['max_force']:.2e}", "ftol": f"{rec['ftol']:.1e}",
@@ -168,10 +172,7 @@ def main(argv=None) -> int:
         for path in args.reference:
             pos, diam, box, _ = load_state(path)
             refs[run_key(path, len(pos))] = bond_keys(pos, diam, box)
-        rows = []
-        for path in args.files:
-            n = int(np.load(path)["pos"].shape[0])
-            rows.append(analyse(path, refs.get(run_key(path, n)), path.resolve() in resumed))
+        rows = [analyse(path, refs, path.resolve() in resumed) for path in args.files]
     except (OSError, KeyError, ValueError) as exc:
         print(f"packing_window: cannot read a checkpoint: {exc}", file=sys.stderr)
         return 2
@@ -180,8 +181,9 @@ def main(argv=None) -> int:
           f"{'minutes':>8} {'bond diff':>9}")
     for r in rows:
         cum = r["cumulative_seconds"]
+        minutes = cum / 60 if cum != "" else float("nan")
         print(f"{r['run']:>12} {r['n']:>6} {str(r['seed']):>4} {r['trial']:>5} {r['energy_per_disk']:>10} "
-              f"{r['max_force']:>9} {r['ftol']:>8} {str(r['certified']):>5} {cum / 60 if cum != '' else float('nan'):>8.1f} "
+              f"{r['max_force']:>9} {r['ftol']:>8} {str(r['certified']):>5} {minutes:>8.1f} "
               f"{r.get('bond_difference', ''):>9}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp = args.out.with_name(args.out.name + ".part")
