@@ -110,8 +110,16 @@ def measure_run(result, net0, metrics_n) -> list:
     return [{**common, **r} for r in rows]
 
 
+PACKING_COLUMNS = ("phi", "packing_energy_per_disk", "packing_converged", "n_bonds", "n_active_initial")
+
+
 def run_group(runs: list, metrics_n: list, out: str) -> list:
-    """Dask task: the runs that share one packing; each run's rows written atomically."""
+    """Dask task: the runs that share one packing; each run's rows written atomically.
+
+    Every row also gets the packing's ``PACKING_COLUMNS`` (empty for a ``packing.source``
+    network, which has no packing of its own), so that the table itself says whether its
+    packings were certified jammed states (``initial_network``'s warning of an uncertified one is
+    printed by the worker process, not recorded with the results)."""
     from .io import write_json
     from .run import initial_network, run_protocol
 
@@ -133,7 +141,8 @@ def run_group(runs: list, metrics_n: list, out: str) -> list:
         rows = measure_run(result, result.frames[0].network, metrics_n)
         for r in rows:
             r.update({"run_id": item["id"], **item["params"], "seconds_packing": t_pack,
-                      "seconds_run": time.perf_counter() - t0})
+                      "seconds_run": time.perf_counter() - t0,
+                      **{k: initial[1].get(k) for k in PACKING_COLUMNS}})
         write_json(path, {"run_id": item["id"], "params": item["params"], "rows": rows})
         done.append(item["id"])
     return done

@@ -48,3 +48,20 @@ def test_unpaired_or_bad_tables_exit_2(tmp_path, capsys):
     assert wc.main([str(tmp_path / "none.csv"), "--reference", str(ref), "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("window_claims:") == 2 and not out.exists()
+
+
+def test_chosen_snapshots_and_no_alias_double_count(tmp_path, capsys):
+    ref, shifted = tmp_path / "ref.csv", tmp_path / "shift.csv"
+    write_table(ref)
+    write_table(shifted, shift=0.5)
+    out = tmp_path / "o.md"
+    assert wc.main([str(shifted), "--reference", str(ref), "--out", str(out), "--n", "100",
+                    "--title", "N = 5000"]) == 0
+    text = out.read_text()
+    rows = [ln for ln in text.splitlines() if ln.startswith("| 1") or ln.startswith("| -") or ln.startswith("| 0")]
+    # one n, the metrics without the branch-fraction alias, plus n*, for each of the five betas
+    assert len(rows) == len(BETAS) * (len(METRICS) - 1 + 1)
+    assert "branch fraction" not in text and "(N = 5000)" in text.splitlines()[0]
+    assert sum("CI excludes 0" in ln for ln in rows) == 1 and "appear at 1 n" in text
+    assert wc.main([str(shifted), "--reference", str(ref), "--out", str(tmp_path / "x.md"), "--n", "a,1"]) == 2
+    assert capsys.readouterr().err.count("window_claims: --n") == 1 and not (tmp_path / "x.md").exists()
