@@ -225,11 +225,16 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
                 raise InputError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0]})") from None
         else:
             import os
+            import warnings
 
             nw = workers or os.cpu_count() or 1
-            # worker errors reach the caller as the re-raised exception (one line), not as logs
-            cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.CRITICAL)
+            # worker errors reach the caller as the re-raised exception (one line), not as logs;
+            # the scheduler's HTTP server (no dashboard) moves to a free port when another
+            # sweep holds 8787, and says so in a three-line warning that concerns nothing here
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="Port .* is already in use")
+                cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=logging.CRITICAL)
             client = Client(cluster)
         try:
             futures = {client.submit(run_group, g, spec["metrics_n"], str(out), pure=False): len(g)

@@ -83,3 +83,22 @@ def test_bad_sweep_files(tmp_path, capsys, text, word):
         load_sweep(p)
     assert main(["sweep", str(p), "--out", str(tmp_path / "o")]) == 2
     assert word in capsys.readouterr().err
+
+
+def test_a_busy_dashboard_port_gives_no_warning(tmp_path, capsys):
+    import socket
+
+    held = socket.socket()
+    try:
+        held.bind(("", 8787))  # as another running sweep's scheduler would
+        held.listen(1)
+    except OSError:
+        pass  # something else holds it already: the same situation
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP.replace('"run.seed" = [0, 1]', '"run.seed" = [0]').replace("[1e4, -1e4]", "[1e4]"))
+    try:
+        assert main(["sweep", str(p), "--out", str(tmp_path / "out"), "--workers", "1", "--quiet"]) == 0
+    finally:
+        held.close()
+    err = capsys.readouterr().err
+    assert "already in use" not in err and "warning" not in err
