@@ -65,3 +65,14 @@ def test_chosen_snapshots_and_no_alias_double_count(tmp_path, capsys):
     assert sum("CI excludes 0" in ln for ln in rows) == 1 and "appear at 1 n" in text
     assert wc.main([str(shifted), "--reference", str(ref), "--out", str(tmp_path / "x.md"), "--n", "a,1"]) == 2
     assert capsys.readouterr().err.count("window_claims: --n") == 1 and not (tmp_path / "x.md").exists()
+
+
+def test_one_packing_is_listed_without_intervals(tmp_path):
+    ref, shifted = tmp_path / "ref.csv", tmp_path / "shift.csv"
+    write_table(ref, seeds=1)
+    write_table(shifted, shift=0.5, seeds=1)
+    out = tmp_path / "o.md"
+    assert wc.main([str(shifted), "--reference", str(ref), "--out", str(out), "--n", "50"]) == 0
+    text = out.read_text()
+    assert "One packing seed: 30 single differences" in text and "CI excludes" not in text
+    assert "| 10000 | 50 | constricted neighbours of a constricted disk | 0.600 | 1.100 | 0.500 (one pair) |" in text
