@@ -6,7 +6,8 @@ of the same system size, the reference made with the default window ``[1e-14, 2e
 other with a looser one.  For beta = +1e4 and -1e4 (the paper's extremes) every panel shows a
 metric against the constricted fraction ``n / (N/2)`` of the active disks (the stripe
 ``0.25 < y/L < 0.75`` holds about half of them), mean over the packing seeds with its 95 %
-confidence interval: solid lines the default window, dashed the other one.
+confidence interval (none for a single packing): solid lines the default window, dashed the
+other one; the x axis is logarithmic.
 
 Usage::
 
@@ -66,7 +67,8 @@ def plot(pairs, out: Path) -> None:
                                 color=colours[k % len(colours)], mfc="none" if style == "--" else None,
                                 label=f"{label}, beta = {beta:+.0e}, {window}")
                     ax.set_title(title, fontsize=10)
-    for ax in axes.flat:
+    for ax in axes.flat:  # log x: N = 50,000 runs reach a few per cent, the smaller sizes half
+        ax.set_xscale("log")
         ax.set_xlabel("n / (N/2): constricted fraction of the active disks")
     axes.flat[0].legend(fontsize=6.5, ncol=1)
     fig.suptitle("Default packing window [1e-14, 2e-14] (solid) against E/N in [5e-6, 1e-5] (dashed)",
