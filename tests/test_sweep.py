@@ -44,7 +44,8 @@ def test_sweep_runs_and_resumes(tmp_path, capsys):
                 "mean_constricted_neighbors"):
         assert key in rows[0]
     # the packing's provenance: one certified packing shared by every run
-    assert {(r["phi"], r["packing_converged"], r["n_bonds"]) for r in rows} == {(rows[0]["phi"], "True", rows[0]["n_bonds"])}
+    provenance = {(r["phi"], r["packing_converged"], r["n_bonds"]) for r in rows}
+    assert provenance == {(rows[0]["phi"], "True", rows[0]["n_bonds"])}
     assert 0.8 < float(rows[0]["phi"]) < 0.9 and 1e-14 <= float(rows[0]["packing_energy_per_disk"]) <= 2e-14
     # a killed sweep: one run's file is missing; a rerun runs just that one
     victim = sorted((out / "runs").glob("*.json"))[0]

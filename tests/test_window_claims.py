@@ -74,5 +74,5 @@ def test_one_packing_is_listed_without_intervals(tmp_path):
     out = tmp_path / "o.md"
     assert wc.main([str(shifted), "--reference", str(ref), "--out", str(out), "--n", "50"]) == 0
     text = out.read_text()
-    assert "One packing seed: 30 single differences" in text and "CI excludes" not in text
+    assert "Single pairs only: 30 differences" in text and "CI excludes" not in text
     assert "| 10000 | 50 | constricted neighbours of a constricted disk | 0.600 | 1.100 | 0.500 (one pair) |" in text
