@@ -14,6 +14,10 @@ Usage::
     .venv/bin/agf-net sweep validation/window_claims.toml --out /tmp/loose --workers 2
     .venv/bin/python validation/window_claims.py /tmp/loose/table.csv \\
         [--reference validation/claims/table.csv] [--out validation/window_claims.md]
+
+Other sizes: ``validation/window_claims_n5000.toml`` and ``..._loose.toml`` (both windows swept),
+then ``--reference DEF5K/table.csv --n 250,500,750,1000,1250,1375 --title "N = 5000"``; the
+commands of every committed table are in ``validation/packing_window.md``.
 """
 from __future__ import annotations
 
