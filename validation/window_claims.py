@@ -74,14 +74,12 @@ def compare(ref_rows, rows, ns=N_SHOWN) -> tuple[list[str], int, int, int]:
             d_mu, d_half, _ = mean_ci(list((b - a)[ok]))
             total += 1
             with_ci += math.isfinite(d_half)
-            flag = ""
+            flag = " (one pair)" if ok.sum() == 1 else ""
             if math.isfinite(d_half) and abs(d_mu) > d_half:
                 excluded += 1
                 flag = " **(CI excludes 0)**"
             ma, ha, _ = mean_ci(list(a[ok]))
             mb, hb, _ = mean_ci(list(b[ok]))
-            if ok.sum() == 1:
-                flag = " (one pair)"
             lines.append(f"| {beta:g} | {n if n is not None else '—'} | {label} | {fmt(ma, ha)} | {fmt(mb, hb)} | "
                          f"{fmt(d_mu, d_half)}{flag} |")
     return lines, total, with_ci, excluded

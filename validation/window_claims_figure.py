@@ -28,12 +28,10 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from claims import load_table, mean_ci  # noqa: E402
+from claims import METRICS, load_table, mean_ci  # noqa: E402
 
-PANELS = [("mean_constricted_neighbors", "constricted neighbours of a constricted disk"),
-          ("frac_neighbors_3plus", "fraction with >= 3 constricted neighbours"),
-          ("largest_fraction", "largest component / n"),
-          ("bond_order_cos2", "<cos 2 theta> of c-c bonds")]
+PANELS = [(key, label) for key, label in METRICS
+          if key in ("mean_constricted_neighbors", "frac_neighbors_3plus", "largest_fraction", "bond_order_cos2")]
 BETAS = (1e4, -1e4)
 
 
