@@ -79,6 +79,29 @@ def test_stress_two_disks_by_hand():
     assert mech.net_energy_forces(net3)[0] == 0.0
 
 
+
+@pytest.mark.parametrize("gap", [1e-9, 0.05, 0.1])
+def test_non_bonded_pair_in_bond_range_is_inert(gap):
+    """A non-bonded pair with d_ij < r <= 1.1 d_ij (within the bond range, a candidate of the pair
+    list) has exactly no energy, force, stiffness or stress; at r = (1 - gap) d_ij it repels with
+    the bond law.  d_ij = 1.05 for a 1.0-1.1 pair."""
+    box = Box([10.0, 10.0], [True, False])
+    diam = np.array([1.0, 1.1])
+    for r, inert in ((1.05 * (1 + gap), True), (1.05 * (1 - gap), False)):
+        net = Network(np.array([[1.0, 1.0], [1.0 + r, 1.0]]), diam, np.zeros((0, 2), int), box)
+        plist = mech.PairList(net)
+        assert len(plist.pairs) == 1  # the pair is a candidate, so the mask is what is tested
+        E, F = mech.energy_forces(net.pos, net, plist)
+        H = mech.hessian(net, plist=plist).toarray()
+        sigma = mech.particle_stress(net)
+        if inert:
+            assert E == 0.0 and not F.any() and not H.any() and not sigma.any()
+        else:
+            strain = r / 1.05 - 1.0  # -gap
+            assert E == pytest.approx(0.5 * strain**2, rel=1e-9)
+            np.testing.assert_allclose(F, [[strain / 1.05, 0.0], [-strain / 1.05, 0.0]], rtol=1e-9)
+            np.testing.assert_allclose(sigma, [strain, strain], rtol=1e-9)
+
 def test_stress_triangle_by_hand():
     # equilateral triangle of side 1.1 with unit disks, all bonded: each disk has 2 bonds at strain 0.1
     box = Box([20.0, 20.0], [True, False])

@@ -10,6 +10,7 @@ from agf_net.network import ACTIVE, constrict
 from agf_net.solvers import relax
 from agf_net.solvers.linalg import HAVE_CHOLMOD
 from agf_net.solvers.newton import NewtonSolver
+from conftest import brute_force_mechanics
 
 
 @pytest.fixture(scope="module")
@@ -58,9 +59,18 @@ def test_constriction_changes_rest_lengths_and_is_balanced(eq64):
     assert c.diam[i] == pytest.approx(0.6 * net.diam[i])
     E0, F0 = mech.net_energy_forces(c)
     assert mech.max_force(F0) > 0.05  # a 0.6 constriction is not a small perturbation
+    # the constricted state's energy and forces, summed here pair by pair over all pairs: the
+    # bonds of i have the rest length (0.6 d_i + d_j) / 2, every other pair is unchanged
+    E_hand, F_hand, _ = brute_force_mechanics(c)
+    assert E0 == pytest.approx(E_hand, rel=1e-12)
+    np.testing.assert_allclose(F0, F_hand, atol=1e-13)
     res = relax(c)
     assert res.converged and res.max_force <= 1e-12 and res.energy < E0
+    E1, F1, _ = brute_force_mechanics(res.network)
+    assert res.energy == pytest.approx(E1, rel=1e-12)
+    assert np.abs(F1).max() <= 2e-12  # balanced by the independent sum too
     np.testing.assert_allclose(mech.net_energy_forces(res.network)[1].sum(axis=0), 0, atol=1e-12)
+
 
 
 @pytest.mark.skipif(not HAVE_CHOLMOD, reason="needs scikit-sparse")

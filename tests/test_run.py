@@ -9,13 +9,14 @@ from agf_net.cli import main
 from agf_net.errors import InputError
 from agf_net.io import load_network
 from agf_net.io import read_events as _read_events
+from agf_net.network import ACTIVE, CONSTRICTED
+from agf_net.run import run_protocol
+from agf_net.scene import load_scene
+from conftest import brute_force_mechanics
 
 
 def read_events(path):
     return {k: np.asarray(v) for k, v in _read_events(path).items()}
-from agf_net.network import ACTIVE, CONSTRICTED
-from agf_net.run import run_protocol
-from agf_net.scene import load_scene
 
 SMALL = {"packing": {"n": 64, "seed": 7}, "run": {"n_target": 8, "snapshots": [2, 5]}}
 
@@ -51,6 +52,7 @@ def test_snapshots_are_equilibria_with_consistent_stress(small_run):
         assert mech.max_force(F) <= 1e-11, path.name
         with np.load(path) as d:
             np.testing.assert_allclose(d["stress"], mech.particle_stress(net), atol=1e-12)
+            np.testing.assert_allclose(d["stress"], brute_force_mechanics(net)[2], atol=1e-12)
             n_here = int(np.sum(d["state"] == CONSTRICTED))
         name_n = int(path.stem[1:])
         assert n_here >= name_n
@@ -149,6 +151,71 @@ def test_stop_rule_sigma_max_nonpositive(net64):
     else:  # the single disk is under tension: it constricts, then no active disk is left
         assert r.stop_reason in ("no active disks left", "n_target reached")
 
+
+
+@pytest.mark.parametrize("beta,alpha,p", [(1e4, 1.0, 3), (10.0, 2.0, 1), (-1e4, 1.0, 5)])
+def test_events_follow_eq7_with_the_scene_alpha_and_p(net64, beta, alpha, p):
+    """Every draw of a run is the paper's Eq. (7)-(8), recomputed here by hand from the stresses of
+    the equilibrium it was drawn from, with the scene's alpha and p: replaying the sampler on those
+    hand probabilities with the run's seed gives the run's events and its sigma_max^A."""
+    from agf_net.protocol import next_event
+
+    run = {**SMALL["run"], "n_target": 12, "seed": 3}
+    scene = load_scene(overrides={**SMALL, "run": run, "activity": {"beta": beta, "alpha": alpha, "p": p}})
+    res = run_protocol(_stateful(net64), scene, keep_frames=True)
+    assert res.stop_reason == "n_target reached"
+    rng = np.random.default_rng(3)
+    replay = []
+    for frame in res.frames[:-1]:  # every equilibrium that a draw was made from
+        active = np.flatnonzero(frame.network.state == ACTIVE)
+        s = frame.stress[active]
+        smax = max(np.sign(beta) * s)  # Eq. (8)
+        hand = alpha * (1.0 + beta * (s / smax) ** p) / ((1.0 + abs(beta)) * active.size)  # Eq. (7)
+        idle, chosen = next_event(np.clip(hand, 0.0, 1.0), rng)
+        replay += [(int(i), smax) for i in active[chosen]]
+    assert [e.particle for e in res.events] == [i for i, _ in replay]
+    np.testing.assert_allclose([e.stress_max for e in res.events], [m for _, m in replay], rtol=1e-14)
+    other = run_protocol(_stateful(net64), load_scene(overrides={
+        **SMALL, "run": run, "activity": {"beta": beta, "alpha": alpha, "p": p + 2}}))
+    assert [e.particle for e in other.events] != [e.particle for e in res.events]  # p matters here
+
+
+def brute_force_bonds(pos, diam, lengths, periodic, cutoff):
+    """Every pair with ``r <= cutoff * d_ij`` over the images -1, 0, 1 of the periodic directions."""
+    shifts = [(a * lengths[0], b * lengths[1]) for a in ((-1, 0, 1) if periodic[0] else (0,))
+              for b in ((-1, 0, 1) if periodic[1] else (0,))]
+    bonds = set()
+    for i in range(len(pos)):
+        for j in range(i + 1, len(pos)):
+            dij = 0.5 * (diam[i] + diam[j])
+            if any(np.hypot(*(pos[j] + sh - pos[i])) <= cutoff * dij for sh in shifts):
+                bonds.add((i, j))
+    return bonds
+
+
+@pytest.mark.parametrize("network,stripe", [({}, None),
+                                            ({"bond_cutoff": 1.2}, [0.4, 0.9]),
+                                            ({"boundary": "periodic-xy"}, None)])
+def test_initial_network_bonds_and_stripe_by_brute_force(network, stripe):
+    """The scene's network: bonds exactly the pairs within ``bond_cutoff * d_ij`` (through the x
+    edge, and through the y edge only for periodic-xy), active exactly the disks of the stripe
+    ``lo L < y < hi L`` of the packing, every other disk inactive."""
+    from agf_net.packing import jammed_packing
+    from agf_net.run import initial_network
+
+    activity = {} if stripe is None else {"stripe": stripe}
+    scene = load_scene(overrides={**SMALL, "network": network, "activity": activity})
+    net, info = initial_network(scene)
+    packing = jammed_packing(64, np.random.default_rng(7))
+    L = packing.box.lengths
+    periodic = (True, network.get("boundary") == "periodic-xy")
+    assert np.array_equal(net.pos, packing.pos) and tuple(net.box.periodic) == periodic
+    want = brute_force_bonds(packing.pos, packing.diam, L, periodic, network.get("bond_cutoff", 1.1))
+    assert set(map(tuple, net.bonds.tolist())) == want and net.n_bonds == len(want) == info["n_bonds"]
+    lo, hi = stripe or (0.25, 0.75)
+    y = packing.pos[:, 1]
+    assert np.array_equal(net.state == ACTIVE, (y > lo * L[1]) & (y < hi * L[1]))
+    assert np.all((net.state == ACTIVE) | (net.state == 0))
 
 REFUSED = [
     ("[packing]\nnope = 1\n", "packing.nope"),
