@@ -130,14 +130,36 @@ def _one_line_warning(message, category, filename, lineno, file=None, line=None)
     print(f"agf-net: warning: {message}", file=sys.stderr if file is None else file)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that partial outputs are removed on the way out."""
+
+
+def _terminate(signum, frame):
+    raise Terminated()
+
+
+def _on_sigterm(handler):
+    """Install ``handler`` for SIGTERM; return the previous one (None off the main thread)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, handler)
+
+
 def main(argv=None) -> int:
     _load_extra_commands()
     parser = build_parser()
     shown = warnings.showwarning
     warnings.showwarning = _one_line_warning
+    previous = _on_sigterm(_terminate)
     try:
         args = parser.parse_args(argv)
         return args.func(args)
+    except Terminated:
+        print("agf-net: terminated", file=sys.stderr)
+        return 143
     except InputError as exc:
         print(f"agf-net: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
@@ -153,6 +175,8 @@ def main(argv=None) -> int:
         return EXIT_INPUT
     finally:
         warnings.showwarning = shown
+        if previous is not None:
+            _on_sigterm(previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -5,15 +5,17 @@ import csv
 import os
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from .box import Box
 from .errors import InputError
-from .network import Network
+from .network import Network, real_array
 
 REQUIRED = ("pos", "diam", "bonds", "box")
+KEYS = REQUIRED + ("periodic", "state", "stress", "tether_anchor", "tether_k")  # INTERFACES.md
 
 
 def load_network(path) -> Network:
@@ -21,10 +23,23 @@ def load_network(path) -> Network:
 
     Besides the checks of INTERFACES.md (required keys, shapes, NaN/inf, bond indices,
     self-bonds, non-positive diameters or box lengths) a file is rejected when it is a bare
-    ``.npy`` array, when ``pos``, ``diam``, ``box`` or ``stress`` are not real numbers (complex
-    values are not silently cast), or when two disks coincide (minimum-image distance at most
-    ``COINCIDENT``: their pair direction, and so the forces, are undefined).
+    ``.npy`` array, when any of its keys holds other than real numbers (complex values are not
+    silently cast, strings not parsed; :func:`~agf_net.network.real_array`), or when two disks
+    coincide (minimum-image distance at most ``COINCIDENT``: their pair direction, and so the
+    forces, are undefined).  Keys that INTERFACES.md does not define are ignored.  Positions
+    are wrapped into the box along periodic directions.
     """
+    arrays = read_arrays(path)
+    try:
+        return network_from_arrays(arrays)
+    except InputError as exc:
+        raise InputError(f"{Path(path)}: {exc}") from None
+
+
+def read_arrays(path, keys=KEYS) -> dict:
+    """The arrays of an ``.npz`` file that have one of ``keys`` (others are not read);
+    :class:`InputError` ``"{path}: ..."`` for a missing, unreadable or non-``.npz`` file and for a
+    key that holds an object array."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
@@ -34,37 +49,37 @@ def load_network(path) -> Network:
         raise InputError(f"{path}: not a readable .npz file ({exc.__class__.__name__})") from None
     if not isinstance(data, np.lib.npyio.NpzFile):  # a single .npy array
         raise InputError(f"{path}: not an .npz archive (a single array: use numpy.savez with named keys)")
-    try:
-        with data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InputError(f"{path}: not a readable .npz file ({exc.__class__.__name__})") from None
-    try:
-        return network_from_arrays(arrays)
-    except InputError as exc:
-        raise InputError(f"{path}: {exc}") from None
+    arrays = {}
+    with data:
+        for key in data.files:
+            if key not in keys:
+                continue  # keys INTERFACES.md does not define are left alone (not even read)
+            try:
+                arrays[key] = data[key]
+            except ValueError as exc:  # e.g. an object array, which needs pickle
+                what = "an object array" if "allow_pickle" in str(exc) else "unreadable"
+                raise InputError(f"{path}: key '{key}' is {what}") from None
+            except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
+                raise InputError(f"{path}: not a readable .npz file ({exc.__class__.__name__} "
+                                 f"reading '{key}')") from None
+    return arrays
 
 
 def network_from_arrays(arrays: dict) -> Network:
     for key in REQUIRED:
         if key not in arrays:
             raise InputError(f"missing required key '{key}'")
-    for key in ("pos", "diam", "box"):
-        if np.asarray(arrays[key]).dtype.kind not in "iuf":
-            raise InputError(f"{key} must be a real numeric array, got dtype {np.asarray(arrays[key]).dtype}")
-    try:
-        pos = np.asarray(arrays["pos"], dtype=np.float64)
-        diam = np.asarray(arrays["diam"], dtype=np.float64)
-        box_len = np.asarray(arrays["box"], dtype=np.float64)
-        bonds = np.asarray(arrays["bonds"])
-    except (TypeError, ValueError):
-        raise InputError("pos, diam and box must be numeric arrays") from None
-    if bonds.size and not np.issubdtype(bonds.dtype, np.integer):
-        if not np.all(np.isfinite(bonds)) or np.any(bonds != np.round(bonds)):
-            raise InputError("bonds must be integer indices")
+    for key in ("pos", "diam", "box", "bonds", "state", "stress", "tether_anchor", "tether_k"):
+        if key in arrays:
+            real_array(arrays[key], key)
+    pos = np.asarray(arrays["pos"], dtype=np.float64)
+    diam = np.asarray(arrays["diam"], dtype=np.float64)
+    box_len = np.asarray(arrays["box"], dtype=np.float64)
+    bonds = np.asarray(arrays["bonds"])
     if bonds.size and (bonds.ndim != 2 or bonds.shape[1] != 2):
         raise InputError(f"bonds must have shape (M, 2), got {bonds.shape}")
-    bonds = bonds.astype(np.int64) if bonds.size else np.zeros((0, 2), np.int64)
+    if not bonds.size:
+        bonds = np.zeros((0, 2), np.int64)
     if box_len.shape != (2,):
         raise InputError(f"box must have shape (2,), got {box_len.shape}")
     if not np.all(np.isfinite(box_len)) or np.any(box_len <= 0):
@@ -76,21 +91,31 @@ def network_from_arrays(arrays: dict) -> Network:
                                        and np.all(np.isin(periodic, (0, 1)))):
         raise InputError(f"periodic must be two booleans, got {periodic.tolist()}")
     box = Box(box_len, periodic.astype(bool))
+    if pos.ndim == 2 and pos.shape[1] == 2 and np.all(np.isfinite(pos)):
+        # any finite x is accepted: wrapped here, so that a solver's steps keep full precision
+        # (at x ~ 100 Lx a double resolves only ~1e-13, and forces could not reach 1e-12)
+        pos = box.wrap(pos)
     state = arrays.get("state")
     anchor, k = arrays.get("tether_anchor"), arrays.get("tether_k")
     net = Network(pos, diam, bonds, box, state=state, tether_anchor=anchor, tether_k=k)
     if "stress" in arrays:
-        s = np.asarray(arrays["stress"])
-        if s.dtype.kind not in "iuf" or s.shape != (net.n,) or not np.all(np.isfinite(s)):
-            raise InputError(f"stress must be finite and real with shape ({net.n},)")
-    _reject_coincident(net)
+        check_stress(arrays["stress"], net.n)
+    reject_coincident(net)
     return net
+
+
+def check_stress(stress, n: int) -> np.ndarray:
+    """``stress`` as (n,) float64 if it is finite and real, else :class:`InputError`."""
+    s = real_array(stress, "stress")
+    if s.shape != (n,) or not np.all(np.isfinite(s)):
+        raise InputError(f"stress must be finite and real with shape ({n},)")
+    return s.astype(np.float64)
 
 
 COINCIDENT = 1e-12  # disks closer than this (minimum image, small-disk diameters) coincide
 
 
-def _reject_coincident(net: Network) -> None:
+def reject_coincident(net: Network) -> None:
     """Two disks at the same point (to ``COINCIDENT``, e.g. ``x`` and ``x + Lx``) have no pair
     direction: bad input.  O(N log N): each disk's nearest neighbour in a k-d tree."""
     from scipy.spatial import cKDTree
@@ -116,7 +141,7 @@ def network_arrays(net: Network, stress=None) -> dict:
         "bonds": net.bonds.astype(np.int64),
         "box": np.asarray(net.box.lengths, dtype=np.float64),
         "periodic": np.asarray(net.box.periodic, dtype=bool),
-        "stress": particle_stress(net) if stress is None else np.asarray(stress, dtype=np.float64),
+        "stress": particle_stress(net) if stress is None else check_stress(stress, net.n),
     }
     if net.state is not None:
         out["state"] = net.state.astype(np.int8)

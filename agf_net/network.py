@@ -94,11 +94,33 @@ def _fail(msg: str):
     raise InputError(msg)
 
 
+REAL_KINDS = "iuf"  # the dtype kinds of real numbers: signed and unsigned integers, floats
+
+
+def real_array(value, name: str) -> np.ndarray:
+    """``value`` as an array of real numbers, or :class:`InputError` naming ``name``.
+
+    Complex values (their imaginary part would be dropped), strings (NumPy would parse
+    ``"0.1"``), booleans, dates, structured and object arrays are refused, before any cast.
+    """
+    a = np.asarray(value)
+    if a.dtype.kind not in REAL_KINDS:
+        _fail(f"{name} must be real numbers, got dtype {a.dtype}")
+    return a
+
+
 def validate(net: Network) -> None:
-    """Check shapes, finiteness, indices and diameters; raise :class:`InputError`."""
+    """Check dtypes, shapes, finiteness, indices and diameters; raise :class:`InputError`."""
+    for name in ("pos", "diam", "bonds", "state", "tether_anchor", "tether_k"):
+        if getattr(net, name) is not None:
+            real_array(getattr(net, name), name)
     object.__setattr__(net, "pos", np.ascontiguousarray(net.pos, dtype=np.float64))
     object.__setattr__(net, "diam", np.ascontiguousarray(net.diam, dtype=np.float64))
-    object.__setattr__(net, "bonds", np.ascontiguousarray(net.bonds, dtype=np.int64).reshape(-1, 2))
+    bonds = np.asarray(net.bonds)
+    if bonds.size and not np.issubdtype(bonds.dtype, np.integer):
+        if not np.all(np.isfinite(bonds)) or np.any(bonds != np.round(bonds)):
+            _fail("bonds must be integer indices")
+    object.__setattr__(net, "bonds", np.ascontiguousarray(bonds, dtype=np.int64).reshape(-1, 2))
     pos, diam, bonds = net.pos, net.diam, net.bonds
     if pos.ndim != 2 or pos.shape[1] != 2:
         _fail(f"pos must have shape (N, 2), got {pos.shape}")

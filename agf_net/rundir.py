@@ -55,14 +55,15 @@ def extremes_csv(extremes) -> str:
     return "\n".join(lines) + "\n"
 
 
-def check_out_dir(out, overwrite: bool, marker: str) -> Path:
+def check_out_dir(out, overwrite: bool | None, marker: str) -> Path:
     """Validate an output directory argument before anything is written.
 
     Refused (:class:`InputError`): an empty path; the current directory, one of its
     ancestors, the home directory or ``/`` (``--overwrite`` would delete them); an
     existing non-directory; a non-empty directory without ``overwrite``; and, with
     ``overwrite``, a non-empty directory that is not an agf-net output (no ``marker``
-    file in it): only agf-net's own results are ever replaced.
+    file in it): only agf-net's own results are ever replaced.  ``overwrite=None``: the
+    command has no ``--overwrite`` (the message does not offer it).
     """
     if str(out).strip() == "":
         raise InputError("--out must name a directory, got an empty path")
@@ -75,7 +76,8 @@ def check_out_dir(out, overwrite: bool, marker: str) -> Path:
         raise InputError(f"--out {out} exists and is not a directory")
     if out.exists() and any(out.iterdir()):
         if not overwrite:
-            raise InputError(f"--out {out} exists and is not empty (use --overwrite)")
+            hint = "" if overwrite is None else " (use --overwrite)"
+            raise InputError(f"--out {out} exists and is not empty{hint}")
         if not (out / marker).is_file():
             raise InputError(f"--overwrite replaces only agf-net results, and {out} has no {marker}: "
                              "name another directory")

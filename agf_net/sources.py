@@ -53,14 +53,14 @@ from __future__ import annotations
 
 import math
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from .box import Box
 from .errors import ConvergenceError, InputError
-from .network import ACTIVE, INACTIVE, Network, build_bonds
+from .io import network_from_arrays, read_arrays, reject_coincident
+from .network import ACTIVE, INACTIVE, Network, build_bonds, real_array
 
 FIRST_RELAXATIONS = ("newton", "authors-md")
 
@@ -68,19 +68,10 @@ FIRST_RELAXATIONS = ("newton", "authors-md")
 # ----------------------------------------------------------------------------
 # reading
 def _load_arrays(path: Path) -> dict:
-    if not path.is_file():
-        raise InputError(f"packing.source {path}: no such file")
     try:
-        data = np.load(path, allow_pickle=False)
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InputError(f"packing.source {path}: not a readable .npz file ({exc.__class__.__name__})") from None
-    if not hasattr(data, "files"):
-        raise InputError(f"packing.source {path}: not an .npz archive (a single array)")
-    try:
-        with data:
-            return {k: data[k] for k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise InputError(f"packing.source {path}: not a readable .npz file ({exc.__class__.__name__})") from None
+        return read_arrays(path)
+    except InputError as exc:
+        raise InputError(f"packing.source {exc}") from None
 
 
 def _read_configuration(arrays: dict, path: Path):
@@ -90,11 +81,10 @@ def _read_configuration(arrays: dict, path: Path):
             raise InputError(f"packing.source {path}: missing key '{key}' (an initial configuration "
                              "needs pos, diam, box; a network file also needs bonds)")
     try:
-        pos = np.asarray(arrays["pos"], dtype=np.float64)
-        diam = np.asarray(arrays["diam"], dtype=np.float64)
-        lengths = np.asarray(arrays["box"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise InputError(f"packing.source {path}: pos, diam and box must be numeric arrays") from None
+        pos, diam, lengths = (np.asarray(real_array(arrays[k], k), dtype=np.float64)
+                              for k in ("pos", "diam", "box"))
+    except InputError as exc:
+        raise InputError(f"packing.source {path}: {exc}") from None
     if pos.ndim != 2 or pos.shape[1] != 2 or pos.shape[0] < 2:
         raise InputError(f"packing.source {path}: pos must have shape (N, 2) with N >= 2, got {pos.shape}")
     if diam.shape != (pos.shape[0],):
@@ -216,8 +206,6 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
     arrays = _load_arrays(path)
     is_network = "bonds" in arrays
     if is_network:
-        from .io import network_from_arrays
-
         try:
             src = network_from_arrays(arrays)
         except (InputError, ValueError) as exc:
@@ -276,6 +264,7 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
             ties = int(np.sum(r == nw["bond_cutoff"] * 0.5 * (diam[bonds[:, 0]] + diam[bonds[:, 1]])))
     try:
         net = Network(pos, diam, bonds, new_box, meta={"source": str(path), "source_index": keep})
+        reject_coincident(net)
     except InputError as exc:
         raise InputError(f"packing.source {path}: {exc}") from None
     t_bonds = time.perf_counter()

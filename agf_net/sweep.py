@@ -30,6 +30,7 @@ import itertools
 import json
 import math
 import time
+import warnings
 from pathlib import Path
 
 from .cli import EXIT_OK, extra_command, print_json
@@ -128,7 +129,7 @@ def run_group(runs: list, metrics_n: list, out: str) -> list:
     initial = None
     for item in runs:
         path = out / "runs" / f"{item['id']}.json"
-        if path.is_file():
+        if finished_rows(path) is not None:
             done.append(item["id"])
             continue
         t0 = time.perf_counter()
@@ -148,12 +149,24 @@ def run_group(runs: list, metrics_n: list, out: str) -> list:
     return done
 
 
+def finished_rows(path: Path) -> list | None:
+    """The table rows of a finished run's ``runs/ID.json``, or None when there is no such file
+    or it is not a run result (damaged or written by something else: the run is done again)."""
+    try:
+        rows = json.loads(path.read_text())["rows"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    if not (isinstance(rows, list) and all(isinstance(r, dict) for r in rows)):
+        return None
+    return rows
+
+
 def collect(out: Path, runs: list) -> list:
     rows = []
     for item in runs:
-        path = out / "runs" / f"{item['id']}.json"
-        if path.is_file():
-            rows.extend(json.loads(path.read_text())["rows"])
+        got = finished_rows(out / "runs" / f"{item['id']}.json")
+        if got is not None:
+            rows.extend(got)
     return rows
 
 
@@ -199,7 +212,7 @@ def _sweep_dir(out) -> Path:
     out = Path(out)
     if out.is_dir() and (out / "runs").is_dir():
         return out
-    return check_out_dir(out, overwrite=False, marker="table.csv")
+    return check_out_dir(out, overwrite=None, marker="table.csv")
 
 
 def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
@@ -208,7 +221,13 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
     groups = {}
     for item in spec["runs"]:
         groups.setdefault(packing_key(item["scene"]), []).append(item)
-    todo = {k: [r for r in g if not (out / "runs" / f"{r['id']}.json").is_file()] for k, g in groups.items()}
+    for item in spec["runs"]:
+        path = out / "runs" / f"{item['id']}.json"
+        if path.exists() and finished_rows(path) is None:
+            warnings.warn(f"{path} is not a readable run result: that run is done again",
+                          RuntimeWarning, stacklevel=2)
+    todo = {k: [r for r in g if finished_rows(out / "runs" / f"{r['id']}.json") is None]
+            for k, g in groups.items()}
     todo = {k: g for k, g in todo.items() if g}
     n_todo = sum(len(g) for g in todo.values())
     t0 = time.perf_counter()
@@ -225,7 +244,6 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
                 raise InputError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0]})") from None
         else:
             import os
-            import warnings
 
             nw = workers or os.cpu_count() or 1
             # worker errors reach the caller as the re-raised exception (one line), not as logs;

@@ -246,6 +246,14 @@ def test_malformed_sources(tmp_path):
     np.savez(badnet, pos=np.zeros((4, 2)) + np.arange(4)[:, None], diam=np.ones(4),
              box=np.array([9.0, 9.0]), bonds=np.array([[0, 7]]))
     _raises_one_line(_scene(badnet), "out of range")
+    grid = np.stack(np.meshgrid(np.arange(3.0), np.arange(3.0)), -1).reshape(-1, 2) * 1.5
+    for name, arrays, match in (
+            ("strpos", {"pos": grid.astype(str)}, "pos must be real numbers"),
+            ("cdiam", {"diam": np.ones(9) + 0j}, "diam must be real numbers"),
+            ("same", {"pos": np.concatenate([grid[:8], grid[:1]])}, "same position")):
+        path = tmp_path / f"{name}.npz"
+        np.savez(path, **{"pos": grid, "diam": np.ones(9), "box": np.array([4.5, 4.5]), **arrays})
+        _raises_one_line(_scene(path), match)
 
 
 def test_empty_strip(tmp_path):

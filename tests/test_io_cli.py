@@ -79,6 +79,19 @@ def _bad_cases(net):
     d = dict(g); d["diam"] = net.diam[:-1]; d["stress"] = np.zeros(n); cases["diam shape with stress"] = (d, "diam")
     d = dict(g); d["stress"] = np.zeros(n) + 1j; cases["complex stress"] = (d, "stress")
     d = dict(g); d["pos"] = net.pos + 0j; cases["complex pos"] = (d, "real")
+    # every key holds real numbers only: no complex (imaginary part dropped), no strings (parsed
+    # by NumPy), no void or datetime values
+    tk = np.zeros(n)
+    extra = {"state": np.ones(n, np.int8), "stress": np.zeros(n), "tether_anchor": net.pos.copy(),
+             "tether_k": tk}
+    for key in ("pos", "diam", "bonds", "box", "state", "stress", "tether_anchor", "tether_k"):
+        base = g[key] if key in g else extra[key]
+        others = {k: v for k, v in extra.items() if k != key and (key.startswith("tether") == k.startswith("tether"))}
+        for kind, bad in (("complex", np.asarray(base) + 1j), ("string", np.asarray(base).astype(str)),
+                          ("void", np.zeros(np.shape(base), "V8")),
+                          ("datetime", np.zeros(np.shape(base), "datetime64[s]"))):
+            d = {**g, **others, key: bad}
+            cases[f"{kind} {key}"] = (d, key)
     i, j = net.bonds[0]
     d = dict(g); p = net.pos.copy(); p[j] = p[i]; d["pos"] = p; cases["coincident bonded"] = (d, "same position")
     keys = set((net.bonds[:, 0] * n + net.bonds[:, 1]).tolist())
@@ -100,6 +113,44 @@ def test_every_malformed_input_exit_2(tmp_path, capsys, net64):
         assert not out.exists(), name
         with pytest.raises(InputError):
             load_network(src)
+
+
+def test_object_array_named_and_unknown_keys_ignored(tmp_path, capsys, net64):
+    """An object array (it would need pickle) is refused naming its key; a key that INTERFACES.md
+    does not define is not read at all, even when it could not be."""
+    g = good_arrays(net64)
+    path = tmp_path / "obj.npz"
+    np.savez(path, **{**g, "state": np.array([1] * net64.n, dtype=object)}, allow_pickle=True)
+    code, _, err = run_cli(["relax", path, "--out", tmp_path / "o.npz"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "'state' is an object array" in err, err
+    extra = tmp_path / "extra.npz"
+    np.savez(extra, **g, notes=np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    assert np.array_equal(load_network(extra).bonds, net64.bonds)
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_positions_far_outside_the_box_are_wrapped(tmp_path, capsys, net64):
+    """Any finite x is accepted: an equilibrium shifted by 100 Lx in x is one (relax: at most one
+    iteration, max|F| <= 1e-12 as for the wrapped file), not a 'non-convergence' from the ~1e-13
+    resolution of doubles at x ~ 1e3."""
+    from agf_net.solvers import relax
+
+    eq = relax(net64, ftol=1e-12).network
+    far = tmp_path / "far.npz"
+    np.savez(far, **{**good_arrays(eq), "pos": eq.pos + [100 * eq.box.lengths[0], 0.0]})
+    loaded = load_network(far)
+    assert np.all((loaded.pos[:, 0] >= 0) & (loaded.pos[:, 0] < eq.box.lengths[0]))
+    np.testing.assert_allclose(loaded.pos, eq.box.wrap(eq.pos), atol=1e-10)
+    code, stdout, err = run_cli(["relax", far, "--out", tmp_path / "o.npz"], capsys)
+    last = json.loads(stdout.strip().splitlines()[-1])
+    assert code == 0 and last["converged"] and last["max_force"] <= 1e-12 and last["iterations"] <= 1, err
+
+
+def test_save_network_refuses_a_stress_it_could_not_read_back(tmp_path, net64):
+    for bad in (np.zeros(5), np.full(net64.n, np.nan), np.zeros(net64.n) + 1j):
+        with pytest.raises(InputError, match="stress"):
+            save_network(net64, tmp_path / "s.npz", stress=bad)
+    assert not list(tmp_path.iterdir())
 
 
 def test_not_a_file_and_not_npz(tmp_path, capsys):

@@ -430,3 +430,28 @@ def test_packing_window_flag_reaches_that_window(tmp_path, capsys):
         err = capsys.readouterr().err
         assert code == 2 and len(err.strip().splitlines()) == 1 and "window" in err
         assert not (tmp_path / "bad").exists()
+
+
+def test_sigterm_leaves_nothing_behind(tmp_path):
+    """A run stopped by SIGTERM (a batch system's kill) exits 143 and removes its partial output,
+    like Ctrl-C (exit 130)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "r"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cli = "import sys; from agf_net.cli import main; sys.exit(main(sys.argv[1:]))"  # the console script
+    proc = subprocess.Popen([sys.executable, "-c", cli, "run", "--out", str(out), "--quiet", "--no-figures"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not list(tmp_path.glob("r.partial-*")) and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert proc.poll() is None, "the run ended before it could be stopped"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "agf-net: terminated" and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []

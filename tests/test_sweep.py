@@ -58,6 +58,23 @@ def test_sweep_runs_and_resumes(tmp_path, capsys):
     key = lambda r: (r["run_id"], r["n_requested"])
     strip = lambda r: {k: v for k, v in r.items() if not k.startswith("seconds")}
     assert sorted(map(strip, again), key=key) == sorted(map(strip, rows), key=key)  # same numbers
+    # damaged result files (not JSON; JSON but not a result) are said and done again, not fatal
+    files = sorted((out / "runs").glob("*.json"))
+    files[0].write_text('{"garbage')
+    files[1].write_text('{"rows": 3}')
+    assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    cap = capsys.readouterr()
+    third = json.loads(cap.out.strip().splitlines()[-1])
+    assert third["ran"] == 2 and third["rows"] == 8
+    assert cap.err.count("is not a readable run result") == 2 and "Traceback" not in cap.err
+    with open(out / "table.csv") as fh:
+        assert sorted(map(strip, csv.DictReader(fh)), key=key) == sorted(map(strip, rows), key=key)
+    # a non-empty directory that is not a sweep's is refused without offering a missing flag
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "x").write_text("x")
+    assert main(["sweep", str(p), "--out", str(tmp_path / "busy"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "not empty" in err and "--overwrite" not in err
 
 
 def test_bad_workers_refused_before_anything_is_written(tmp_path, capsys):
