@@ -32,6 +32,7 @@ import json
 import os
 import re
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,7 @@ import numpy as np
 from .cli import EXIT_OK, extra_command, print_json
 from .errors import InputError
 from .io import atomic_write, load_network, read_events
-from .network import CONSTRICTED
+from .network import ACTIVE, CONSTRICTED
 
 HEADLINE = ("n_constricted", "n_components", "largest", "percolates", "mean_constricted_neighbors")
 SNAPSHOT_RE = re.compile(r"^n(\d{3,})\.npz$")
@@ -160,12 +161,19 @@ def analyze_run(run) -> dict:
     base_set = set(np.flatnonzero(base.state == CONSTRICTED).tolist())
     n0 = len(base_set)
     pre = [p for p, na in zip(events["particle"], events["n"]) if na <= n0]
+    events_reach_back = set(pre) == base_set and len(pre) == n0
     if set(pre) != base_set:
         warnings.append(f"events with n <= {n0} do not match the constricted disks of "
                         f"{files[b].name}")
     later = [k for k, na in enumerate(events["n"]) if na > n0]
+    start = base
+    if n0 and events_reach_back:
+        # the events reach back to a state with no constricted disk (the n000 snapshot is not
+        # there): replay them all from the base's bonds, so that n* is exact, not the base's n
+        start = replace(base, state=np.where(base.state == CONSTRICTED, ACTIVE, base.state).astype(np.int8))
+        later = list(range(len(events["n"])))
     try:
-        onset = percolation_onset(base, [events["particle"][k] for k in later],
+        onset = percolation_onset(start, [events["particle"][k] for k in later],
                                   [events["n"][k] for k in later], images=base.bond_images())
     except InputError as exc:
         raise InputError(f"{run / 'events.csv'}: {exc}") from None

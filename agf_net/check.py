@@ -50,7 +50,7 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     if not net.has_tethers:
         u = u - u.mean(axis=0)  # INTERFACES.md: the plain mean is removed
     du_all = np.sqrt(np.einsum("ij,ij->i", u, u))
-    ur = u - (u[rigid].mean(axis=0) if not net.has_tethers else 0.0)
+    ur = u - (u[rigid].mean(axis=0) if not net.has_tethers and rigid.any() else 0.0)
     du = np.sqrt(np.einsum("ij,ij->i", ur, ur))[rigid]
     s_in = mech.particle_stress(net)
     s_eq = mech.particle_stress(eq)

@@ -191,5 +191,5 @@ def register(sub):
                    help="replace an existing reproduce directory (only one with report.md)")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--no-movies", dest="no_movies", action="store_true")
-    add_scene_flags(p)
+    add_scene_flags(p, omit=("beta", "n_target", "snapshots"))  # reproduce sets these itself
     p.set_defaults(func=cmd_reproduce)

@@ -66,9 +66,12 @@ def overrides_from_args(args) -> dict:
     return out
 
 
-def add_scene_flags(p):
-    p.add_argument("--beta", type=_float, help="stress sensitivity beta (e.g. --beta=-1e4)")
-    p.add_argument("--n-target", dest="n_target", type=_int, help="stop at this many constricted disks")
+def add_scene_flags(p, omit=()):
+    """The scene-overriding flags; ``omit``: those a command fixes itself (it does not accept them)."""
+    if "beta" not in omit:
+        p.add_argument("--beta", type=_float, help="stress sensitivity beta (e.g. --beta=-1e4)")
+    if "n_target" not in omit:
+        p.add_argument("--n-target", dest="n_target", type=_int, help="stop at this many constricted disks")
     p.add_argument("--seed", type=_int, help="constriction randomness seed")
     p.add_argument("--packing-seed", dest="packing_seed", type=_int, help="packing seed")
     p.add_argument("--particles", type=_int, help="number of disks N")
@@ -76,7 +79,8 @@ def add_scene_flags(p):
                    help="energy window LOW <= E/N <= HIGH of the packing (default 1e-14,2e-14)")
     p.add_argument("--solver", help="equilibrium method (newton, fire, md, ...)")
     p.add_argument("--ftol", type=_float, help="tolerance on max_i |F_i|")
-    p.add_argument("--snapshots", type=_int_list, help="comma-separated snapshot n values")
+    if "snapshots" not in omit:
+        p.add_argument("--snapshots", type=_int_list, help="comma-separated snapshot n values")
     p.add_argument("--constriction-factor", dest="constriction_factor", type=_float)
     p.add_argument("--boundary", choices=["periodic-x", "periodic-xy"])
     p.add_argument("--probability", choices=["paper", "floored"])

@@ -413,6 +413,22 @@ def test_cli_analyze_run_directory(tmp_path, capsys):
     assert not [p for p in run.rglob("*.part")]
 
 
+@pytest.mark.parametrize("keep", [["n012.npz"], ["n005.npz", "n012.npz"]])
+def test_cli_analyze_run_without_n000_still_finds_the_onset(tmp_path, capsys, keep):
+    """Without the n = 0 snapshot the events are replayed from no constricted disk on the bonds of
+    the earliest snapshot there is: n* is still the event-resolution onset (10), not that
+    snapshot's count."""
+    run = make_run(tmp_path)
+    for f in (run / "snapshots").glob("n*.npz"):
+        if f.name not in keep:
+            f.unlink()
+    code, out, err = run_cli(["analyze", str(run)], capsys)
+    assert code == 0, err
+    res = json.loads((run / "analysis.json").read_text())
+    assert res["n_star"] == 10 and res["warnings"] == [] and res["base_snapshot"] == keep[0]
+    assert res["events"]["n"][0] == 1
+
+
 def test_cli_analyze_run_bad_events_exit_2(tmp_path, capsys):
     run = make_run(tmp_path, "step,n,particle,stress,stress_max\n1,1,99,0.1,1.0\n")
     code, out, err = run_cli(["analyze", str(run)], capsys)

@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from agf_net.cli import main
 from agf_net.io import save_network
@@ -68,3 +69,18 @@ def test_check_tethered_state(tmp_path, capsys, net64):
     u = np.abs(loose.pos - t.pos).max()
     assert abs(r["max_displacement"] - np.sqrt(np.max(np.sum((loose.pos - t.pos) ** 2, axis=1)))) < 1e-6 or \
         r["max_displacement"] <= 2 * u
+
+
+def test_check_two_disks_by_hand(tmp_path, capsys):
+    """Two bonded unit disks at r = 1.2: the equilibrium is r = 1 (each moves 0.1), stresses 0.2 -> 0;
+    both disks are dangling, so nothing is left for the rigid displacement (0, and no warning)."""
+    path = tmp_path / "two.npz"
+    np.savez(path, pos=np.array([[1.0, 1.0], [2.2, 1.0]]), diam=np.ones(2), bonds=np.array([[0, 1]]),
+             box=np.array([10.0, 10.0]))
+    assert main(["check", str(path)]) == 0
+    out, err = capsys.readouterr()
+    last = json.loads(out.strip().splitlines()[-1])
+    assert err == ""
+    assert last["max_force_input"] == pytest.approx(0.2) and last["max_displacement"] == pytest.approx(0.1)
+    assert last["max_stress_diff"] == pytest.approx(0.2) and last["max_displacement_rigid"] == 0.0
+    assert last["dangling_disks"] == 2

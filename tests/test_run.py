@@ -455,3 +455,13 @@ def test_sigterm_leaves_nothing_behind(tmp_path):
     assert proc.returncode == 143, err
     assert err.strip().splitlines()[-1] == "agf-net: terminated" and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("flag", ["--beta=1", "--n-target=5", "--snapshots=3,4"])
+def test_reproduce_refuses_the_flags_it_sets_itself(tmp_path, flag, capsys):
+    """reproduce runs the paper's five betas to n = 141 with its own snapshots: a flag that would
+    be silently overridden is a usage error, not accepted and ignored."""
+    code = main(["reproduce", "--out", str(tmp_path / "rep"), flag])
+    err = capsys.readouterr().err
+    assert code == 2 and "unrecognized arguments" in err and len(err.strip().splitlines()) == 1
+    assert not list(tmp_path.iterdir())
