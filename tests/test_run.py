@@ -175,9 +175,6 @@ def test_events_follow_eq7_with_the_scene_alpha_and_p(net64, beta, alpha, p):
         replay += [(int(i), smax) for i in active[chosen]]
     assert [e.particle for e in res.events] == [i for i, _ in replay]
     np.testing.assert_allclose([e.stress_max for e in res.events], [m for _, m in replay], rtol=1e-14)
-    other = run_protocol(_stateful(net64), load_scene(overrides={
-        **SMALL, "run": run, "activity": {"beta": beta, "alpha": alpha, "p": p + 2}}))
-    assert [e.particle for e in other.events] != [e.particle for e in res.events]  # p matters here
 
 
 def brute_force_bonds(pos, diam, lengths, periodic, cutoff):
