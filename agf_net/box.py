@@ -67,10 +67,12 @@ class Box:
         shift[..., ~self.periodic] = 0.0
         return shift
 
-    def wrap(self, pos: np.ndarray) -> np.ndarray:
-        """Wrap positions ``(N, 2)`` into ``[0, L)`` along periodic directions."""
+    def wrap(self, pos: np.ndarray, axes=(0, 1)) -> np.ndarray:
+        """Wrap positions ``(N, 2)`` into ``[0, L)`` along the periodic directions among ``axes``."""
         out = np.array(pos, dtype=np.float64, copy=True)
         for k in np.flatnonzero(self.periodic):
+            if k not in axes:
+                continue
             out[:, k] = np.mod(out[:, k], self.lengths[k])
             out[out[:, k] >= self.lengths[k], k] = 0.0  # mod can round up to L
         return out

@@ -139,11 +139,15 @@ def _terminate(signum, frame):
 
 
 def _on_sigterm(handler):
-    """Install ``handler`` for SIGTERM; return the previous one (None off the main thread)."""
+    """Install ``handler`` for SIGTERM where it has its default action (killing the process);
+    return the previous one, or None when nothing was installed: off the main thread, where
+    SIGTERM is ignored (inherited ``SIG_IGN``) or where a host program has its own handler."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
+        return None
+    if handler is _terminate and signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
         return None
     return signal.signal(signal.SIGTERM, handler)
 

@@ -23,11 +23,11 @@ def load_network(path) -> Network:
 
     Besides the checks of INTERFACES.md (required keys, shapes, NaN/inf, bond indices,
     self-bonds, non-positive diameters or box lengths) a file is rejected when it is a bare
-    ``.npy`` array, when any of its keys holds other than real numbers (complex values are not
-    silently cast, strings not parsed; :func:`~agf_net.network.real_array`), or when two disks
-    coincide (minimum-image distance at most ``COINCIDENT``: their pair direction, and so the
-    forces, are undefined).  Keys that INTERFACES.md does not define are ignored.  Positions
-    are wrapped into the box along periodic directions.
+    ``.npy`` array, when any of its keys but ``periodic`` (booleans) holds other than real
+    numbers (complex values are not silently cast, strings not parsed;
+    :func:`~agf_net.network.real_array`), or when two disks coincide (minimum-image distance at
+    most ``COINCIDENT``: their pair direction, and so the forces, are undefined).  Keys that INTERFACES.md does not define are ignored.  x is
+    wrapped into ``[0, Lx)`` when x is periodic.
     """
     arrays = read_arrays(path)
     try:
@@ -92,9 +92,10 @@ def network_from_arrays(arrays: dict) -> Network:
         raise InputError(f"periodic must be two booleans, got {periodic.tolist()}")
     box = Box(box_len, periodic.astype(bool))
     if pos.ndim == 2 and pos.shape[1] == 2 and np.all(np.isfinite(pos)):
-        # any finite x is accepted: wrapped here, so that a solver's steps keep full precision
-        # (at x ~ 100 Lx a double resolves only ~1e-13, and forces could not reach 1e-12)
-        pos = box.wrap(pos)
+        # any finite x is accepted (INTERFACES.md): wrapped here, so that a solver's steps keep
+        # full precision (at x ~ 100 Lx a double resolves only ~1e-13, and forces could not reach
+        # 1e-12); y is left as given (a source's active stripe is placed by the y range)
+        pos = box.wrap(pos, axes=(0,))
     state = arrays.get("state")
     anchor, k = arrays.get("tether_anchor"), arrays.get("tether_k")
     net = Network(pos, diam, bonds, box, state=state, tether_anchor=anchor, tether_k=k)

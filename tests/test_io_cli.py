@@ -146,6 +146,16 @@ def test_positions_far_outside_the_box_are_wrapped(tmp_path, capsys, net64):
     assert code == 0 and last["converged"] and last["max_force"] <= 1e-12 and last["iterations"] <= 1, err
 
 
+def test_only_x_is_wrapped_on_load(tmp_path, net64):
+    """INTERFACES.md wraps x; y is read as given, also where it is periodic (a source's active
+    stripe is placed by the y range of its disks)."""
+    box = net64.box.lengths
+    pos = net64.pos + [0.0, -0.5 * box[1]]
+    path = write(tmp_path, **{**good_arrays(net64), "pos": pos, "periodic": np.array([True, True])})
+    back = load_network(path)
+    assert np.array_equal(back.pos[:, 1], pos[:, 1]) and back.pos[:, 1].min() < 0
+
+
 def test_save_network_refuses_a_stress_it_could_not_read_back(tmp_path, net64):
     for bad in (np.zeros(5), np.full(net64.n, np.nan), np.zeros(net64.n) + 1j):
         with pytest.raises(InputError, match="stress"):

@@ -462,3 +462,23 @@ def test_reproduce_refuses_the_flags_it_sets_itself(tmp_path, flag, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "unrecognized arguments" in err and len(err.strip().splitlines()) == 1
     assert not list(tmp_path.iterdir())
+
+
+def test_sigterm_handler_only_where_sigterm_would_kill():
+    """agf-net takes SIGTERM over only from its default action: an inherited SIG_IGN (nohup-like
+    launchers) and a host program's own handler are left in place."""
+    import signal
+
+    from agf_net import cli
+
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        for other in (signal.SIG_IGN, lambda signum, frame: None):
+            signal.signal(signal.SIGTERM, other)
+            assert cli._on_sigterm(cli._terminate) is None
+            assert signal.getsignal(signal.SIGTERM) is other
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        assert cli._on_sigterm(cli._terminate) is signal.SIG_DFL
+        assert signal.getsignal(signal.SIGTERM) is cli._terminate
+    finally:
+        signal.signal(signal.SIGTERM, before)
