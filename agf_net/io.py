@@ -26,8 +26,8 @@ def load_network(path) -> Network:
     ``.npy`` array, when any of its keys but ``periodic`` (booleans) holds other than real
     numbers (complex values are not silently cast, strings not parsed;
     :func:`~agf_net.network.real_array`), or when two disks coincide (minimum-image distance at
-    most ``COINCIDENT``: their pair direction, and so the forces, are undefined).  Keys that INTERFACES.md does not define are ignored.  x is
-    wrapped into ``[0, Lx)`` when x is periodic.
+    most ``COINCIDENT``: their pair direction, and so the forces, are undefined).  Keys that
+    INTERFACES.md does not define are ignored.  x is wrapped into ``[0, Lx)`` when x is periodic.
     """
     arrays = read_arrays(path)
     try:
@@ -69,9 +69,8 @@ def network_from_arrays(arrays: dict) -> Network:
     for key in REQUIRED:
         if key not in arrays:
             raise InputError(f"missing required key '{key}'")
-    for key in ("pos", "diam", "box", "bonds", "state", "stress", "tether_anchor", "tether_k"):
-        if key in arrays:
-            real_array(arrays[key], key)
+    for key in ("pos", "diam", "box"):  # cast here; the other keys are checked where they are
+        real_array(arrays[key], key)     # cast (Network's validate, check_stress)
     pos = np.asarray(arrays["pos"], dtype=np.float64)
     diam = np.asarray(arrays["diam"], dtype=np.float64)
     box_len = np.asarray(arrays["box"], dtype=np.float64)

@@ -221,13 +221,15 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
     groups = {}
     for item in spec["runs"]:
         groups.setdefault(packing_key(item["scene"]), []).append(item)
+    finished = set()
     for item in spec["runs"]:
         path = out / "runs" / f"{item['id']}.json"
-        if path.exists() and finished_rows(path) is None:
+        if finished_rows(path) is not None:
+            finished.add(item["id"])
+        elif path.exists():
             warnings.warn(f"{path} is not a readable run result: that run is done again",
                           RuntimeWarning, stacklevel=2)
-    todo = {k: [r for r in g if finished_rows(out / "runs" / f"{r['id']}.json") is None]
-            for k, g in groups.items()}
+    todo = {k: [r for r in g if r["id"] not in finished] for k, g in groups.items()}
     todo = {k: g for k, g in todo.items() if g}
     n_todo = sum(len(g) for g in todo.values())
     t0 = time.perf_counter()
