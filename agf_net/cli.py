@@ -71,6 +71,16 @@ def cmd_relax(args) -> int:
     net = load_network(args.input)
     t0 = time.perf_counter()
     res = relax(net, method=args.method, ftol=args.ftol)
+    fallbacks = []
+    if not res.converged and args.fallback and args.method != "linear" and "not a minimum" not in res.message:
+        # the costlier robust path, and said: a failure of the chosen method is not the last word
+        from .solvers import fallback
+
+        res, record = fallback(net, res, args.ftol)
+        fallbacks.append(record)
+        warnings.warn(f"{record['method']} did not converge ({record['failure']}); "
+                      f"{record['fallback']}: {'converged' if res.converged else 'did not converge'}",
+                      RuntimeWarning, stacklevel=1)
     seconds = time.perf_counter() - t0
     if not res.converged:
         raise ConvergenceError(f"{res.method} did not converge: {res.message}; residual max|F| = "
@@ -79,6 +89,7 @@ def cmd_relax(args) -> int:
     out = res.summary()
     out["seconds"] = seconds
     out["n"] = net.n
+    out["fallbacks"] = fallbacks
     print(f"relaxed {net.n} disks, {net.n_bonds} bonds with {res.method}: "
           f"{res.iterations} iterations, max|F| = {res.max_force:.3e}, E = {res.energy:.12g}")
     print_json(out)
@@ -94,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True)
     r.add_argument("--method", default="newton")
     r.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12)
+    r.add_argument("--no-fallback", dest="fallback", action="store_false",
+                   help="fail (exit 3) when the method does not converge, instead of trying "
+                        "FIRE + Newton (said on stderr and recorded in the JSON's 'fallbacks')")
     r.set_defaults(func=cmd_relax)
     for name, register in _EXTRA_COMMANDS:
         register(sub)

@@ -238,22 +238,11 @@ class Equilibrator:
         Recorded in ``fallbacks`` (and so in the run's summary).  The caller still
         refuses the state unless it converged to ``ftol``.
         """
-        from .solvers.fire import FIRESolver
-        from .solvers.newton import NewtonSolver
+        from .solvers import fallback
 
-        t0 = time.perf_counter()
-        start = failed.network if np.isfinite(failed.max_force) else net
-        fire = FIRESolver(ftol=max(self.ftol, 1e-6)).minimize(start)
-        base = fire.network if np.isfinite(fire.max_force) else net
-        res = NewtonSolver(ftol=self.ftol, maxiter=500, max_step=0.1).minimize(base)
-        self.fallbacks.append({"equilibrium": self.count, "method": failed.method,
-                               "failure": failed.message, "residual": float(failed.max_force),
-                               "fallback": "fire(1e-6) + newton", "fire_steps": fire.iterations,
-                               "newton_iterations": res.iterations, "converged": bool(res.converged),
-                               "seconds": time.perf_counter() - t0})
-        self.iterations += fire.iterations + res.iterations
-        if res.converged:
-            res.message += " (after fallback)"
+        res, record = fallback(net, failed, self.ftol)
+        self.fallbacks.append({"equilibrium": self.count, **record})
+        self.iterations += record["fire_steps"] + res.iterations
         return res
 
     def _certified(self, solver, res) -> bool:

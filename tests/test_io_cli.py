@@ -201,7 +201,36 @@ def test_check_top_must_be_positive(tmp_path, capsys, net64, top):
 def test_non_convergence_exit_3(tmp_path, capsys, net64):
     src = write(tmp_path, **good_arrays(net64))
     out = tmp_path / "out.npz"
-    code, _, err = run_cli(["relax", src, "--out", out, "--method", "lbfgs", "--ftol", "1e-300"], capsys)
+    code, _, err = run_cli(["relax", src, "--out", out, "--method", "lbfgs", "--ftol", "1e-300",
+                            "--no-fallback"], capsys)
     assert code == 3
     assert "lbfgs" in err and "max|F|" in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+    # with the fallback (the default) the failure is said, the fallback tried, and it fails too
+    code, _, err = run_cli(["relax", src, "--out", out, "--method", "lbfgs", "--ftol", "1e-300"], capsys)
+    warning, error = err.strip().splitlines()
+    assert code == 3 and "lbfgs did not converge" in warning and "fire(1e-6) + newton" in warning
+    assert error.startswith("agf-net: not converged: newton") and not out.exists()
+
+
+def test_relax_falls_back_where_newton_fails_and_says_so(tmp_path, capsys, net64):
+    """A network stretched to three times its length in a free box (every bond at 3x its rest
+    length): Newton's 100 trust-limited steps do not reach the collapsed state; FIRE + Newton do,
+    and the command says so (one warning line, ``fallbacks`` in the JSON) instead of exiting 3."""
+    from agf_net.box import Box
+    from agf_net.network import Network
+
+    L = net64.box.lengths * [3.0, 1.0]
+    stretched = Network(net64.pos * [3.0, 1.0], net64.diam, net64.bonds, Box(L, [False, False]))
+    src = tmp_path / "stretched.npz"
+    save_network(stretched, src)
+    out = tmp_path / "out.npz"
+    code, _, err = run_cli(["relax", src, "--out", out, "--no-fallback"], capsys)
+    assert code == 3 and "no convergence in 100 Newton iterations" in err and not out.exists()
+    code, stdout, err = run_cli(["relax", src, "--out", out], capsys)
+    assert code == 0, err
+    assert err.strip().splitlines() == [err.strip()] and "newton did not converge" in err
+    last = json.loads(stdout.strip().splitlines()[-1])
+    assert last["converged"] and last["max_force"] <= 1e-12 and "after fallback" in last["message"]
+    assert len(last["fallbacks"]) == 1 and last["fallbacks"][0]["converged"]
+    assert load_network(out).n == net64.n
