@@ -410,7 +410,9 @@ def configuration_grid(rows, out=None, panel_width: float = 2.2, legend: bool = 
     aspect = span[1] / span[0]
     ph = panel_width * aspect
     gap = 0.08
-    left, top, bottom = 0.45, 0.3, 0.35 if legend else 0.1
+    legend_cols = 3 if ncol >= 2 else 1  # one panel is narrower than the three-entry legend
+    left, top = 0.45, 0.3
+    bottom = (0.35 if legend_cols == 3 else 0.75) if legend else 0.1
     W = left + ncol * panel_width + (ncol - 1) * gap + 0.08
     H = top + nrow * ph + (nrow - 1) * gap + bottom
     fig = _new_figure((W, H))
@@ -433,7 +435,7 @@ def configuration_grid(rows, out=None, panel_width: float = 2.2, legend: bool = 
             if c == 0:
                 ax.set_ylabel(row_label, fontsize=11, labelpad=4)
     if legend:
-        _state_legend(fig, fontsize=9, bbox_to_anchor=(0.5, 0.0))
+        _state_legend(fig, ncol=legend_cols, fontsize=9, bbox_to_anchor=(0.5, 0.0))
     return _finish(fig, out, dpi)
 
 
@@ -542,7 +544,7 @@ def _n_style(n, k_other):
     return dict(_OTHER_STYLES[k_other % len(_OTHER_STYLES)]), k_other + 1
 
 
-def sorted_stress(series, pressure: bool = False, out=None, dpi: int = 200) -> Figure:
+def sorted_stress(series, pressure: bool = False, out=None, dpi: int = 200, title: str | None = None) -> Figure:
     """Sorted particle stress of each population vs rank (paper, Figs. 7 and 8).
 
     Parameters
@@ -565,9 +567,11 @@ def sorted_stress(series, pressure: bool = False, out=None, dpi: int = 200) -> F
         cycle.  Empty populations are skipped.
     """
     parsed = _parse_series(series)
-    fig = _new_figure((10.5, 3.4))
-    axes = fig.subplots(1, 3, gridspec_kw=dict(left=0.07, right=0.985, bottom=0.16, top=0.9,
-                                                wspace=0.28))
+    fig = _new_figure((10.5, 3.9))
+    axes = fig.subplots(1, 3, gridspec_kw=dict(left=0.07, right=0.985, bottom=0.27,
+                                                top=0.83 if title else 0.9, wspace=0.3))
+    if title:
+        fig.suptitle(title, fontsize=12)
     k_other = 0
     styles = []
     for n, _, _ in parsed:
@@ -586,10 +590,11 @@ def sorted_stress(series, pressure: bool = False, out=None, dpi: int = 200) -> F
         ax.set_xlabel("particle index (sorted)")
         ax.set_xlim(left=0)
         ax.tick_params(labelsize=9)
-    axes[0].set_ylabel(f"particle pressure p = {_MINUS}σ" if pressure else "particle stress σ")
+    for ax in axes:  # each panel has its own range, so each gets its label
+        ax.set_ylabel(f"particle pressure p = {_MINUS}σ" if pressure else "particle stress σ", fontsize=9)
     handles = [Line2D([], [], lw=1.4, label=n_label(n), **st) for (n, _, _), st in zip(parsed, styles)]
-    axes[0].legend(handles=handles, fontsize=8.5, frameon=False, loc="upper left",
-                   handlelength=3.2)
+    fig.legend(handles=handles, fontsize=9, frameon=False, loc="lower center", ncol=len(handles),
+               handlelength=3.2, bbox_to_anchor=(0.5, 0.0))  # below the panels, off the curves
     return _finish(fig, out, dpi)
 
 
@@ -695,8 +700,8 @@ def stress_extremes(n_values, table, pressure: bool = False, out=None, ax=None,
             raise InputError(f"table[{key!r}]: min {lo.shape} and max {hi.shape} must match n_values {n.shape}")
         data[pop] = (lo, hi)
     if ax is None:
-        fig = _new_figure((5.0, 3.8))
-        ax = fig.add_axes([0.15, 0.13, 0.82, 0.8])
+        fig = _new_figure((5.0, 4.6))
+        ax = fig.add_axes([0.15, 0.3, 0.82, 0.66])
     fig = ax.figure
     thick, thin = 2.4, 1.0
     for pop in POPULATIONS:
@@ -722,7 +727,9 @@ def stress_extremes(n_values, table, pressure: bool = False, out=None, ax=None,
                 Line2D([], [], color="0.2", lw=thin, label="min"),
                 Line2D([], [], color=_TENSILE_COLOR, lw=1.6, label="tensile end"),
                 Line2D([], [], color=_COMPRESSIVE_COLOR, lw=1.6, label="compressive end")]
-    ax.legend(handles=handles, fontsize=7.5, frameon=False, ncol=2, loc="best", handlelength=2.6)
+    # below the axes (under the x label), where it cannot cover a curve
+    ax.legend(handles=handles, fontsize=7.5, frameon=False, ncol=4, loc="upper center",
+              bbox_to_anchor=(0.5, -0.16), handlelength=2.6)
     ax.tick_params(labelsize=9)
     return _finish(fig, out, dpi)
 

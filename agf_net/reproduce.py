@@ -134,10 +134,12 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
             fr = _frame_at(results[beta], n)
             if fr is not None:
                 series.append((n, fr.stress, fr.network.state))
-        F.sorted_stress(series, pressure=pressure, out=figdir / name)
+        F.sorted_stress(series, pressure=pressure, out=figdir / name,
+                        title=f"{F.beta_label(beta)}: particle {'pressure' if pressure else 'stress'} "
+                              "sorted within each population")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(10, 4))
+    fig = Figure(figsize=(10, 4.8))
     axes = fig.subplots(1, 2)
     for ax, beta, pressure in ((axes[0], 1e4, False), (axes[1], -1e4, True)):
         n_values, table = _table(results[beta])
