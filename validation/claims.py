@@ -35,7 +35,7 @@ NS = [25, 50, 75, 100, 125, 141]
 METRICS = [
     ("mean_constricted_neighbors", "constricted neighbours of a constricted disk"),
     ("frac_neighbors_3plus", "fraction with >= 3 constricted neighbours"),
-    ("branch_fraction", "branch fraction (degree >= 3)"),
+    # (the table's ``branch_fraction`` is this same number: not shown twice)
     ("mean_asphericity", "mean asphericity of components (size >= 3)"),
     ("bond_order_cos2", "<cos 2 theta> of c-c bonds (x-alignment)"),
     ("largest_fraction", "largest component / n"),
@@ -125,6 +125,8 @@ def figures(rows, out_metrics: Path, out_nstar: Path):
                             label=f"β = {beta:g}")
         ax.set_title(label, fontsize=9)
         ax.set_xlabel("n (constricted)")
+    for ax in axes[len(METRICS):]:
+        ax.set_axis_off()
     axes[0].legend(fontsize=8)
     fig.suptitle("Chain vs cluster metrics: ensemble means with 95% confidence intervals")
     fig.tight_layout()
@@ -135,11 +137,20 @@ def figures(rows, out_metrics: Path, out_nstar: Path):
     for beta in BETAS:
         v = [x if isinstance(x, float) and math.isfinite(x) else 160.0 for x in per_run(rows, beta, "n_star")]
         data.append(v); labels.append(f"{beta:g}")
-    ax.boxplot(data, tick_labels=labels, showmeans=True)
+    from matplotlib.lines import Line2D
+
+    # the runs are drawn as jittered points, so the boxes draw no outlier circles of their own
+    ax.boxplot(data, tick_labels=labels, showmeans=True, showfliers=False,
+               meanprops=dict(marker="^", markerfacecolor="tab:green", markeredgecolor="tab:green"))
     for k, v in enumerate(data, start=1):
         ax.scatter(np.full(len(v), k) + np.random.default_rng(k).uniform(-0.15, 0.15, len(v)), v, s=8,
                    color="k", alpha=0.5, zorder=3)
     ax.axhline(141, color="gray", lw=0.8, ls="--")
+    ax.legend(handles=[Line2D([], [], color="k", marker="o", ls="", ms=3, alpha=0.5, label="one run"),
+                       Line2D([], [], color="tab:green", marker="^", ls="", label="mean"),
+                       Line2D([], [], color="tab:orange", label="median (box: quartiles)"),
+                       Line2D([], [], color="gray", lw=0.8, ls="--", label="end of the runs, n = 141")],
+              fontsize=7.5, frameon=False, loc="center right")  # the empty corner under beta < 0
     ax.set_xlabel("β")
     ax.set_ylabel("percolation onset n*  (160 = not by the end of the run)")
     ax.set_title("Onset of an x-wrapping constricted component")

@@ -34,9 +34,6 @@ sys.path.insert(0, str(HERE))
 from claims import BETAS, METRICS, load_table, mean_ci  # noqa: E402
 
 N_SHOWN = (50, 100, 141)
-# ``branch_fraction`` is ``frac_neighbors_3plus`` by definition (an alias kept in the metrics for
-# the INTERFACES summary); comparing both would count one difference twice.
-COMPARED = [(key, label) for key, label in METRICS if key != "branch_fraction"]
 
 
 def paired(ref_rows, rows, beta, n, key):
@@ -64,7 +61,7 @@ def compare(ref_rows, rows, ns=N_SHOWN) -> tuple[list[str], int, int, int]:
     lines = ["| beta | n | metric | default window | other window | paired difference (95 % CI) |",
              "|---|---|---|---|---|---|"]
     total = with_ci = excluded = 0
-    cases = [(key, label, n) for key, label in COMPARED for n in ns] + [("n_star", "percolation onset n*", None)]
+    cases = [(key, label, n) for key, label in METRICS for n in ns] + [("n_star", "percolation onset n*", None)]
     for beta in BETAS:
         for key, label, n in cases:
             a, b = paired(ref_rows, rows, beta, n, key)
