@@ -10,7 +10,7 @@ from claims import BETAS, METRICS  # noqa: E402
 
 
 def write_table(path, shift=0.0, seeds=8):
-    keys = [k for k, _ in METRICS]
+    keys = [k for k, _ in METRICS] + ["branch_fraction"]  # real tables also hold the alias
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=["run_id", "packing.seed", "activity.beta", "n_requested", "n_star"] + keys)
         w.writeheader()
@@ -59,8 +59,9 @@ def test_chosen_snapshots_and_no_alias_double_count(tmp_path, capsys):
                     "--title", "N = 5000"]) == 0
     text = out.read_text()
     rows = [ln for ln in text.splitlines() if ln.startswith("| 1") or ln.startswith("| -") or ln.startswith("| 0")]
-    # one n, the metrics without the branch-fraction alias, plus n*, for each of the five betas
-    assert len(rows) == len(BETAS) * (len(METRICS) - 1 + 1)
+    # one n, the metrics (the table's branch-fraction alias is not among them), plus n*, per beta
+    assert "branch_fraction" not in [k for k, _ in METRICS]
+    assert len(rows) == len(BETAS) * (len(METRICS) + 1)
     assert "branch fraction" not in text and "(N = 5000)" in text.splitlines()[0]
     assert sum("CI excludes 0" in ln for ln in rows) == 1 and "appear at 1 n" in text
     assert wc.main([str(shifted), "--reference", str(ref), "--out", str(tmp_path / "x.md"), "--n", "a,1"]) == 2
