@@ -266,7 +266,7 @@ def draw_analysis_figure(result: dict, path) -> None:
     a.set_ylim(-1, 1)
     a.set_xlabel("n (constricted)")
     a.legend(fontsize=8)
-    a.set_title("shape and orientation (non-percolating)")
+    a.set_title("orientation (all c-c bonds); shapes (non-wrapping components)", fontsize=9)
     fig.suptitle(Path(result["run_dir"]).name)
     atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110), suffix=".png")
 

@@ -238,7 +238,51 @@ def test_mixed_snapshot_distribution_and_inactive_disks():
     assert m["frac_neighbors_2"] == pytest.approx(9 / 12)     # 3 chain interior + 6 ring
     assert m["frac_neighbors_1"] == pytest.approx(2 / 12)
     assert m["n_shape_components"] == 2
+    # largest component over the constricted count (not N); <cos 2 theta> over the 10 c-c bonds
+    # only (4 along x, 6 of the hexagon's ring summing to 0), not the bonds to the inactive centre
+    # or the active disk 13 (which would give 4 / 18)
+    assert m["largest_fraction"] == pytest.approx(6 / 12)
+    assert m["n_cc_bonds"] == 10 and m["bond_order_cos2"] == pytest.approx(0.4)
     json.dumps(m, allow_nan=False)
+
+
+@pytest.mark.parametrize("angle", [30.0, 150.0])
+def test_tilted_chain_across_the_boundary(angle):
+    """A straight chain at 30 or 150 degrees to x that crosses x = 0: bond vectors by minimum image
+    (<cos 2 theta> = cos 60 = 0.5), principal axis folded into [0, 90] (30 degrees for both)."""
+    t = math.radians(angle)
+    pos = [((L - 1.5 + i * math.cos(t)) % L, 4.0 + i * math.sin(t)) for i in range(5)]
+    m = snapshot_metrics(make_net(pos, chain_bonds(5)))
+    assert m["bond_order_cos2"] == pytest.approx(0.5)
+    assert m["mean_axis_angle_deg"] == pytest.approx(30.0) and m["mean_axis_cos2"] == pytest.approx(0.5)
+    assert m["mean_asphericity"] == pytest.approx(1.0)
+
+
+def test_asphericity_of_a_rectangle_by_hand():
+    """Four disks at the corners of a 2 x 1 rectangle: gyration eigenvalues 1 and 1/4, asphericity
+    ((1 - 1/4) / (1 + 1/4))^2 = 0.36, axis along x."""
+    pos = [(4.0, 4.0), (6.0, 4.0), (6.0, 5.0), (4.0, 5.0)]
+    m = snapshot_metrics(make_net(pos, [(0, 1), (1, 2), (2, 3), (0, 3)]), include_components=True)
+    (c,) = m["components"]
+    assert c["asphericity"] == pytest.approx(0.36) and c["rg"] == pytest.approx(math.sqrt(1.25))
+    assert c["axis_angle_deg"] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_shapes_use_the_snapshot_own_shifts():
+    """A graph built with another snapshot's shifts (valid for winding) gives the same shapes: a
+    hexagon across x = 0 whose disk 1 crossed the boundary between the two snapshots."""
+    pos, bonds = hexagon(center=(0.3, 5.0))
+    a = make_net([(x % L, y) for x, y in pos], bonds)
+    moved = a.pos.copy()
+    moved[0, 0] = (moved[0, 0] - 0.4) % L  # the centre crosses x = 0 (0.3 -> 9.9)
+    b = a.with_positions(moved)
+    own = snapshot_metrics(b, include_components=True)
+    foreign = snapshot_metrics(b, g=constricted_graph(b, images=a.bond_images()), include_components=True)
+    assert not np.array_equal(a.bond_images(), b.bond_images())
+    assert own["mean_asphericity"] < 1e-3 and own["components"][0]["rg"] < 1.0  # the compact hexagon
+    for key in ("mean_asphericity", "mean_axis_cos2", "bond_order_cos2", "percolates"):
+        assert foreign[key] == own[key], key
+    assert foreign["components"][0]["rg"] == own["components"][0]["rg"]
 
 
 def test_no_constricted_disks_and_json_types():

@@ -172,7 +172,11 @@ def report(rows, path: Path, seconds: float | None, packings: int):
          "beta = 0 at the same n." + (f" Wall time of the ensemble: {seconds:.0f} s." if seconds else ""), "",
          "Regenerate: `.venv/bin/python validation/claims.py` (ensemble + report) or "
          "`--report-only`.", ""]
-    L += ["## Metrics by beta and n", ""]
+    L += ["## Metrics by beta and n", "",
+          "The shape metric (mean asphericity) is averaged over the components that do not wrap "
+          "around the box: a component that percolates has no unwrapped shape. Once the runs at "
+          "beta = 1e4 percolate (median n* above), it describes their remaining fragments, not the "
+          "spanning chain network.", ""]
     for key, label in METRICS:
         L += [f"**{label}** (`{key}`)", "", "| n | " + " | ".join(f"β={b:g}" for b in BETAS) + " |",
               "|---|" + "---|" * len(BETAS)]

@@ -58,9 +58,11 @@ def constricted_graph(net: Network, images: np.ndarray | None = None) -> nx.Grap
     images : (M, 2) int, optional
         Image shifts of ``net.bonds`` (same convention as
         :meth:`Network.bond_images`); default: computed from ``net.pos``.
-        Passing the shifts of another snapshot of the same network is valid:
-        shifts differ only by disks that crossed a periodic boundary, a gauge
-        change that leaves the winding of every cycle unchanged.
+        Passing the shifts of another snapshot of the same network is valid for
+        connectivity and winding: shifts differ only by disks that crossed a
+        periodic boundary, a gauge change that leaves the winding of every cycle
+        unchanged.  (Shapes need shifts consistent with the positions:
+        :func:`component_metrics` uses the network's own for them.)
 
     Returns
     -------
@@ -69,7 +71,8 @@ def constricted_graph(net: Network, images: np.ndarray | None = None) -> nx.Grap
         ones included.  Edge ``(i, j)`` attributes: ``shift`` (tuple of two
         ints, oriented ``min(i, j) -> max(i, j)``) and ``bond`` (row index in
         ``net.bonds``).  Graph attributes: ``box`` (the :class:`Box`),
-        ``n_disks`` (N).
+        ``n_disks`` (N), ``positions`` (``net.pos`` when the shifts are its own,
+        else None).
 
     Raises
     ------
@@ -82,12 +85,13 @@ def constricted_graph(net: Network, images: np.ndarray | None = None) -> nx.Grap
     ``k`` constricted disks and ``e`` constricted-constricted bonds.
     """
     mask = constricted_mask(net)
-    if images is None:
+    own = images is None
+    if own:
         images = net.bond_images()
     images = np.asarray(images)
     if images.shape != (net.n_bonds, 2):
         raise InputError(f"bond images must have shape ({net.n_bonds}, 2), got {images.shape}")
-    g = nx.Graph(box=net.box, n_disks=net.n)
+    g = nx.Graph(box=net.box, n_disks=net.n, positions=net.pos if own else None)
     g.add_nodes_from(np.flatnonzero(mask).tolist())
     if net.n_bonds:
         i, j = net.bonds[:, 0], net.bonds[:, 1]

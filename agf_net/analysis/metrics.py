@@ -147,6 +147,9 @@ def component_metrics(net: Network, g: nx.Graph | None = None) -> list[dict]:
     require_state(net)
     if g is None:
         g = constricted_graph(net)
+    # shapes unwrap the positions by the shifts: those of another snapshot (valid for winding)
+    # would put a disk that crossed the boundary since then one box length away
+    shape_g = g if g.graph.get("positions") is net.pos else constricted_graph(net)
     comps = components(g)
     diams = hop_diameters(g, comps)
     out = []
@@ -166,6 +169,8 @@ def component_metrics(net: Network, g: nx.Graph | None = None) -> list[dict]:
                "rg": None, "asphericity": None, "axis_angle_deg": None, "axis_cos2": None}
         if rec["shape_defined"]:
             idx = np.asarray(comp)
+            if shape_g is not g:
+                off, _ = component_offsets(shape_g, comp)
             xy = net.box.unwrap(net.pos[idx], np.array([off[u] for u in comp], dtype=np.float64))
             sd = shape_descriptors(gyration_tensor(xy))
             rec.update(rg=_num(sd["rg"]), asphericity=sd["asphericity"],
