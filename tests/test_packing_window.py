@@ -89,3 +89,21 @@ def test_bad_file_exits_2(tmp_path, capsys):
     assert pw.main([str(bad), "--out", str(out), "--figure", str(tmp_path / "x.png")]) == 2
     assert "packing_window:" in capsys.readouterr().err
     assert not out.exists() and not (tmp_path / "x.png").exists()
+
+
+def test_plot_only_redraws_from_the_table(run64, tmp_path, capsys):
+    """--plot-only draws the figure from a table the script wrote (no checkpoints), the same rows;
+    a damaged table exits 2 with one line and draws nothing."""
+    out, fig = tmp_path / "w.csv", tmp_path / "w.png"
+    _, files, _ = run64
+    assert pw.main([*map(str, files), "--out", str(out), "--figure", str(tmp_path / "first.png")]) == 0
+    assert pw.main(["--plot-only", "--out", str(out), "--figure", str(fig)]) == 0
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rows = pw.read_table(out)
+    assert [r["certified"] for r in rows] == [r["certified"] == "True" for r in csv.DictReader(open(out))]
+    bad = tmp_path / "bad.csv"
+    bad.write_text(out.read_text().replace("True", "maybe", 1).replace("False", "maybe", 1))
+    capsys.readouterr()
+    assert pw.main(["--plot-only", "--out", str(bad), "--figure", str(tmp_path / "no.png")]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1 and not (tmp_path / "no.png").exists()
+    assert pw.main(["--out", str(out)]) == 2

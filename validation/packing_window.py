@@ -18,6 +18,7 @@ Usage::
     python validation/packing_window.py --reference validation/_work/ck50k/n50000_seed1_trial11.npz \\
         --reference /tmp/ck5k/n5000_seed1_trial11.npz  /tmp/ck5k/*.npz validation/_work/ck50k/*.npz \\
         /tmp/ckw6/*.npz [--out validation/packing_window.csv] [--figure validation/packing_window.png]
+    python validation/packing_window.py --plot-only      # redraw the figure from the committed table
 
 Each file's run is its directory; the cumulative seconds add up the ``seconds`` of the files of
 that directory up to the trial.  The checkpoint of the trial a run was resumed from records only
@@ -108,6 +109,19 @@ def _series(r) -> tuple:
     return r["run"], r.get("n"), r.get("seed")
 
 
+def read_table(path: Path) -> list[dict]:
+    """The rows of a table this script wrote, with the types :func:`plot` uses."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    for r in rows:
+        r["n"], r["trial"] = int(r["n"]), int(r["trial"])
+        r["seed"] = None if r["seed"] in ("", "None") else int(r["seed"])
+        if r["certified"] not in ("True", "False"):
+            raise ValueError(f"certified must be True or False, got {r['certified']!r}")
+        r["certified"] = r["certified"] == "True"
+    return rows
+
+
 def plot(rows: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -148,7 +162,7 @@ def plot(rows: list[dict], path: Path) -> None:
     ax1.set_title("cost (filled: certified, open: not)")
     ax1.legend(fontsize=7)
     ax2.set_yscale("log")
-    ax2.set_ylabel("bonds differing from the reference / its bonds (0 drawn at 1e-6)")
+    ax2.set_ylabel("differing bonds / reference bonds\n(0 drawn at 1e-6)")
     ax2.set_title("bond network against the default-window state")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -157,7 +171,9 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("files", nargs="+", type=Path, help="bench_packing.py --checkpoint files")
+    ap.add_argument("files", nargs="*", type=Path, help="bench_packing.py --checkpoint files")
+    ap.add_argument("--plot-only", action="store_true",
+                    help="redraw --figure from the table --out wrote (no checkpoints needed)")
     ap.add_argument("--reference", type=Path, action="append", default=[],
                     help="state whose bond network the files of its N and seed are compared with (repeatable)")
     here = Path(__file__).resolve().parent
@@ -166,6 +182,18 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=here / "packing_window.csv")
     ap.add_argument("--figure", type=Path, default=here / "packing_window.png")
     args = ap.parse_args(argv)
+    if args.plot_only:
+        try:
+            rows = read_table(args.out)
+        except (OSError, KeyError, ValueError) as exc:
+            print(f"packing_window: cannot read {args.out}: {exc}", file=sys.stderr)
+            return 2
+        plot(rows, args.figure)
+        print(f"wrote {args.figure} from {args.out}")
+        return 0
+    if not args.files:
+        print("packing_window: name checkpoint files (or --plot-only)", file=sys.stderr)
+        return 2
     try:
         resumed = {p.resolve() for p in args.resumed}
         refs = {}
