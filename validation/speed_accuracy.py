@@ -379,7 +379,17 @@ def main(argv=None):
     ap.add_argument("--n-target", type=int, default=100)
     ap.add_argument("--no-5000", action="store_true")
     ap.add_argument("--out", default=str(HERE / "speed_accuracy"))
+    ap.add_argument("--plot-only", action="store_true",
+                    help="redraw OUT.png from the aggregate rows of OUT.csv (nothing is run)")
     args = ap.parse_args(argv)
+    if args.plot_only:
+        try:
+            agg = read_aggregates(Path(args.out + ".csv"))
+        except (OSError, KeyError, ValueError) as exc:
+            print(f"speed_accuracy: cannot read {args.out}.csv: {exc}", file=sys.stderr)
+            return 2
+        plot(Path(args.out + ".png"), agg, None)
+        return 0
     budget = Budget(args.budget)
     try:
         import lammps  # noqa: F401
@@ -768,6 +778,34 @@ def write_csv(path, rows, notes, args):
     log(f"wrote {path} and {meta}")
 
 
+def read_aggregates(path: Path) -> list[dict]:
+    """The ``beta = all`` rows of a table this script wrote, with the types :func:`plot` uses."""
+    with open(path, newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["beta"] == "all"]
+    if not rows:
+        raise ValueError("no aggregate (beta = all) rows")
+    out = []
+    for r in rows:
+        a = {"method": r["method"], "tolerance": r["tolerance"], "N": int(r["N"]),
+             "seconds": float(r["seconds"]), "seconds_estimated": r["seconds_estimated"] == "True"}
+        if r["stress_error"] != "":
+            a["stress_error"] = float(r["stress_error"])
+        if r["sequence_agreement"] != "":
+            a["sequence_agreement"] = float(r["sequence_agreement"])
+            a["agreement_lower_bound"] = r["agreement_lower_bound"] == "True"
+        out.append(a)
+    return out
+
+
+def _stagger(placed: list, x: float, y: float, log_y: bool) -> int:
+    """Vertical label offset (points) that keeps a label off the labels already placed near
+    ``(x, y)`` (within 0.3 decades in x, a label's length, and 0.15 decades, or 0.04, in y)."""
+    near = sum(1 for px, py in placed if abs(math.log10(px / x)) < 0.3
+               and (abs(math.log10(py / y)) < 0.15 if log_y else abs(py - y) < 0.04))
+    placed.append((x, y))
+    return 3 - 9 * near
+
+
 def plot(path, agg, rows):
     import matplotlib
     matplotlib.use("Agg")
@@ -779,6 +817,7 @@ def plot(path, agg, rows):
              "lammps-cg": ("X", "C7")}
     fig, axes = plt.subplots(1, 2, figsize=(14, 6))
     floor = 1e-16
+    placed = ([], [])  # labels already drawn per panel, for _stagger
     for a in agg:
         mk, col = style.get(a["method"], ("x", "k"))
         face = col if a["N"] == 512 else "none"
@@ -788,7 +827,8 @@ def plot(path, agg, rows):
         err = a.get("stress_error")
         if err is not None:
             axes[0].scatter([x], [max(err, floor)], marker=mk, facecolors=face, edgecolors=col, s=70)
-            axes[0].annotate(label, (x, max(err, floor)), fontsize=7, xytext=(5, 3), textcoords="offset points")
+            dy = _stagger(placed[0], x, max(err, floor), True)
+            axes[0].annotate(label, (x, max(err, floor)), fontsize=7, xytext=(5, dy), textcoords="offset points")
         if "sequence_agreement" in a:
             y = a["sequence_agreement"]
             axes[1].scatter([x], [y], marker=mk, facecolors=face, edgecolors=col, s=70)
@@ -796,7 +836,7 @@ def plot(path, agg, rows):
                 axes[1].annotate("", xy=(x, min(y + 0.12, 1.0)), xytext=(x, y),
                                  arrowprops=dict(arrowstyle="->", color=col))
             axes[1].annotate(label + (" (>=)" if a.get("agreement_lower_bound") else ""), (x, y), fontsize=7,
-                             xytext=(5, -9 if a["N"] == 5000 else 3), textcoords="offset points")
+                             xytext=(5, _stagger(placed[1], x, y, False)), textcoords="offset points")
     handles = [Line2D([], [], marker=mk, color=col, ls="", label=m) for m, (mk, col) in style.items()]
     handles.append(Line2D([], [], marker="o", color="k", mfc="none", ls="", label="open: N = 5000"))
     axes[0].legend(handles=handles, fontsize=8, loc="center left")
