@@ -36,6 +36,7 @@ import csv
 import json
 import math
 import sys
+import textwrap
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -455,10 +456,10 @@ def write_outputs(args, md_out, w0, newton_res, curves, elapsed):
     cols = ["C2" if r["outcome"] == "converged" else "C3" for r in fire]
     a.barh(y, [max(r["steps"], 1) for r in fire], color=cols)
     a.set_yticks(y)
-    a.set_yticklabels([r["case"][:48] for r in fire], fontsize=7)
+    a.set_yticklabels([textwrap.fill(r["case"], 40) for r in fire], fontsize=6.5)  # wrapped, not cut
     a.set_xscale("log")
-    a.set_xlabel("FIRE steps (ftol 1e-10; green: converged to Newton's minimum; red: not converged, or converged "
-                 "to another minimum)", fontsize=8)
+    a.set_xlabel("FIRE steps (ftol 1e-10)\ngreen: converged to Newton's minimum; red: not converged, or "
+                 "converged to another minimum", fontsize=8)
     a.set_title("B. FIRE settings")
     a.invert_yaxis()
 
@@ -493,7 +494,7 @@ def write_outputs(args, md_out, w0, newton_res, curves, elapsed):
     a.set_xlabel("constricted disks n")
     a.set_ylabel("max |sigma - sigma_newton| (same configuration)")
     a.set_title("D. linear variants: solid one Newton step, dashed linear-elastic")
-    a.legend(fontsize=6, ncol=2)
+    a.legend(fontsize=6, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.12))  # off the curves
     for x in ax.ravel():
         x.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
