@@ -2,14 +2,19 @@
 
 Five runs on one packing (N = 512, seed 1): beta = 1e4, 10, 0, -10, -1e4, each
 to n = 141 (Fig. 4) or until the stop rule, with snapshots at n = 25, 50, 75,
-100, 141.  Writes one run directory per beta, the figures of Figs. 3, 4, 5, 7,
+100, 141.  Writes one run directory per beta, the figures of Figs. 3, 4, 5, 6(c), 7,
 8 and 9 and Movies 1 and 2 as GIFs, and ``report.md`` with what was run and
-how long it took.
+how long it took.  Fig. 6(c) is one straight chain of four constricted disks in the
+relaxed packing, with the mean stress of the chain, of the disks alongside it and of
+those beyond its ends (:func:`chain_neighbourhood`).
 """
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
+
+import numpy as np
 
 from . import figures as F
 from .cli import EXIT_OK, extra_command, print_json
@@ -64,6 +69,70 @@ def _movies(jobs, results):
         futures = [pool.submit(_movie, path, frames_of(beta), mode) for path, beta, mode in jobs]
         for f in futures:
             f.result()
+
+
+def straight_chain(net, k: int = 4, max_angle: float = 25.0) -> list[int]:
+    """``k`` bonded active disks in a nearly straight line along x, nearest the box centre.
+
+    From each active disk, the chain is extended k - 1 times to the bonded active disk whose
+    bond is closest to the +x direction (within ``max_angle`` degrees); of the chains found,
+    the one whose middle is nearest the centre of the box (minimum image in x) is returned.
+    ``[]`` when there is none.
+    """
+    from .network import ACTIVE
+
+    active = net.state == ACTIVE
+    nbrs = [[] for _ in range(net.n)]
+    for i, j in net.bonds:
+        nbrs[i].append(j)
+        nbrs[j].append(i)
+    centre = 0.5 * np.asarray(net.box.lengths)
+    best, best_d = [], math.inf
+    for start in np.flatnonzero(active):
+        chain = [int(start)]
+        while len(chain) < k:
+            a = chain[-1]
+            cand = []
+            for b in nbrs[a]:
+                if active[b] and b not in chain:
+                    d = net.box.minimum_image(net.pos[b] - net.pos[a])
+                    angle = abs(math.degrees(math.atan2(d[1], d[0])))
+                    if angle <= max_angle:
+                        cand.append((angle, int(b)))
+            if not cand:
+                break
+            chain.append(min(cand)[1])
+        if len(chain) < k:
+            continue
+        mid = net.pos[chain[0]] + 0.5 * net.box.minimum_image(net.pos[chain[-1]] - net.pos[chain[0]])
+        dist = float(np.hypot(*net.box.minimum_image(mid - centre)))
+        if dist < best_d:
+            best, best_d = chain, dist
+    return best
+
+
+def chain_neighbourhood(net, chain: list[int], stress: np.ndarray, reach: float = 1.6) -> dict:
+    """Mean stress of a constricted chain, of the disks alongside it and of those beyond its ends
+    (paper, Sec. IV.B and Fig. 6(c): the chain tensile, its sides compressed, its ends tensile).
+
+    Neighbours are the non-chain disks within ``reach`` of a chain disk; a neighbour is "beyond
+    an end" when its projection on the chain's axis lies outside the chain's extent, and
+    "alongside" otherwise.
+    """
+    p0 = net.pos[chain[0]]
+    rel = net.box.minimum_image(net.pos - p0)  # every disk relative to the first chain disk
+    axis = rel[chain[-1]] / np.linalg.norm(rel[chain[-1]])
+    t = rel @ axis
+    lo, hi = t[chain].min(), t[chain].max()
+    near = np.zeros(net.n, bool)
+    for c in chain:
+        near |= np.hypot(*net.box.minimum_image(net.pos - net.pos[c]).T) < reach
+    near[chain] = False
+    ends = near & ((t < lo) | (t > hi))
+    side = near & ~ends
+    return {"chain": float(np.mean(stress[chain])), "alongside": float(np.mean(stress[side])),
+            "beyond_ends": float(np.mean(stress[ends])), "n_alongside": int(side.sum()),
+            "n_beyond_ends": int(ends.sum())}
 
 
 def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) -> dict:
@@ -127,6 +196,21 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
         fr = _frame_at(results[beta], 100) or results[beta].final
         maps.append((f"{F.beta_label(beta)}, n = {fr.n}", fr.network, fr.stress))
     F.stress_map(maps, out=figdir / "fig5_stress_maps.png")
+    # Fig. 6(c): the stress around one straight chain of four constricted disks in the relaxed
+    # packing (constricted together, then relaxed), and its sign pattern
+    from .mechanics import particle_stress
+    from .network import constrict
+    from .solvers import relax
+
+    eq0 = results[BETAS[0]].frames[0].network
+    chain = straight_chain(eq0, 4)
+    chain_numbers = None
+    if chain:
+        c = relax(constrict(eq0, chain, base["activity"]["constriction_factor"]), ftol=base["run"]["ftol"],
+                  raise_on_failure=True).network
+        sc = particle_stress(c)
+        chain_numbers = chain_neighbourhood(c, chain, sc)
+        F.stress_map([(f"four constricted disks {chain}", c, sc)], out=figdir / "fig6c_chain_stress.png")
     for beta, name, pressure in ((1e4, "fig7_sorted_stress.png", False),
                                  (-1e4, "fig8_sorted_pressure.png", True)):
         series = []
@@ -164,6 +248,14 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
         sec, s = timings[beta]
         lines.append(f"| {beta:g} | {s['stop_reason']} | {s['n']} | {s['steps']} ({s['idle_steps']}) | "
                      f"{s['equilibria']} | {sec:.2f} | {s['ms_per_equilibrium_step']:.2f} |")
+    if chain_numbers is not None:
+        cn = chain_numbers
+        lines += ["", f"Fig. 6(c), a straight chain of four constricted disks {chain} (relaxed): mean stress "
+                  f"{cn['chain']:+.3f} on the chain, {cn['alongside']:+.3f} on the {cn['n_alongside']} disks "
+                  f"alongside it, {cn['beyond_ends']:+.3f} on the {cn['n_beyond_ends']} beyond its ends "
+                  "(the paper: tensile, compressed, tensile)."]
+    else:
+        lines += ["", "Fig. 6(c): no straight chain of four bonded active disks along x was found."]
     lines += ["", f"Set-up (packing + bonds): {t_setup:.1f} s; runs: {t_runs:.1f} s; figures and movies: "
               f"{t_fig:.1f} s; total {total:.1f} s.", "",
               "Figures: " + ", ".join(sorted(p.name for p in figdir.iterdir())), ""]

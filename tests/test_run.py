@@ -482,3 +482,25 @@ def test_sigterm_handler_only_where_sigterm_would_kill():
         assert signal.getsignal(signal.SIGTERM) is cli._terminate
     finally:
         signal.signal(signal.SIGTERM, before)
+
+
+def test_fig6c_chain_of_four_is_tensile_with_compressed_sides(net64):
+    """The paper's Sec. IV.B mechanism on the 64-disk network: a straight chain of four constricted
+    disks is tensile, the disks alongside it compressed, those beyond its ends tensile."""
+    from agf_net.network import constrict
+    from agf_net.reproduce import chain_neighbourhood, straight_chain
+    from agf_net.solvers import relax
+
+    eq = relax(_stateful(net64), ftol=1e-12).network
+    chain = straight_chain(eq, 4)
+    assert len(chain) == 4 == len(set(chain)) and all(eq.state[chain] == ACTIVE)
+    bonds = set(map(tuple, eq.bonds.tolist()))
+    for a, b in zip(chain, chain[1:]):
+        assert (min(a, b), max(a, b)) in bonds
+        d = eq.box.minimum_image(eq.pos[b] - eq.pos[a])
+        assert abs(np.degrees(np.arctan2(d[1], d[0]))) <= 25.0
+    c = relax(constrict(eq, chain, 0.6), ftol=1e-12)
+    assert c.converged
+    m = chain_neighbourhood(c.network, chain, mech.particle_stress(c.network))
+    assert m["chain"] > 0 and m["alongside"] < 0 and m["beyond_ends"] > 0, m
+    assert m["n_alongside"] > 0 and m["n_beyond_ends"] > 0
