@@ -130,9 +130,12 @@ def chain_neighbourhood(net, chain: list[int], stress: np.ndarray, reach: float 
     near[chain] = False
     ends = near & ((t < lo) | (t > hi))
     side = near & ~ends
-    return {"chain": float(np.mean(stress[chain])), "alongside": float(np.mean(stress[side])),
-            "beyond_ends": float(np.mean(stress[ends])), "n_alongside": int(side.sum()),
-            "n_beyond_ends": int(ends.sum())}
+
+    def mean(mask):  # nan for an empty group (e.g. a chain at the free edge), without a warning
+        return float(np.mean(stress[mask])) if np.any(mask) else math.nan
+
+    return {"chain": float(np.mean(stress[chain])), "alongside": mean(side), "beyond_ends": mean(ends),
+            "n_alongside": int(side.sum()), "n_beyond_ends": int(ends.sum())}
 
 
 def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) -> dict:
