@@ -264,7 +264,8 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
             ties = int(np.sum(r == nw["bond_cutoff"] * 0.5 * (diam[bonds[:, 0]] + diam[bonds[:, 1]])))
     try:
         net = Network(pos, diam, bonds, new_box, meta={"source": str(path), "source_index": keep})
-        reject_coincident(net)
+        if not is_network:  # a network file was checked by network_from_arrays already
+            reject_coincident(net)
     except InputError as exc:
         raise InputError(f"packing.source {path}: {exc}") from None
     t_bonds = time.perf_counter()

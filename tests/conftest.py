@@ -52,3 +52,16 @@ def brute_force_mechanics(net):
                 sigma[i] += r / dij - 1.0
                 sigma[j] += r / dij - 1.0
     return E, F, sigma
+
+
+def brute_force_bonds(pos, diam, lengths, periodic=(True, True), cutoff=1.1):
+    """Every pair with ``r <= cutoff * d_ij`` over the images -1, 0, 1 of the periodic directions."""
+    shifts = [(a * lengths[0], b * lengths[1]) for a in ((-1, 0, 1) if periodic[0] else (0,))
+              for b in ((-1, 0, 1) if periodic[1] else (0,))]
+    bonds = set()
+    for i in range(len(pos)):
+        for j in range(i + 1, len(pos)):
+            dij = 0.5 * (diam[i] + diam[j])
+            if any(np.hypot(*(pos[j] + sh - pos[i])) <= cutoff * dij for sh in shifts):
+                bonds.add((i, j))
+    return bonds

@@ -11,19 +11,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
 pytest.importorskip("sksparse.cholmod")
 
 import packing_window as pw  # noqa: E402
-
-
-def brute_force_bonds(pos, diam, L, cutoff=1.1):
-    """Every pair by the minimum image of a fully periodic square box, in plain Python."""
-    n = len(pos)
-    out = set()
-    for i in range(n):
-        for j in range(i + 1, n):
-            d = pos[j] - pos[i]
-            d -= L * np.round(d / L)
-            if np.hypot(*d) <= cutoff * 0.5 * (diam[i] + diam[j]):
-                out.add((i, j))
-    return out
+from conftest import brute_force_bonds  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -53,8 +41,8 @@ def test_trials_against_the_window_state(run64, tmp_path):
     # the bond counts against an independent all-pairs computation, for every trial
     for f, r in zip(files, rows):
         pos, diam, box, _ = pw.load_state(f)
-        ref = brute_force_bonds(*pw.load_state(files[-1])[:2], box.lengths[0]) if f == files[0] else ref
-        mine = brute_force_bonds(pos, diam, box.lengths[0])
+        ref = brute_force_bonds(*pw.load_state(files[-1])[:2], box.lengths) if f == files[0] else ref
+        mine = brute_force_bonds(pos, diam, box.lengths)
         assert int(r["bonds"]) == len(mine)
         assert (int(r["bonds_missing"]), int(r["bonds_extra"])) == (len(ref - mine), len(mine - ref))
 

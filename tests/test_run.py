@@ -12,7 +12,7 @@ from agf_net.io import read_events as _read_events
 from agf_net.network import ACTIVE, CONSTRICTED
 from agf_net.run import run_protocol
 from agf_net.scene import load_scene
-from conftest import brute_force_mechanics
+from conftest import brute_force_bonds, brute_force_mechanics
 
 
 def read_events(path):
@@ -176,18 +176,6 @@ def test_events_follow_eq7_with_the_scene_alpha_and_p(net64, beta, alpha, p):
     assert [e.particle for e in res.events] == [i for i, _ in replay]
     np.testing.assert_allclose([e.stress_max for e in res.events], [m for _, m in replay], rtol=1e-14)
 
-
-def brute_force_bonds(pos, diam, lengths, periodic, cutoff):
-    """Every pair with ``r <= cutoff * d_ij`` over the images -1, 0, 1 of the periodic directions."""
-    shifts = [(a * lengths[0], b * lengths[1]) for a in ((-1, 0, 1) if periodic[0] else (0,))
-              for b in ((-1, 0, 1) if periodic[1] else (0,))]
-    bonds = set()
-    for i in range(len(pos)):
-        for j in range(i + 1, len(pos)):
-            dij = 0.5 * (diam[i] + diam[j])
-            if any(np.hypot(*(pos[j] + sh - pos[i])) <= cutoff * dij for sh in shifts):
-                bonds.add((i, j))
-    return bonds
 
 
 @pytest.mark.parametrize("network,stripe", [({}, None),
