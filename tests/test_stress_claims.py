@@ -55,6 +55,16 @@ def test_rows_of_a_small_run_against_its_snapshots(net64):
             assert r["constricted_max"] == pytest.approx(c.max(), abs=1e-12)
         assert r["active_max"] == pytest.approx(s[st == 1].max(), abs=1e-12)
         assert r["all_std"] == pytest.approx(np.std(s), abs=1e-12)
+        # affected inactive disks and their distance to the active region, by brute force (periodic x)
+        s0 = res.snapshots[0].stress
+        moved = np.flatnonzero((st == 0) & (np.abs(fr.stress - s0) > sc.AFFECTED))
+        others = np.flatnonzero(st != 0)
+        d = fr.network.pos[moved][:, None, :] - fr.network.pos[others][None, :, :]
+        Lx = fr.network.box.lengths[0]
+        d[..., 0] -= Lx * np.round(d[..., 0] / Lx)
+        near = np.hypot(d[..., 0], d[..., 1]).min(axis=1) <= sc.BORDER if moved.size else np.zeros(0, bool)
+        assert r["inactive_affected"] == moved.size and r["inactive_affected_border"] == int(near.sum())
+    assert any(r["inactive_affected"] > 0 for r in rows)  # the check above had something to check
     # the run-level tracks: over every equilibrium, not only the snapshots
     pmax = [-e["active"][0] for e in res.extremes]
     assert rows[0]["active_pmax_peak"] == max(pmax) and rows[0]["active_pmax_last"] == pmax[-1]
@@ -77,6 +87,7 @@ def synthetic(paper: bool, packings: int = 8):
                     cmax = (1.5 + n / 100) * jitter if beta > 0 else 0.6 * jitter
                     amax = sa if beta > 0 else 0.5 * jitter
                     std = 0.03 if n == 0 else 0.3 * jitter
+                    aff, bord, imax, ip = 20, 18, (0.2 + n / 200) * jitter, 0.3 * min(n, 75) / 75 * jitter
                 else:
                     slope = 0.01 * jitter if beta < 0 else 0.02 * jitter * 25 / max(n, 25)  # the other way round
                     pc = 0.4 * jitter
@@ -85,9 +96,12 @@ def synthetic(paper: bool, packings: int = 8):
                     cmax = 1.0 * jitter if n % 50 else 1.2 * jitter
                     amax = cmax + 0.1
                     std = 0.03 * jitter
+                    aff, bord, imax, ip = 150, 30, 0.2 * jitter, 0.3 * n / 75 * jitter
                 rows.append({"packing_seed": s, "beta": beta, "n": n, "n_final": 141, "stop_reason": "n_target reached",
                              "constricted_slope": slope if n else math.nan, "active_slope": 0.002,
-                             "constricted_min": -pc if n else math.nan, "active_min": -pa, "inactive_min": -0.5,
+                             "constricted_min": -pc if n else math.nan, "active_min": -pa, "inactive_min": -ip,
+                             "inactive_max": imax, "inactive_count": 250, "inactive_affected": aff,
+                             "inactive_affected_border": bord,
                              "constricted_max": cmax if n else math.nan, "active_max": amax, "all_std": std,
                              "active_max_peak": 0.5 * jitter if paper else 0.5, "n_active_max_peak": 70 if paper else 0,
                              "active_max_last": 0.01 if paper else 0.5, "active_pmax_peak": 0.3,
@@ -98,7 +112,7 @@ def synthetic(paper: bool, packings: int = 8):
 def test_verdicts_follow_the_numbers():
     good = sc.claims(synthetic(True))
     bad = sc.claims(synthetic(False))
-    assert len(good) == len(bad) == 9
+    assert len(good) == len(bad) == 11
     assert all(c["verdict"].startswith(("agrees", "the slopes differ")) for c in good), \
         [c["verdict"] for c in good]
     assert "not constant" not in good[2]["verdict"]

@@ -3,9 +3,13 @@
 ``agf-net reproduce`` draws Figs. 7-9 for one packing and one seed per beta; on that packing two
 of the section's statements are not borne out as written (README).  This script asks the same
 questions of ``--packings`` packings (seeds 1..K, the packings of ``claims.py``) x beta in
-{1e4, 0, -1e4}, each run to n = 141 (or its stop rule), and records at n = 0, 25, 50, 75,
+{1e4, 0, -1e4}, each run to the end of the protocol, and records at n = 0, 25, 50, 75,
 100, 125, 141 the extremes, the spread and the slope of the sorted stresses of each population
 (active, constricted, inactive), and at every equilibrium the active disks' largest stress.
+
+Every run goes on to the end of the protocol (the stop rule, or no active disk left); a row's
+``n`` is the snapshot's name, taken at the first equilibrium with at least ``n`` constricted
+disks (one step can constrict several: ``constricted_count`` is the actual number, up to 3 more).
 
 The slope is the least-squares slope, against the particle index, of the middle 60 % of a
 population's sorted stresses (the "middle, nearly linear, part of the curve" of Sec. IV.C); the
@@ -14,7 +18,7 @@ the reference for what a slope does without stress coordination.
 
 Writes
 
-* ``validation/stress_claims.csv``  one row per run and n
+* ``validation/stress_claims.csv``  one row per run and n (``.seconds``: the run's wall time)
 * ``validation/stress_claims.png``  ensemble means with 95 % intervals vs n
 * ``validation/stress_claims.md``   each statement, its measurable form and the verdict
 
@@ -48,10 +52,13 @@ POPS = ("active", "constricted", "inactive")
 STATE = {"inactive": 0, "active": 1, "constricted": 2}
 MIDDLE = 0.6  # fraction of a sorted population whose slope is taken
 MIN_SLOPE_POINTS = 10  # fewer disks in the middle part: no slope (nan)
+AFFECTED = 0.05  # an inactive disk is "affected" when its stress moved by more than this since n = 0
+BORDER = 2.0  # ... and "on the border" within this distance (small-disk diameters) of an active one
 CSV_OUT = HERE / "stress_claims.csv"
 FIELDS = (["packing_seed", "beta", "n", "n_final", "stop_reason", "n_active_initial",
            "all_std", "active_max_peak", "n_active_max_peak", "active_max_last",
-           "active_pmax_peak", "n_active_pmax_peak", "active_pmax_last"]
+           "active_pmax_peak", "n_active_pmax_peak", "active_pmax_last",
+           "inactive_affected", "inactive_affected_border"]
           + [f"{p}_{q}" for p in POPS for q in ("count", "min", "max", "slope")])
 
 
@@ -102,6 +109,22 @@ def frame_row(stress, state) -> dict:
     return row
 
 
+def inactive_response(net, stress, stress0) -> dict:
+    """Inactive disks whose stress moved by more than ``AFFECTED`` since n = 0, and how many of
+    them lie within ``BORDER`` of a non-inactive disk (minimum image, current positions)."""
+    from scipy.spatial import cKDTree
+
+    state = np.asarray(net.state)
+    moved = (state == STATE["inactive"]) & (np.abs(np.asarray(stress) - np.asarray(stress0)) > AFFECTED)
+    others = state != STATE["inactive"]
+    if not moved.any() or not others.any():
+        return {"inactive_affected": int(moved.sum()), "inactive_affected_border": 0}
+    pos, box = net.box.kdtree_boxsize(net.pos)  # wrapped along periodic axes; 0 = free axis
+    tree = cKDTree(pos[others], boxsize=box)
+    dist, _ = tree.query(pos[moved])
+    return {"inactive_affected": int(moved.sum()), "inactive_affected_border": int(np.sum(dist <= BORDER))}
+
+
 def run_rows(seed: int, beta: float, result, n_active_initial: int, ns=NS) -> list[dict]:
     """Rows of one run (a :class:`agf_net.run.RunResult` with snapshots at ``ns``), one per n."""
     tracks = {}
@@ -119,22 +142,30 @@ def run_rows(seed: int, beta: float, result, n_active_initial: int, ns=NS) -> li
             base.update({k: math.nan for k in FIELDS if k not in base})
         else:
             base.update(frame_row(fr.stress, fr.network.state))
+            base.update(inactive_response(fr.network, fr.stress, result.snapshots[0].stress))
         rows.append(base)
     return rows
 
 
 def packing_runs(seed: int, n_disks: int = 512, ns=NS) -> list[dict]:
-    """Every beta of ``BETAS`` on the packing of ``seed`` (made once), to ``n = ns[-1]``."""
+    """Every beta of ``BETAS`` on the packing of ``seed`` (made once), with snapshots at ``ns``.
+
+    Each run goes on to the end of the protocol (the stop rule, or no active disk left), so that
+    the run-level columns cover "long times"; its constriction seed is the packing seed (with
+    one seed for all, beta = 0 runs on packings with equally many active disks would draw the
+    same sequence of counts).
+    """
     from agf_net.run import initial_network, run_protocol
     from agf_net.scene import load_scene
 
     scene = load_scene(overrides={"packing": {"seed": seed, "n": n_disks},
                                   "run": {"n_target": ns[-1], "snapshots": [n for n in ns if n > 0],
-                                          "figures": False, "trajectory": False}})
+                                          "figures": False, "trajectory": False, "seed": seed}})
     net, info = initial_network(scene)
     rows = []
     for beta in BETAS:
-        sc = load_scene(overrides={**scene, "activity": {**scene["activity"], "beta": beta}})
+        sc = load_scene(overrides={**scene, "activity": {**scene["activity"], "beta": beta},
+                                   "run": {**scene["run"], "n_target": info["n_active_initial"]}})
         res = run_protocol(net, sc)
         rows += run_rows(seed, beta, res, info["n_active_initial"], ns)
     return rows
@@ -226,35 +257,46 @@ def claims(rows) -> list[dict]:
     add("beta = -1e4: the slope of the constricted disks' sorted pressures 'decreases with increasing n' (Fig. 8(b))",
         "per packing slope(100) / slope(25); decreases: the interval's upper end below 1",
         f"{fmt(mn, hn)} ({kn} packings)", "agrees" if falls else "does not agree")
-    d = [math.log(a) - math.log(b) for a, b in zip(ratios_aligned(rows, 1e4), ratios_aligned(rows, -1e4))]
-    md, hd, kd = ci(d)
+    def log_gap(beta_a, beta_b):
+        pairs = zip(ratios_aligned(rows, beta_a), ratios_aligned(rows, beta_b))
+        return ci([math.log(a) - math.log(b) for a, b in pairs if a > 0 and b > 0])
+
+    md, hd, kd = log_gap(1e4, -1e4)
+    mz, hz, _ = log_gap(1e4, 0.0)
     diff = math.isfinite(hd) and md - hd > 0
     add("the two behaviours are 'qualitatively different' (constant at 1e4, decreasing at -1e4)",
-        "per packing ln ratio(1e4) - ln ratio(-1e4); different: the interval excludes 0 (and the ratios' "
-        "verdicts above)", f"{fmt(md, hd)} ({kd} packings), i.e. the 1e4 slope keeps {math.exp(md):.2f}x "
-        "more of its n = 25 value" if math.isfinite(md) else "n/a",
-        ("the slopes differ as the paper says in direction" if diff else "no difference") +
-        ("" if const else ", but the beta = 1e4 slope is not constant"))
+        "per packing ln ratio(1e4) - ln ratio(-1e4), and against no feedback ln ratio(1e4) - ln ratio(0); "
+        "different: constant at one beta and falling at the other (the two rows above)",
+        (f"{fmt(md, hd)} ({kd} packings): the 1e4 slope keeps {math.exp(md):.2f}x more of its n = 25 value "
+         f"than the -1e4 one; against beta = 0: {fmt(mz, hz)}") if math.isfinite(md) else "n/a",
+        "agrees" if (const and falls) else
+        (f"does not agree: both fall; the 1e4 slope falls less ({math.exp(md):.1f}x)"
+         + ("" if math.isfinite(hz) and mz - hz > 0 else ", and no less than without feedback")
+         if diff else "does not agree"))
     # 2. beta = -1e4: the constricted disks' largest pressure
-    nums, late_vals, scale_vals = [], [], []
-    for n in (25, 50, 75, 100, 141):
-        pc = [-v for v in values(rows, -1e4, n, "constricted_min")]
-        mu, h, _ = ci(pc)
+    nums, late_vals, per_run = [], [], {}
+    for n in (25, 50, 75, 100, 125, 141):
+        pc = by_seed(rows, -1e4, n, "constricted_min")
+        mu, h, _ = ci([-v for v in pc.values()])
         nums.append(f"n = {n}: {fmt(mu, h)}")
         if n >= 75:
-            late_vals += pc
-            allmax = [max(-a, -b, -c) for a, b, c in zip(values(rows, -1e4, n, "constricted_min"),
-                                                           values(rows, -1e4, n, "active_min"),
-                                                           values(rows, -1e4, n, "inactive_min"))]
-            scale_vals += [p / s for p, s in zip(pc, allmax) if s > 0]
+            late_vals += [-v for v in pc.values()]
+            pa, pi = by_seed(rows, -1e4, n, "active_min"), by_seed(rows, -1e4, n, "inactive_min")
+            for sd, v in pc.items():
+                if not math.isfinite(v):  # the run stopped before n
+                    continue
+                top = np.nanmax([-v, -pa.get(sd, math.nan), -pi.get(sd, math.nan)])
+                if top > 0:
+                    per_run.setdefault(sd, []).append(-v / top)
+    scale_vals = [float(np.mean(v)) for v in per_run.values()]  # one value per run: runs are the samples
     ms, hs, _ = ci(scale_vals)
     late = np.asarray([v for v in late_vals if math.isfinite(v)])
     close = math.isfinite(ms) and ms + hs < 0.2
     add("beta = -1e4: the constricted disks' largest pressure is 'negative or close to zero during the "
         "entire evolution' (Fig. 9(b))",
         "p_max^C = -min sigma over the constricted disks; close to zero: below a fifth of the largest "
-        "pressure of all disks at the same n (n >= 75, mean ratio's interval)",
-        "; ".join(nums) + f". Ratio to the largest pressure of all disks (n >= 75): {fmt(ms, hs, 2)}; "
+        "pressure of all disks at the same n (n = 75-141, averaged per run; interval over runs)",
+        "; ".join(nums) + f". Ratio to the largest pressure of all disks (n = 75-141, {len(scale_vals)} runs): {fmt(ms, hs, 2)}; "
         f"p_max^C > 0.1 in {int(np.sum(late > 0.1))} of {late.size} (run, n)",
         "agrees" if close else "does not agree")
     # 3. beta = -1e4: the active disks' largest pressure falls to zero
@@ -266,31 +308,36 @@ def claims(rows) -> list[dict]:
     mr, hr, _ = ci([max(b, 0.0) / a for a, b in zip(ppeak, plast) if a > 0])
     add("beta = -1e4: the active disks' largest pressure is 'relatively small and decreases to zero at long "
         "times' (Fig. 9(b))", "p_max^A = -min sigma^A at its largest over a run and at the run's last "
-        "equilibrium (n = 141 or where the stop rule ended it); to zero: the per-run ratio last / largest "
+        "equilibrium (runs go on to the stop rule or the last active disk); to zero: the per-run ratio last / largest "
         "(0 where negative) below 0.1 (interval's upper end)",
         f"largest {fmt(m1, h1)}, last {fmt(m2, h2)}, ratio {fmt(mr, hr, 2)} ({k2} runs; {stopped} ended by "
         "the stop rule, p_max^A <= 0)",
         "agrees" if (math.isfinite(hr) and mr + hr < 0.1) else
         (f"partly: it falls, to {mr:.2f} of its largest by the end, but not to zero" if mr + hr < 1
          else "does not agree"))
-    # 4. beta = 1e4: the active disks' largest stress rises, then falls (and vanishes: the stop rule)
+    # 4. beta = 1e4: the active disks' largest stress rises, then falls, and vanishes (the stop rule)
     peak_n = run_level(rows, 1e4, "n_active_max_peak")
+    n_end = run_level(rows, 1e4, "n_final")
     peak = run_level(rows, 1e4, "active_max_peak")
     lastp = run_level(rows, 1e4, "active_max_last")
     s0 = values(rows, 1e4, 0, "active_max")
-    interior = sum(1 for n in peak_n if 0 < n < NS[-1])
-    fall = [a / b for a, b in zip(lastp, peak) if b > 0]
+    interior = sum(1 for n, e in zip(peak_n, n_end) if 0 < n < e)
+    fall = [max(a, 0.0) / b for a, b in zip(lastp, peak) if b > 0]
     mf, hf, _ = ci(fall)
     mpk, hpk, _ = ci(peak_n)
+    stops = [r["stop_reason"] for r in rows if r["beta"] == 1e4 and r["n"] == 0]
+    by_rule = sum(1 for r in stops if r.startswith("sigma"))
     add("beta = 1e4: the active disks' largest stress 'initially increases, but subsequently gradually "
         "decreases, and eventually vanishes' (Fig. 9(a))",
-        "over every equilibrium of a run: n at the largest sigma_max^A, and the last sigma_max^A over that "
-        "peak; rises then falls: peak at 0 < n < 141 in most runs, last / peak < 1",
+        "over every equilibrium of a run (runs go on to the stop rule or the last active disk): n at the "
+        "largest sigma_max^A, and the last sigma_max^A (0 where negative) over that peak; rises and falls: "
+        "peak inside the run in most runs, ratio below 1; vanishes: ratio below 0.1 (interval ends)",
         f"peak at n = {fmt(mpk, hpk, 0)} (inside the run in {interior} of {len(peak_n)}); sigma_max^A at n = 0: "
-        f"{fmt(*ci(s0)[:2])}, at the peak {fmt(*ci(peak)[:2])}; last / peak {fmt(mf, hf, 2)}; runs stopped by "
-        f"sigma_max^A <= 0: {sum(1 for r in rows if r['beta'] == 1e4 and r['n'] == 0 and r['stop_reason'].startswith('sigma'))}",
-        "agrees (rise and fall; vanishing only where the stop rule ends a run)"
-        if interior >= 0.8 * len(peak_n) and mf + hf < 1 else "does not agree")
+        f"{fmt(*ci(s0)[:2])}, at the peak {fmt(*ci(peak)[:2])}; last / peak {fmt(mf, hf, 2)}; runs ended at "
+        f"n = {fmt(*ci(n_end)[:2], digits=0)}, {by_rule} of {len(stops)} by the stop rule sigma_max^A <= 0",
+        "agrees" if interior >= 0.8 * len(peak_n) and mf + hf < 0.1 else
+        ("partly: rises and falls, does not vanish" if interior >= 0.8 * len(peak_n) and mf + hf < 1
+         else "does not agree"))
     # 5. beta = 1e4: the constricted disks' stress steadily increases
     grow = []
     for s in sorted({r["packing_seed"] for r in rows}):
@@ -333,6 +380,52 @@ def claims(rows) -> list[dict]:
         f"n = 0: {fmt(*ci(w0[1e4])[:2], digits=4)}; n = 100: beta = 1e4 {fmt(*ci(w100[1e4])[:2])}, "
         f"beta = -1e4 {fmt(*ci(w100[-1e4])[:2])}; the smallest ratio of a run {least:.1f}",
         "agrees" if least >= 3 else "does not agree")
+    # 8. the inactive region: few disks affected, on the border
+    cells, ok, most = [], True, True
+    for beta in (1e4, -1e4):
+        frac = [a / c for a, c in zip(values(rows, beta, 100, "inactive_affected"),
+                                      values(rows, beta, 100, "inactive_count")) if c > 0]
+        border = [b / a for a, b in zip(values(rows, beta, 100, "inactive_affected"),
+                                        values(rows, beta, 100, "inactive_affected_border")) if a > 0]
+        mf, hf, _ = ci(frac)
+        mb, hb, _ = ci(border)
+        cells.append(f"beta = {beta:g}: {fmt(mf, hf, 2)} of the inactive disks affected, {fmt(mb, hb, 2)} of "
+                     "those on the border")
+        ok &= bool(mf + hf < 0.2 and mb - hb > 0.8)
+        most &= bool(mf + hf < 0.5)
+    add("inactive region: 'most of the particles experience small positive or negative stresses', 'only a "
+        "small number of particles on the border between the active and inactive regions are affected'",
+        f"at n = 100, inactive disks whose stress moved by more than {AFFECTED} since n = 0, and the share of "
+        f"them within {BORDER:g} diameters of an active or constricted disk; small number: below 0.2 of the "
+        "inactive disks, on the border: above 0.8 of the affected (interval ends)",
+        "; ".join(cells), "agrees" if ok else
+        ("partly: most inactive disks are unaffected, but not only those on the border" if most
+         else "does not agree"))
+    # 9. the inactive region: the tensile end grows, the compressive end saturates
+    cells, grows, sat = [], True, []
+    for beta in (1e4, -1e4):
+        t = {n: ci(values(rows, beta, n, "inactive_max")) for n in (25, 141)}
+        p = {n: [-v for v in values(rows, beta, n, "inactive_min")] for n in (0, 75, 141)}
+        late = [b - a for a, b in zip(p[75], p[141])]
+        early = [b - a for a, b in zip(p[0], p[75])]
+        ml, hl, _ = ci(late)
+        me, he, _ = ci(early)
+        cells.append(f"beta = {beta:g}: sigma_max^I {fmt(*t[25][:2], 2)} at n = 25, {fmt(*t[141][:2], 2)} at 141; "
+                     f"p_max^I rises by {fmt(me, he, 2)} from n = 0 to 75 and by {fmt(ml, hl, 2)} from 75 to 141")
+        grows &= bool(t[141][0] - t[141][1] > t[25][0] + t[25][1])
+        if math.isfinite(hl) and ml - hl <= 0.0 < me - he:  # grew early, no significant rise after n = 75
+            sat.append(beta)
+    if grows and len(sat) == 2:
+        verdict = "agrees"
+    elif grows:
+        where = f"at beta = {sat[0]:g} only" if sat else "at neither beta"
+        verdict = f"partly: the tensile end grows; the compressive end saturates {where}"
+    else:
+        verdict = "does not agree"
+    add("inactive region: 'the maximal tensile stress grows with n, and the compressive stress saturates' "
+        "(Fig. 9)", "sigma_max^I at n = 25 and 141 (grows: intervals apart); p_max^I = -min sigma^I: its rise "
+        "from 0 to 75 and from 75 to 141, per packing (saturates: a rise first, then an interval that includes 0)",
+        "; ".join(cells), verdict)
     return out
 
 
@@ -348,7 +441,9 @@ def report(rows, path: Path, seconds: float | None) -> str:
     packings = len({r["packing_seed"] for r in rows})
     lines = ["# Sec. IV.C over an ensemble: the stress distributions", "",
              f"{packings} packings (N = 512, seeds 1-{packings}, the packings of `claims.py`) x beta = 1e4, 0, "
-             "-1e4, one constriction seed each, to n = 141; generated by `validation/stress_claims.py`"
+             "-1e4, one run each (constriction seed = packing seed) to the end of the protocol, snapshots to n = 141 "
+             "(a row's n: the first equilibrium with at least n constricted disks); generated by "
+             "`validation/stress_claims.py`"
              + (f" in {seconds:.0f} s" if seconds else "") + ". Intervals are 95 % (t) intervals of the "
              "mean over packings. Slope: least-squares slope against the particle index of the middle 60 % "
              "of a population's sorted stresses (sorted pressures have the same slope).", "",
@@ -464,9 +559,12 @@ def main(argv=None) -> int:
                 rows += part
         seconds = time.perf_counter() - t0
         write_csv(rows, args.csv)
+        args.csv.with_suffix(".seconds").write_text(f"{seconds:.1f}\n")
     elif not args.csv.is_file():
         print(f"stress_claims: no table {args.csv} (run without --report-only first)", file=sys.stderr)
         return 2
+    elif args.csv.with_suffix(".seconds").is_file():
+        seconds = float(args.csv.with_suffix(".seconds").read_text().split()[0])
     rows = read_csv(args.csv)
     figure(rows, args.out_png)
     print(report(rows, args.out_md, seconds))
