@@ -489,20 +489,13 @@ def figure(rows, path: Path) -> None:
         ax.plot(xs, mu, ls, color=colours[beta], label=label, lw=1.6, marker="o", ms=3)
         ax.fill_between(xs, lo, hi, color=colours[beta], alpha=0.18, lw=0)
 
-    ax = axes[0, 0]
-    for beta in BETAS:
-        band(ax, beta, "constricted_slope", label=f"beta = {beta:g}", ns=NS[1:])
-    ax.set_title("(a) constricted disks: middle slope of sorted stress")
-    ax.set_xlabel("n (constricted disks)")
-    ax.set_ylabel("slope per particle index")
-    ax.legend(fontsize=8)
-    ax = axes[0, 1]
-    for beta in BETAS:
-        band(ax, beta, "active_slope", label=f"beta = {beta:g}", ns=NS[1:])
-    ax.set_title("(b) active disks: middle slope of sorted stress")
-    ax.set_xlabel("n (constricted disks)")
-    ax.set_ylabel("slope per particle index")
-    ax.legend(fontsize=8)
+    for ax, pop, letter in ((axes[0, 0], "constricted", "a"), (axes[0, 1], "active", "b")):
+        for beta in BETAS:
+            band(ax, beta, f"{pop}_slope", label=f"beta = {beta:g}", ns=NS[1:])
+        ax.set_title(f"({letter}) {pop} disks: middle slope of sorted stress")
+        ax.set_xlabel("n (constricted disks)")
+        ax.set_ylabel("slope per particle index")
+        ax.legend(fontsize=8)
     ax = axes[1, 0]
     band(ax, 1e4, "active_max", label="beta = 1e4: sigma_max, active")
     band(ax, 1e4, "constricted_max", label="beta = 1e4: sigma_max, constricted", ls="--", ns=NS[1:])
