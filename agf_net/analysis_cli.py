@@ -52,7 +52,8 @@ def add_analyze_parser(subparsers):
     a = subparsers.add_parser(
         "analyze", help="graph analytics (chains, clusters, percolation) of a run directory "
                         "or of one network file with state")
-    a.add_argument("path", metavar="PATH", help="run directory or network file (.npz) with state")
+    a.add_argument("path", metavar="PATH", help="run directory (writes analysis.json and "
+                   "figures/analysis.png into it) or network file (.npz) with state (writes nothing)")
     a.add_argument("--no-figure", action="store_true",
                    help="run directory: do not draw figures/analysis.png")
     a.set_defaults(func=cmd_analyze)

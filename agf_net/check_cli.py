@@ -10,9 +10,9 @@ def _positive_int(text):
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--top must be an integer, got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
     if v < 1:
-        raise argparse.ArgumentTypeError(f"--top must be at least 1, got {v}")
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
     return v
 
 
@@ -36,7 +36,8 @@ def cmd_check(args) -> int:
 @extra_command("check")
 def register(sub):
     p = sub.add_parser("check", help="cross-check an externally computed equilibrium")
-    p.add_argument("state")
-    p.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12)
-    p.add_argument("--top", type=_positive_int, default=10, help="size of the tensile/compressive ranking compared")
+    p.add_argument("state", help="network file (.npz) of the state to check, e.g. an MD end point")
+    p.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12,
+                   help="tolerance of the Newton equilibrium it is compared with (default 1e-12)")
+    p.add_argument("--top", type=_positive_int, default=10, help="size of the tensile/compressive ranking compared (default 10)")
     p.set_defaults(func=cmd_check)

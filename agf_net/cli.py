@@ -7,8 +7,10 @@ prints a result ends stdout with one JSON line of its headline figures.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import re
 import sys
 import time
 import warnings
@@ -18,9 +20,18 @@ from .errors import ConvergenceError, InputError
 EXIT_OK, EXIT_INPUT, EXIT_CONVERGENCE = 0, 2, 3
 
 
+# what argparse takes for a negative number, not an option: also exponents ("--beta -1e4";
+# argparse's own pattern knows only -10 and -1.5, and read "-1e4" as an unknown option)
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
+
     def error(self, message):  # one line, exit 2
-        raise InputError(f"usage: {message}")
+        raise InputError(message)
 
 
 def _json_default(o):
@@ -54,9 +65,9 @@ def _positive_float(name):
         try:
             v = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
         if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"{name} must be a positive finite number, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
         return v
 
     return conv
@@ -65,14 +76,21 @@ def _positive_float(name):
 # ----------------------------------------------------------------------------
 def cmd_relax(args) -> int:
     from .io import check_out_file, load_network, save_network
-    from .solvers import relax
+    from .solvers import METHODS, relax
 
     check_out_file(args.out)
     net = load_network(args.input)
+    approximate = bool(getattr(METHODS.get(args.method), "approximate", False))
     t0 = time.perf_counter()
-    res = relax(net, method=args.method, ftol=args.ftol)
+    with _step_progress(args.method) as progress:
+        options = {"progress": progress} if progress is not None else {}
+        res = relax(net, method=args.method, ftol=args.ftol, **options)
     fallbacks = []
-    if not res.converged and args.fallback and args.method != "linear" and "not a minimum" not in res.message:
+    if not res.converged and approximate:
+        # asked for an approximation, and given it: said, and recorded as not converged
+        warnings.warn(f"{res.method} is approximate ({res.message}): the result is not an equilibrium "
+                      f"(max|F| = {res.max_force:.3e} > ftol {args.ftol:g})", RuntimeWarning, stacklevel=1)
+    elif not res.converged and args.fallback and "not a minimum" not in res.message:
         # the costlier robust path, and said: a failure of the chosen method is not the last word
         from .solvers import fallback
 
@@ -82,13 +100,15 @@ def cmd_relax(args) -> int:
                       f"{record['fallback']}: {'converged' if res.converged else 'did not converge'}",
                       RuntimeWarning, stacklevel=1)
     seconds = time.perf_counter() - t0
-    if not res.converged:
+    if not res.converged and not approximate:
         raise ConvergenceError(f"{res.method} did not converge: {res.message}; residual max|F| = "
                                f"{res.max_force:.3e} after {res.iterations} iterations", res)
     save_network(res.network, args.out)
     out = res.summary()
     out["seconds"] = seconds
     out["n"] = net.n
+    out["requested_method"] = args.method
+    out["approximate"] = approximate
     out["fallbacks"] = fallbacks
     print(f"relaxed {net.n} disks, {net.n_bonds} bonds with {res.method}: "
           f"{res.iterations} iterations, max|F| = {res.max_force:.3e}, E = {res.energy:.12g}")
@@ -96,15 +116,42 @@ def cmd_relax(args) -> int:
     return EXIT_OK
 
 
+@contextlib.contextmanager
+def _step_progress(method: str):
+    """A tqdm bar (on a terminal only) for the step-by-step methods, which can take minutes;
+    yields the solvers' ``progress(step, max_force)`` callback, or None for the others."""
+    from .solvers import METHODS
+
+    if not getattr(METHODS.get(method), "reports_progress", False):
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(desc=method, unit="step", disable=None, leave=False) as bar:
+        def progress(step, fmax):
+            bar.update(step - bar.n)
+            bar.set_postfix_str(f"max|F| = {fmax:.2e}", refresh=False)
+        yield progress
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = _Parser(prog="agf-net", description="Active granular fluid model: sparse network solver.")
+    p.add_argument("--version", action="version", version=f"agf-net {__version__}")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     sub.required = True
+    from .solvers import METHODS
+
     r = sub.add_parser("relax", help="mechanical equilibrium of a network file")
-    r.add_argument("input")
-    r.add_argument("--out", required=True)
-    r.add_argument("--method", default="newton")
-    r.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12)
+    r.add_argument("input", help="network file (.npz, the INTERFACES.md format)")
+    r.add_argument("--out", required=True, help="network file to write, with 'stress' (replaced if it exists)")
+    r.add_argument("--method", default="newton", metavar="METHOD",
+                   help=f"{', '.join(sorted(METHODS))} (default newton); linear is one linear-response "
+                        "step, an approximation: its result is written with a warning and "
+                        "converged = false unless the step reaches --ftol, and it has no fallback")
+    r.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12,
+                   help="convergence when max_i |F_i| <= FTOL (default 1e-12)")
     r.add_argument("--no-fallback", dest="fallback", action="store_false",
                    help="fail (exit 3) when the method does not converge, instead of trying "
                         "FIRE + Newton (said on stderr and recorded in the JSON's 'fallbacks')")

@@ -728,7 +728,8 @@ def stress_extremes(n_values, table, pressure: bool = False, out=None, ax=None,
                 Line2D([], [], color=_TENSILE_COLOR, lw=1.6, label="tensile end"),
                 Line2D([], [], color=_COMPRESSIVE_COLOR, lw=1.6, label="compressive end")]
     # below the axes (under the x label), where it cannot cover a curve
-    ax.legend(handles=handles, fontsize=7.5, frameon=False, ncol=4, loc="upper center",
+    wide = ax.get_position().width * fig.get_size_inches()[0] >= 4.5  # inches: 4 columns fit
+    ax.legend(handles=handles, fontsize=7.5, frameon=False, ncol=4 if wide else 2, loc="upper center",
               bbox_to_anchor=(0.5, -0.16), handlelength=2.6)
     ax.tick_params(labelsize=9)
     return _finish(fig, out, dpi)

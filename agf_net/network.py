@@ -49,6 +49,16 @@ class Network:
     def __post_init__(self):
         validate(self)
 
+    def __repr__(self) -> str:
+        counts = ""
+        if self.state is not None:
+            c = np.bincount(np.asarray(self.state, dtype=np.int64), minlength=3)
+            counts = f", states {c[0]}/{c[1]}/{c[2]} inactive/active/constricted"
+        per = "xy" if all(self.box.periodic) else ("x" if self.box.periodic[0] else ("y" if self.box.periodic[1] else "none"))
+        tethers = f", {int(np.sum(self.tether_k > 0))} tethered" if self.has_tethers else ""
+        return (f"Network({self.n} disks, {self.n_bonds} bonds, box {self.box.lengths[0]:.6g} x "
+                f"{self.box.lengths[1]:.6g} periodic {per}{counts}{tethers})")
+
     @property
     def n(self) -> int:
         return self.pos.shape[0]

@@ -283,10 +283,11 @@ def register(sub):
     from .run_cli import add_scene_flags
 
     p = sub.add_parser("reproduce", help="the paper's five scenes and all its figures")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", required=True, help="directory to write (runs, figures/, report.md)")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing reproduce directory (only one with report.md)")
-    p.add_argument("--quiet", action="store_true")
-    p.add_argument("--no-movies", dest="no_movies", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--no-movies", dest="no_movies", action="store_true",
+                   help="skip Movies 1-2 (GIF; about a third of the time)")
     add_scene_flags(p, omit=("beta", "n_target", "snapshots"))  # reproduce sets these itself
     p.set_defaults(func=cmd_reproduce)

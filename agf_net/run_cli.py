@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import warnings
 
 from .cli import EXIT_OK, extra_command, print_json
 
@@ -68,22 +69,39 @@ def overrides_from_args(args) -> dict:
 
 def add_scene_flags(p, omit=()):
     """The scene-overriding flags; ``omit``: those a command fixes itself (it does not accept them)."""
+    from .scene import DEFAULTS
+    from .solvers import METHODS
+
+    d = DEFAULTS
     if "beta" not in omit:
-        p.add_argument("--beta", type=_float, help="stress sensitivity beta (e.g. --beta=-1e4)")
+        p.add_argument("--beta", type=_float, help="stress sensitivity beta of Eq. (7); negative values as "
+                       f"--beta -1e4 or --beta=-1e4 (scene default {d['activity']['beta']:g})")
     if "n_target" not in omit:
-        p.add_argument("--n-target", dest="n_target", type=_int, help="stop at this many constricted disks")
-    p.add_argument("--seed", type=_int, help="constriction randomness seed")
-    p.add_argument("--packing-seed", dest="packing_seed", type=_int, help="packing seed")
-    p.add_argument("--particles", type=_int, help="number of disks N")
+        p.add_argument("--n-target", dest="n_target", type=_int,
+                       help=f"stop at this many constricted disks (default {d['run']['n_target']})")
+    p.add_argument("--seed", type=_int, help=f"constriction randomness seed (default {d['run']['seed']})")
+    p.add_argument("--packing-seed", dest="packing_seed", type=_int,
+                   help=f"packing seed (default {d['packing']['seed']})")
+    p.add_argument("--particles", type=_int, help=f"number of disks N (default {d['packing']['n']})")
     p.add_argument("--packing-window", dest="packing_window", type=_float_pair, metavar="LOW,HIGH",
-                   help="energy window LOW <= E/N <= HIGH of the packing (default 1e-14,2e-14)")
-    p.add_argument("--solver", help="equilibrium method (newton, fire, md, ...)")
-    p.add_argument("--ftol", type=_float, help="tolerance on max_i |F_i|")
+                   help="energy window LOW <= E/N <= HIGH of the packing (default %g,%g)"
+                        % tuple(d["packing"]["energy_window"]))
+    solvers = sorted(set(METHODS) | {"linear-elastic"})
+    p.add_argument("--solver", metavar="METHOD", help=f"equilibrium method: {', '.join(solvers)} "
+                   f"(default {d['run']['solver']}; linear and linear-elastic are approximate)")
+    p.add_argument("--ftol", type=_float, help=f"tolerance on max_i |F_i| (default {d['run']['ftol']:g})")
     if "snapshots" not in omit:
-        p.add_argument("--snapshots", type=_int_list, help="comma-separated snapshot n values")
-    p.add_argument("--constriction-factor", dest="constriction_factor", type=_float)
-    p.add_argument("--boundary", choices=["periodic-x", "periodic-xy"])
-    p.add_argument("--probability", choices=["paper", "floored"])
+        p.add_argument("--snapshots", type=_int_list, metavar="N1,N2,...",
+                       help="snapshot n values (default %s; n = 0 and the last state are always "
+                            "written; values above --n-target are never reached)"
+                            % ",".join(str(v) for v in d["run"]["snapshots"]))
+    p.add_argument("--constriction-factor", dest="constriction_factor", type=_float,
+                   help=f"d -> factor * d on constriction, in (0, 1) (default {d['activity']['constriction_factor']:g})")
+    p.add_argument("--boundary", choices=["periodic-x", "periodic-xy"],
+                   help=f"network geometry (default {d['network']['boundary']})")
+    p.add_argument("--probability", choices=["paper", "floored"],
+                   help="constriction probability: Eq. (7) of the paper, or the 2021 code's floored "
+                        f"variant (default {d['activity']['probability']})")
 
 
 def cmd_run(args) -> int:
@@ -91,6 +109,10 @@ def cmd_run(args) -> int:
     from .scene import load_scene
 
     scene = load_scene(args.scene, overrides_from_args(args))
+    beyond = [s for s in (args.snapshots or ()) if s > scene["run"]["n_target"]]
+    if beyond:  # asked for on the command line, and never reached: said (the defaults are not)
+        warnings.warn(f"--snapshots {', '.join(map(str, beyond))} lie beyond n_target = "
+                      f"{scene['run']['n_target']} and are not taken", UserWarning, stacklevel=1)
     result, summary = execute(scene, args.out, overwrite=args.overwrite, progress=not args.quiet)
     print(f"{summary['stop_reason']}: n = {summary['n']} after {summary['steps']} steps "
           f"({summary['idle_steps']} idle), {summary['equilibria']} equilibria in "
@@ -105,13 +127,17 @@ def cmd_run(args) -> int:
 
 @extra_command("run")
 def register(sub):
-    p = sub.add_parser("run", help="one constriction run (default: the paper's scene)")
+    p = sub.add_parser("run", help="one constriction run (default: the paper's scene)",
+                       description="One constriction run. Flags override the scene file; the defaults "
+                                   "shown are those of the paper's scene (agf_net/scene.py documents "
+                                   "every key).")
     p.add_argument("scene", nargs="?", default=None, help="scene TOML file")
     p.add_argument("--out", required=True, help="run directory to write")
     p.add_argument("--overwrite", action="store_true",
                    help="replace an existing run directory (only one with summary.json: agf-net results)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.add_argument("--no-figures", dest="no_figures", action="store_true")
-    p.add_argument("--no-trajectory", dest="no_trajectory", action="store_true")
+    p.add_argument("--no-figures", dest="no_figures", action="store_true", help="write no figures/*.png")
+    p.add_argument("--no-trajectory", dest="no_trajectory", action="store_true",
+                   help="write no trajectory.gsd")
     add_scene_flags(p)
     p.set_defaults(func=cmd_run)

@@ -101,10 +101,16 @@ class OutDir:
 
     def open(self) -> Path:
         missing = [p for p in reversed(self.out.parents) if not p.exists()]
-        for p in missing:
-            p.mkdir()
-            self.created.append(p)
-        self.tmp = Path(tempfile.mkdtemp(prefix=self.out.name + ".partial-", dir=self.out.parent))
+        try:
+            for p in missing:
+                p.mkdir()
+                self.created.append(p)
+            self.tmp = Path(tempfile.mkdtemp(prefix=self.out.name + ".partial-", dir=self.out.parent))
+        except OSError as exc:
+            self.discard()
+            where = Path(exc.filename).parent if exc.filename else self.out.parent
+            raise InputError(f"--out {self.out}: cannot create a directory in {where} "
+                             f"({exc.strerror or exc.__class__.__name__})") from None
         return self.tmp
 
     def commit(self) -> None:

@@ -294,8 +294,11 @@ def cmd_sweep(args) -> int:
 def register(sub):
     p = sub.add_parser("sweep", help="an ensemble of runs on dask.distributed")
     p.add_argument("sweep", help="sweep TOML file")
-    p.add_argument("--out", required=True, help="sweep directory (resumable)")
+    p.add_argument("--out", required=True,
+                   help="sweep directory; an existing one is resumed: runs already in its runs/ (keyed by "
+                        "a hash of their scene) are reused, others left alone, and table.csv covers the "
+                        "runs of this sweep file")
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
     p.add_argument("--workers", type=int, default=None, help="local workers (default: one per core)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_sweep)

@@ -18,8 +18,9 @@ print(f"{info['n_disks']} disks, {info['n_bonds']} bonds, phi = {info['phi']:.4f
 
 i = int(np.flatnonzero(eq.network.state == ACTIVE)[0])
 one = agf_net.relax(agf_net.constrict(eq.network, [i], 0.6))
-print(f"one constriction: {one.iterations} iterations, sigma of its neighbours changed by up to "
-      f"{np.abs(agf_net.particle_stress(one.network) - agf_net.particle_stress(eq.network)).max():.3f}")
+print(f"one constriction: {one.iterations} iterations, sigma changed by up to "
+      f"{np.abs(agf_net.particle_stress(one.network) - agf_net.particle_stress(eq.network)).max():.3f} "
+      "(over all disks)")
 
 result = run_protocol(net, scene, keep_frames=True)
 m = snapshot_metrics(result.final.network)

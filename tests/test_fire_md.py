@@ -234,3 +234,19 @@ def test_energy_change_stop_rule(case):
                   energy_rtol=1e-3, window=100)
     assert loose.converged and loose.message == "converged" and loose.stats["stopped_by"] == "force"
     assert loose.iterations < res.iterations
+
+
+def test_progress_observer_of_the_step_methods(net64):
+    """FIRE and damped MD call ``progress(step, max_force)`` every PROGRESS_EVERY steps, with the
+    residual of that step; nothing else changes (same result with and without an observer)."""
+    from agf_net.solvers.md import PROGRESS_EVERY
+
+    for method, kw in (("fire", {}), ("md", {"maxsteps": 3 * PROGRESS_EVERY})):
+        calls = []
+        res = relax(net64, method=method, ftol=1e-12, progress=lambda s, f: calls.append((s, f)), **kw)
+        plain = relax(net64, method=method, ftol=1e-12, **kw)
+        np.testing.assert_array_equal(res.network.pos, plain.network.pos)
+        assert [s for s, _ in calls] == list(range(PROGRESS_EVERY, res.iterations + 1, PROGRESS_EVERY))
+        assert all(f > 1e-12 for _, f in calls) and len(calls) >= 1, (method, res.iterations)
+        if method == "md":
+            assert calls[-1][1] == res.history[-1]  # the residual at that step

@@ -234,3 +234,52 @@ def test_relax_falls_back_where_newton_fails_and_says_so(tmp_path, capsys, net64
     assert last["converged"] and last["max_force"] <= 1e-12 and "after fallback" in last["message"]
     assert len(last["fallbacks"]) == 1 and last["fallbacks"][0]["converged"]
     assert load_network(out).n == net64.n
+
+
+def test_relax_linear_writes_its_approximation_and_says_so(tmp_path, capsys, net64):
+    """``--method linear`` is one linear-response step: its result is written (exit 0), with one
+    warning line, ``converged = false`` and ``approximate = true``; no fallback replaces it."""
+    from agf_net.network import constrict
+    from agf_net.solvers import relax
+
+    eq = relax(net64).network
+    src = tmp_path / "c.npz"
+    save_network(constrict(eq, [int(np.argmax(eq.pos[:, 1] > 0.4 * eq.box.lengths[1]))], 0.6), src)
+    out = tmp_path / "lin.npz"
+    code, stdout, err = run_cli(["relax", src, "--out", out, "--method", "linear"], capsys)
+    assert code == 0, err
+    assert err.strip().splitlines() == [err.strip()] and "approximate" in err and "not an equilibrium" in err
+    last = json.loads(stdout.strip().splitlines()[-1])
+    assert last["approximate"] is True and last["converged"] is False and last["iterations"] == 1
+    assert last["requested_method"] == "linear" and last["fallbacks"] == []
+    # the file holds exactly the one-step state (its residual is what the JSON says)
+    from agf_net.mechanics import net_energy_forces, max_force
+
+    assert max_force(net_energy_forces(load_network(out))[1]) == pytest.approx(last["max_force"], rel=1e-9)
+    # an exact method reports converged and no approximation
+    code, stdout, _ = run_cli(["relax", src, "--out", tmp_path / "n.npz"], capsys)
+    last = json.loads(stdout.strip().splitlines()[-1])
+    assert code == 0 and last["converged"] and last["approximate"] is False
+
+
+def test_negative_numbers_after_a_space_and_one_line_messages(tmp_path, capsys, net64):
+    from agf_net.cli import _load_extra_commands, build_parser
+
+    _load_extra_commands()
+    args = build_parser().parse_args(["run", "--beta", "-1e4", "--ftol", "-1E-3", "--out", "x"])
+    assert args.beta == -1e4 and args.ftol == -1e-3  # the scene then refuses the ftol
+    src = write(tmp_path, **good_arrays(net64))
+    code, _, err = run_cli(["relax", src, "--out", tmp_path / "o.npz", "--ftol", "-1e-12"], capsys)
+    assert code == 2 and err.strip() == "agf-net: error: argument --ftol: must be a positive finite number, got '-1e-12'"
+    code, _, err = run_cli(["run", "--beta", "-1e4", "--ftol", "-1e-12", "--out", tmp_path / "r"], capsys)
+    assert code == 2 and "'run.ftol' must be > 0" in err and not (tmp_path / "r").exists()
+
+
+def test_version_and_short_network_repr(capsys, net64):
+    import agf_net
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"agf-net {agf_net.__version__}"
+    text = repr(net64)
+    assert text.startswith(f"Network({net64.n} disks, {net64.n_bonds} bonds") and "\n" not in text and len(text) < 200

@@ -1,5 +1,6 @@
 """The AGF run: scenes, protocol loop, run directory, reproducibility, refused scenes."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -492,3 +493,15 @@ def test_fig6c_chain_of_four_is_tensile_with_compressed_sides(net64):
     m = chain_neighbourhood(c.network, chain, mech.particle_stress(c.network))
     assert m["chain"] > 0 and m["alongside"] < 0 and m["beyond_ends"] > 0, m
     assert m["n_alongside"] > 0 and m["n_beyond_ends"] > 0
+
+
+def test_snapshots_beyond_the_target_are_said_and_uncreatable_out_is_one_line(tmp_path, capsys):
+    code = main(["run", "--out", str(tmp_path / "r"), "--particles", "64", "--packing-seed", "7",
+                 "--n-target", "3", "--snapshots", "2,50", "--quiet", "--no-figures", "--no-trajectory"])
+    err = capsys.readouterr().err
+    assert code == 0 and "--snapshots 50 lie beyond n_target = 3" in err
+    assert sorted(p.name for p in (tmp_path / "r" / "snapshots").iterdir()) == ["n000.npz", "n002.npz", "n003.npz"]
+    if Path("/proc/self").is_dir():  # a directory no one can create entries in
+        code = main(["run", "--out", "/proc/agf-net-test/r", "--particles", "64", "--n-target", "2", "--quiet"])
+        err = capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1 and "cannot create" in err and ".partial" not in err

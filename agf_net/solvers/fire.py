@@ -44,7 +44,7 @@ import numpy as np
 from .. import mechanics as mech
 from ..errors import InputError
 from ..network import Network
-from .md import check_masses
+from .md import PROGRESS_EVERY, check_masses
 from . import checks
 from .result import MinimizeResult
 
@@ -83,6 +83,7 @@ class FIRESolver:
     """
 
     method = "fire"
+    reports_progress = True  # takes a progress(step, max_force) observer
 
     def __init__(self, ftol: float = 1e-12, variant: str = "2.0", dt: float = 0.1,
                  dt_max: float | None = None, dt_min: float | None = None,
@@ -90,7 +91,8 @@ class FIRESolver:
                  alpha_start: float | None = None, f_alpha: float = 0.99, maxsteps: int = 100000,
                  initial_delay: bool = True, backstep: bool = True, max_uphill: int = 2000,
                  max_step: float = 0.1, masses=None, skin: float = 0.3, n_min: int | None = None,
-                 certify: bool = True):
+                 certify: bool = True, progress=None):
+        self.progress = progress  # observer: progress(step, max_force) every PROGRESS_EVERY steps
         variant = str(variant)
         if variant not in _DEFAULTS:
             raise InputError(f"FIRE variant must be '2.0' or '1.0', got {variant!r}")
@@ -209,6 +211,8 @@ class FIRESolver:
                 E, F = mech.energy_forces(pos, net, plist)
                 fmax = mech.max_force(F)
                 history.append(fmax)
+                if self.progress is not None and step % PROGRESS_EVERY == 0:
+                    self.progress(step, fmax)
         converged = bool(np.isfinite(fmax) and fmax <= self.ftol)
         if converged:
             message = "converged" if step else "already at equilibrium"

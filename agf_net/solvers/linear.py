@@ -66,7 +66,8 @@ class OneStepSolver(NewtonSolver):
         stats["seconds"] = time.perf_counter() - t0
         ok = fmax <= self.ftol
         return MinimizeResult(net.with_positions(pos), E, fmax, 1 if f0 > self.ftol else 0, ok,
-                              "converged" if ok else "one linear-response step (approximate)",
+                              ("already at equilibrium" if f0 <= self.ftol else "converged")
+                              if ok else "one linear-response step (approximate)",
                               [f0, fmax], self.method, stats)
 
 

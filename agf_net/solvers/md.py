@@ -215,6 +215,9 @@ def _tether_energy(pos, net: Network) -> float:
     return 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
 
 
+PROGRESS_EVERY = 1000  # steps between calls of a solver's progress observer
+
+
 class DampedMDSolver:
     """Damped MD (velocity Verlet with pairwise normal damping) run until mechanical equilibrium.
 
@@ -250,13 +253,16 @@ class DampedMDSolver:
     """
 
     method = "md"
+    reports_progress = True  # takes a progress(step, max_force) observer
 
     def __init__(self, ftol: float = 1e-12, dt: float = 0.01, damping: float = 0.5,
                  maxsteps: int = 10**6, check_every: int = 10, masses=None, skin: float = 0.3,
                  stop_rule: str = "force", energy_rtol: float = 1e-3, window: int = 1000,
-                 tether_damping: float = 0.0, b: float | None = None, certify: bool = True):
+                 tether_damping: float = 0.0, b: float | None = None, certify: bool = True,
+                 progress=None):
         if b is not None:
             damping = b
+        self.progress = progress  # observer: progress(step, max_force) at every force check
         self.ftol = float(ftol)
         self.certify = bool(certify)
         self.dt = float(dt)
@@ -343,6 +349,8 @@ class DampedMDSolver:
                 if step % self.check_every == 0:
                     fmax = mech.max_force(F)
                     history.append(fmax)
+                    if self.progress is not None and step % PROGRESS_EVERY == 0:
+                        self.progress(step, fmax)
                     kinetic = 0.5 * float(np.sum(m[:, None] * v * v))
                     if not E + kinetic <= e_limit:
                         stopped_by = "unstable"
