@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from .cli import EXIT_OK, _positive_float, extra_command, print_json
+from .cli import EXIT_OK, extra_command, positive_float, print_json
 
 
 def _positive_int(text):
@@ -37,7 +37,7 @@ def cmd_check(args) -> int:
 def register(sub):
     p = sub.add_parser("check", help="cross-check an externally computed equilibrium")
     p.add_argument("state", help="network file (.npz) of the state to check, e.g. an MD end point")
-    p.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12,
+    p.add_argument("--ftol", type=positive_float, default=1e-12,
                    help="tolerance of the Newton equilibrium it is compared with (default 1e-12)")
     p.add_argument("--top", type=_positive_int, default=10, help="size of the tensile/compressive ranking compared (default 10)")
     p.set_defaults(func=cmd_check)

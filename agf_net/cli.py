@@ -22,7 +22,7 @@ EXIT_OK, EXIT_INPUT, EXIT_CONVERGENCE = 0, 2, 3
 
 # what argparse takes for a negative number, not an option: also exponents ("--beta -1e4";
 # argparse's own pattern knows only -10 and -1.5, and read "-1e4" as an unknown option)
-_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|nan)$", re.IGNORECASE)
+_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\Z")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -60,17 +60,15 @@ def print_json(obj) -> None:
     print(json.dumps(clean(obj), default=_json_default))
 
 
-def _positive_float(name):
-    def conv(text):
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        if not (math.isfinite(v) and v > 0):
-            raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
-        return v
-
-    return conv
+def positive_float(text: str) -> float:
+    """argparse type: a positive finite number (argparse names the flag in its message)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, got {text!r}")
+    return v
 
 
 # ----------------------------------------------------------------------------
@@ -86,8 +84,13 @@ def cmd_relax(args) -> int:
         options = {"progress": progress} if progress is not None else {}
         res = relax(net, method=args.method, ftol=args.ftol, **options)
     fallbacks = []
-    if not res.converged and approximate:
-        # asked for an approximation, and given it: said, and recorded as not converged
+    if approximate and not res.converged:
+        # an approximation is not an equilibrium: exit 3 (INTERFACES.md), unless it was asked for as
+        # such; a fallback would replace it by the exact answer, which is another method
+        if not (args.accept_approximate and res.stats.get("step_taken", True)):
+            hint = "" if args.accept_approximate else "; --accept-approximate writes it anyway"
+            raise ConvergenceError(f"{res.method} is approximate: {res.message}, max|F| = {res.max_force:.3e} "
+                                   f"> ftol {args.ftol:g}{hint}", res)
         warnings.warn(f"{res.method} is approximate ({res.message}): the result is not an equilibrium "
                       f"(max|F| = {res.max_force:.3e} > ftol {args.ftol:g})", RuntimeWarning, stacklevel=1)
     elif not res.converged and args.fallback and "not a minimum" not in res.message:
@@ -108,7 +111,7 @@ def cmd_relax(args) -> int:
     out["seconds"] = seconds
     out["n"] = net.n
     out["requested_method"] = args.method
-    out["approximate"] = approximate
+    out["approximate"] = approximate  # true: converged says whether the approximation met ftol
     out["fallbacks"] = fallbacks
     print(f"relaxed {net.n} disks, {net.n_bonds} bonds with {res.method}: "
           f"{res.iterations} iterations, max|F| = {res.max_force:.3e}, E = {res.energy:.12g}")
@@ -129,8 +132,8 @@ def _step_progress(method: str):
 
     with tqdm(desc=method, unit="step", disable=None, leave=False) as bar:
         def progress(step, fmax):
-            bar.update(step - bar.n)
             bar.set_postfix_str(f"max|F| = {fmax:.2e}", refresh=False)
+            bar.update(step - bar.n)
         yield progress
 
 
@@ -148,12 +151,15 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="network file to write, with 'stress' (replaced if it exists)")
     r.add_argument("--method", default="newton", metavar="METHOD",
                    help=f"{', '.join(sorted(METHODS))} (default newton); linear is one linear-response "
-                        "step, an approximation: its result is written with a warning and "
-                        "converged = false unless the step reaches --ftol, and it has no fallback")
-    r.add_argument("--ftol", type=_positive_float("--ftol"), default=1e-12,
+                        "step, an approximation with no fallback: exit 3 unless the step reaches --ftol "
+                        "or --accept-approximate is given")
+    r.add_argument("--accept-approximate", dest="accept_approximate", action="store_true",
+                   help="write the result of an approximate method (linear) even where it is not an "
+                        "equilibrium: a warning, exit 0, approximate = true and converged = false in the JSON")
+    r.add_argument("--ftol", type=positive_float, default=1e-12,
                    help="convergence when max_i |F_i| <= FTOL (default 1e-12)")
     r.add_argument("--no-fallback", dest="fallback", action="store_false",
-                   help="fail (exit 3) when the method does not converge, instead of trying "
+                   help="fail (exit 3) when an exact method does not converge, instead of trying "
                         "FIRE + Newton (said on stderr and recorded in the JSON's 'fallbacks')")
     r.set_defaults(func=cmd_relax)
     for name, register in _EXTRA_COMMANDS:

@@ -54,10 +54,11 @@ class Network:
         if self.state is not None:
             c = np.bincount(np.asarray(self.state, dtype=np.int64), minlength=3)
             counts = f", states {c[0]}/{c[1]}/{c[2]} inactive/active/constricted"
-        per = "xy" if all(self.box.periodic) else ("x" if self.box.periodic[0] else ("y" if self.box.periodic[1] else "none"))
+        per = "".join(a for a, p in zip("xy", self.box.periodic) if p)
         tethers = f", {int(np.sum(self.tether_k > 0))} tethered" if self.has_tethers else ""
-        return (f"Network({self.n} disks, {self.n_bonds} bonds, box {self.box.lengths[0]:.6g} x "
-                f"{self.box.lengths[1]:.6g} periodic {per}{counts}{tethers})")
+        return (f"Network({self.n} disks, {self.n_bonds} bond{'s' if self.n_bonds != 1 else ''}, box "
+                f"{self.box.lengths[0]:.6g} x {self.box.lengths[1]:.6g}, "
+                f"{'periodic ' + per if per else 'free'}{counts}{tethers})")
 
     @property
     def n(self) -> int:

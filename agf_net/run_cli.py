@@ -69,8 +69,7 @@ def overrides_from_args(args) -> dict:
 
 def add_scene_flags(p, omit=()):
     """The scene-overriding flags; ``omit``: those a command fixes itself (it does not accept them)."""
-    from .scene import DEFAULTS
-    from .solvers import METHODS
+    from .scene import DEFAULTS, run_solver_names
 
     d = DEFAULTS
     if "beta" not in omit:
@@ -86,8 +85,7 @@ def add_scene_flags(p, omit=()):
     p.add_argument("--packing-window", dest="packing_window", type=_float_pair, metavar="LOW,HIGH",
                    help="energy window LOW <= E/N <= HIGH of the packing (default %g,%g)"
                         % tuple(d["packing"]["energy_window"]))
-    solvers = sorted(set(METHODS) | {"linear-elastic"})
-    p.add_argument("--solver", metavar="METHOD", help=f"equilibrium method: {', '.join(solvers)} "
+    p.add_argument("--solver", metavar="METHOD", help=f"equilibrium method: {', '.join(run_solver_names())} "
                    f"(default {d['run']['solver']}; linear and linear-elastic are approximate)")
     p.add_argument("--ftol", type=_float, help=f"tolerance on max_i |F_i| (default {d['run']['ftol']:g})")
     if "snapshots" not in omit:

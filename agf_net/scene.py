@@ -74,6 +74,13 @@ CHOICES = {("network", "boundary"): ("periodic-x", "periodic-xy"),
            ("packing", "first_relaxation"): ("newton", "authors-md")}
 
 
+def run_solver_names() -> list:
+    """The values of ``run.solver``: every registered minimiser and the linear-elastic variant."""
+    from .solvers import METHODS
+
+    return sorted(set(METHODS) | {"linear-elastic"})
+
+
 def default_scene() -> dict:
     return copy.deepcopy(DEFAULTS)
 
@@ -191,9 +198,7 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'run.ftol' must be > 0, got {rn['ftol']}")
     if rn["max_steps"] < 1:
         raise InputError(f"'run.max_steps' must be >= 1, got {rn['max_steps']}")
-    from .solvers import METHODS
-
-    run_solvers = sorted(set(METHODS) | {"linear-elastic"})
+    run_solvers = run_solver_names()
     if rn["solver"] not in run_solvers:
         raise InputError(f"'run.solver' must be one of {', '.join(run_solvers)}, got {rn['solver']!r}")
     return scene

@@ -236,9 +236,10 @@ def test_relax_falls_back_where_newton_fails_and_says_so(tmp_path, capsys, net64
     assert load_network(out).n == net64.n
 
 
-def test_relax_linear_writes_its_approximation_and_says_so(tmp_path, capsys, net64):
-    """``--method linear`` is one linear-response step: its result is written (exit 0), with one
-    warning line, ``converged = false`` and ``approximate = true``; no fallback replaces it."""
+def test_relax_linear_is_exit_3_unless_its_approximation_is_accepted(tmp_path, capsys, net64):
+    """``--method linear`` is one linear-response step. Not an equilibrium: exit 3 and nothing
+    written (INTERFACES.md), no fallback; with ``--accept-approximate`` its result is written
+    (exit 0) with one warning line, ``converged = false`` and ``approximate = true``."""
     from agf_net.network import constrict
     from agf_net.solvers import relax
 
@@ -247,6 +248,9 @@ def test_relax_linear_writes_its_approximation_and_says_so(tmp_path, capsys, net
     save_network(constrict(eq, [int(np.argmax(eq.pos[:, 1] > 0.4 * eq.box.lengths[1]))], 0.6), src)
     out = tmp_path / "lin.npz"
     code, stdout, err = run_cli(["relax", src, "--out", out, "--method", "linear"], capsys)
+    assert code == 3 and not out.exists() and stdout == ""
+    assert err.count("\n") == 1 and "linear is approximate" in err and "--accept-approximate" in err
+    code, stdout, err = run_cli(["relax", src, "--out", out, "--method", "linear", "--accept-approximate"], capsys)
     assert code == 0, err
     assert err.strip().splitlines() == [err.strip()] and "approximate" in err and "not an equilibrium" in err
     last = json.loads(stdout.strip().splitlines()[-1])

@@ -8,6 +8,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
 
+import ensemble  # noqa: E402
 import stress_claims as sc  # noqa: E402
 from agf_net.mechanics import particle_stress  # noqa: E402
 
@@ -113,11 +114,17 @@ def test_verdicts_follow_the_numbers():
     good = sc.claims(synthetic(True))
     bad = sc.claims(synthetic(False))
     assert len(good) == len(bad) == 11
-    assert all(c["verdict"].startswith(("agrees", "the slopes differ")) for c in good), \
-        [c["verdict"] for c in good]
-    assert "not constant" not in good[2]["verdict"]
-    assert all(c["verdict"].startswith(("does not agree", "no difference")) for c in bad), \
-        [c["verdict"] for c in bad]
+    assert all(c["verdict"].startswith("agrees") for c in good), [c["verdict"] for c in good]
+    assert all(c["verdict"].startswith("does not agree") for c in bad), [c["verdict"] for c in bad]
+    # 'both fall' only where both slopes do fall: here the 1e4 slope doubles and the -1e4 one stays
+    rows = synthetic(True)
+    for r in rows:
+        if r["beta"] > 0 and r["n"]:
+            r["constricted_slope"] = 0.01 * (2.0 if r["n"] >= 100 else 1.0)
+        elif r["beta"] < 0 and r["n"]:
+            r["constricted_slope"] = 0.02
+    verdict = sc.claims(rows)[2]["verdict"]
+    assert verdict == "does not agree", verdict
 
 
 def test_report_and_figure_from_a_table(tmp_path):
@@ -126,7 +133,7 @@ def test_report_and_figure_from_a_table(tmp_path):
     for r in rows:
         r.update({k: math.nan for k in sc.FIELDS if k not in r})
         r["n_active_initial"] = 250
-    sc.write_csv(rows, path)
+    ensemble.write_rows(rows, path, sc.FIELDS)
     assert sc.main(["--report-only", "--csv", str(path), "--out-md", str(tmp_path / "r.md"),
                     "--out-png", str(tmp_path / "r.png")]) == 0
     text = (tmp_path / "r.md").read_text()

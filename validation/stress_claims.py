@@ -9,7 +9,7 @@ questions of ``--packings`` packings (seeds 1..K, the packings of ``claims.py``)
 
 Every run goes on to the end of the protocol (the stop rule, or no active disk left); a row's
 ``n`` is the snapshot's name, taken at the first equilibrium with at least ``n`` constricted
-disks (one step can constrict several: ``constricted_count`` is the actual number, up to 3 more).
+disks (one step can constrict several: ``constricted_count`` is the actual number, a few more).
 
 The slope is the least-squares slope, against the particle index, of the middle 60 % of a
 population's sorted stresses (the "middle, nearly linear, part of the curve" of Sec. IV.C); the
@@ -32,10 +32,8 @@ Nothing is tuned to agree with the paper.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +42,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
+import ensemble  # noqa: E402
 from claims import mean_ci  # noqa: E402
 
 BETAS = [1e4, 0.0, -1e4]
@@ -171,31 +170,6 @@ def packing_runs(seed: int, n_disks: int = 512, ns=NS) -> list[dict]:
     return rows
 
 
-def write_csv(rows, path: Path) -> None:
-    tmp = path.with_suffix(".csv.partial")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=FIELDS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (f"{r[k]:.10g}" if isinstance(r[k], float) else r[k]) for k in FIELDS})
-    tmp.replace(path)
-
-
-def read_csv(path: Path) -> list[dict]:
-    with open(path) as fh:
-        rows = list(csv.DictReader(fh))
-    out = []
-    for r in rows:
-        d = {}
-        for k, v in r.items():
-            if k == "stop_reason":
-                d[k] = v
-            else:
-                d[k] = float(v) if v not in ("", "nan") else math.nan
-        out.append(d)
-    return out
-
-
 # ----------------------------------------------------------------------------------------------
 def values(rows, beta, n, key):
     return [r[key] for r in rows if r["beta"] == beta and r["n"] == n]
@@ -270,9 +244,10 @@ def claims(rows) -> list[dict]:
         (f"{fmt(md, hd)} ({kd} packings): the 1e4 slope keeps {math.exp(md):.2f}x more of its n = 25 value "
          f"than the -1e4 one; against beta = 0: {fmt(mz, hz)}") if math.isfinite(md) else "n/a",
         "agrees" if (const and falls) else
-        (f"does not agree: both fall; the 1e4 slope falls less ({math.exp(md):.1f}x)"
-         + ("" if math.isfinite(hz) and mz - hz > 0 else ", and no less than without feedback")
-         if diff else "does not agree"))
+        (f"does not agree: both fall; the 1e4 slope falls less ({math.exp(md):.1f}x), "
+         + ("and less than without feedback" if math.isfinite(hz) and mz - hz > 0
+            else "but not significantly less than without feedback")
+         if (diff and falls and mp + hp < 1) else "does not agree"))
     # 2. beta = -1e4: the constricted disks' largest pressure
     nums, late_vals, per_run = [], [], {}
     for n in (25, 50, 75, 100, 125, 141):
@@ -312,9 +287,10 @@ def claims(rows) -> list[dict]:
         "(0 where negative) below 0.1 (interval's upper end)",
         f"largest {fmt(m1, h1)}, last {fmt(m2, h2)}, ratio {fmt(mr, hr, 2)} ({k2} runs; {stopped} ended by "
         "the stop rule, p_max^A <= 0)",
-        "agrees" if (math.isfinite(hr) and mr + hr < 0.1) else
-        (f"partly: it falls, to {mr:.2f} of its largest by the end, but not to zero" if mr + hr < 1
-         else "does not agree"))
+        ("agrees (reaching 0 is the protocol's stop rule; what is measured is that runs reach it)"
+         if (math.isfinite(hr) and mr + hr < 0.1) else
+         (f"partly: it falls, to {mr:.2f} of its largest by the end, but not to zero" if mr + hr < 1
+          else "does not agree")))
     # 4. beta = 1e4: the active disks' largest stress rises, then falls, and vanishes (the stop rule)
     peak_n = run_level(rows, 1e4, "n_active_max_peak")
     n_end = run_level(rows, 1e4, "n_final")
@@ -324,6 +300,9 @@ def claims(rows) -> list[dict]:
     interior = sum(1 for n, e in zip(peak_n, n_end) if 0 < n < e)
     fall = [max(a, 0.0) / b for a, b in zip(lastp, peak) if b > 0]
     mf, hf, _ = ci(fall)
+    at141 = by_seed(rows, 1e4, NS[-1], "active_max")
+    pk = by_seed(rows, 1e4, 0, "active_max_peak")  # run-level: the same in every row of a run
+    m141, h141, _ = ci([at141[s] / pk[s] for s in at141 if pk.get(s, 0) > 0 and math.isfinite(at141[s])])
     mpk, hpk, _ = ci(peak_n)
     stops = [r["stop_reason"] for r in rows if r["beta"] == 1e4 and r["n"] == 0]
     by_rule = sum(1 for r in stops if r.startswith("sigma"))
@@ -333,9 +312,11 @@ def claims(rows) -> list[dict]:
         "largest sigma_max^A, and the last sigma_max^A (0 where negative) over that peak; rises and falls: "
         "peak inside the run in most runs, ratio below 1; vanishes: ratio below 0.1 (interval ends)",
         f"peak at n = {fmt(mpk, hpk, 0)} (inside the run in {interior} of {len(peak_n)}); sigma_max^A at n = 0: "
-        f"{fmt(*ci(s0)[:2])}, at the peak {fmt(*ci(peak)[:2])}; last / peak {fmt(mf, hf, 2)}; runs ended at "
+        f"{fmt(*ci(s0)[:2])}, at the peak {fmt(*ci(peak)[:2])}; at n = {NS[-1]} / peak {fmt(m141, h141, 2)}; "
+        f"last / peak {fmt(mf, hf, 2)}; runs ended at "
         f"n = {fmt(*ci(n_end)[:2], digits=0)}, {by_rule} of {len(stops)} by the stop rule sigma_max^A <= 0",
-        "agrees" if interior >= 0.8 * len(peak_n) and mf + hf < 0.1 else
+        f"agrees: it falls to {m141:.2f} of its peak by n = {NS[-1]}, and reaches 0 (the protocol's stop rule) "
+        f"in {by_rule} of {len(stops)} runs" if interior >= 0.8 * len(peak_n) and mf + hf < 0.1 else
         ("partly: rises and falls, does not vanish" if interior >= 0.8 * len(peak_n) and mf + hf < 1
          else "does not agree"))
     # 5. beta = 1e4: the constricted disks' stress steadily increases
@@ -431,10 +412,10 @@ def claims(rows) -> list[dict]:
 
 def ratios_aligned(rows, beta) -> list[float]:
     """slope(100) / slope(25) of the constricted disks per packing, nan where missing, in seed order
-    over every packing of the table (so two betas pair up by packing)."""
-    seeds = sorted({r["packing_seed"] for r in rows})
+    over every packing of the table (so two betas pair up by packing; :func:`ratios` drops them)."""
     a, b = by_seed(rows, beta, 100, "constricted_slope"), by_seed(rows, beta, 25, "constricted_slope")
-    return [a.get(s, math.nan) / b.get(s, math.nan) if b.get(s) else math.nan for s in seeds]
+    return [a.get(s, math.nan) / b[s] if b.get(s) else math.nan
+            for s in sorted({r["packing_seed"] for r in rows})]
 
 
 def report(rows, path: Path, seconds: float | None) -> str:
@@ -528,37 +509,14 @@ def figure(rows, path: Path) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Sec. IV.C stress statements over an ensemble")
-    ap.add_argument("--packings", type=int, default=20)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--report-only", action="store_true", help="figure and report from the committed CSV")
-    ap.add_argument("--csv", type=Path, default=CSV_OUT)
+    ensemble.add_arguments(ap, CSV_OUT)
     ap.add_argument("--out-md", type=Path, default=HERE / "stress_claims.md")
     ap.add_argument("--out-png", type=Path, default=HERE / "stress_claims.png")
     args = ap.parse_args(argv)
-    if args.packings < 2 or args.workers < 1:
-        print("stress_claims: --packings must be >= 2 and --workers >= 1", file=sys.stderr)
+    got = ensemble.rows_and_seconds(args, packing_runs, FIELDS, ("stop_reason",), "stress_claims")
+    if got is None:
         return 2
-    seconds = None
-    if not args.report_only:
-        from concurrent.futures import ProcessPoolExecutor
-
-        from tqdm import tqdm
-
-        t0 = time.perf_counter()
-        seeds = list(range(1, args.packings + 1))
-        rows = []
-        with ProcessPoolExecutor(max_workers=args.workers) as pool:
-            for part in tqdm(pool.map(packing_runs, seeds), total=len(seeds), desc="packings", unit="packing"):
-                rows += part
-        seconds = time.perf_counter() - t0
-        write_csv(rows, args.csv)
-        args.csv.with_suffix(".seconds").write_text(f"{seconds:.1f}\n")
-    elif not args.csv.is_file():
-        print(f"stress_claims: no table {args.csv} (run without --report-only first)", file=sys.stderr)
-        return 2
-    elif args.csv.with_suffix(".seconds").is_file():
-        seconds = float(args.csv.with_suffix(".seconds").read_text().split()[0])
-    rows = read_csv(args.csv)
+    rows, seconds = got
     figure(rows, args.out_png)
     print(report(rows, args.out_md, seconds))
     return 0

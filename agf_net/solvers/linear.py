@@ -51,11 +51,12 @@ class OneStepSolver(NewtonSolver):
         fixed = self._fixed_dofs(net, pos, plist)
         _, F = mech.energy_forces(pos, net, plist)
         f0 = mech.max_force(F)
-        stats = {"shifts": [], "pinned_dofs": list(fixed), "residual_before": f0}
+        stats = {"shifts": [], "pinned_dofs": list(fixed), "residual_before": f0, "step_taken": f0 > self.ftol}
         if f0 > self.ftol:
             H, pat = self._hessian(pos, net, plist, fixed)
             g = -F.ravel()[pat.keep]
             step, _ = self._newton_step(H, g, pat, 0.0, stats)
+            stats["step_taken"] = step is not None
             if step is not None:
                 full = np.zeros(2 * net.n)
                 full[pat.keep] = step
@@ -67,7 +68,8 @@ class OneStepSolver(NewtonSolver):
         ok = fmax <= self.ftol
         return MinimizeResult(net.with_positions(pos), E, fmax, 1 if f0 > self.ftol else 0, ok,
                               ("already at equilibrium" if f0 <= self.ftol else "converged")
-                              if ok else "one linear-response step (approximate)",
+                              if ok else ("one linear-response step (approximate)" if stats["step_taken"]
+                                          else "no step: no descent direction (Hessian shifts exhausted)"),
                               [f0, fmax], self.method, stats)
 
 

@@ -262,7 +262,8 @@ class DampedMDSolver:
                  progress=None):
         if b is not None:
             damping = b
-        self.progress = progress  # observer: progress(step, max_force) at every force check
+        self.progress = progress  # observer: progress(step, max_force) at the first force check past
+        # every multiple of PROGRESS_EVERY steps
         self.ftol = float(ftol)
         self.certify = bool(certify)
         self.dt = float(dt)
@@ -322,6 +323,7 @@ class DampedMDSolver:
         stopped_by = None
         message = ""
         kinetic = 0.0
+        reported = 0  # multiples of PROGRESS_EVERY reported to the progress observer
         with np.errstate(over="ignore", invalid="ignore"):
             while fmax > self.ftol or not np.isfinite(fmax):
                 if not np.isfinite(fmax):
@@ -349,7 +351,8 @@ class DampedMDSolver:
                 if step % self.check_every == 0:
                     fmax = mech.max_force(F)
                     history.append(fmax)
-                    if self.progress is not None and step % PROGRESS_EVERY == 0:
+                    if self.progress is not None and step // PROGRESS_EVERY > reported:
+                        reported = step // PROGRESS_EVERY  # the first check past each multiple
                         self.progress(step, fmax)
                     kinetic = 0.5 * float(np.sum(m[:, None] * v * v))
                     if not E + kinetic <= e_limit:
