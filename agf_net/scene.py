@@ -188,6 +188,9 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'activity.stress_scale' must be > 0, got {ac['stress_scale']}")
     if rn["n_target"] < 1:
         raise InputError(f"'run.n_target' must be at least 1, got {rn['n_target']}")
+    if not scene["packing"]["source"] and rn["n_target"] > scene["packing"]["n"]:
+        # (the active count, known only once the packing is made, is checked then)
+        raise InputError(f"'run.n_target' = {rn['n_target']} exceeds the {scene['packing']['n']} disks")
     snaps = rn["snapshots"]
     if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in snaps):
         raise InputError(f"'run.snapshots' must be non-negative integers, got {snaps!r}")

@@ -249,11 +249,14 @@ def test_refused_scenes(tmp_path, capsys, text, word):
 def test_refused_missing_scene_and_too_large_target(tmp_path, capsys):
     code = main(["run", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"), "--quiet"])
     assert code == 2 and "does not exist" in capsys.readouterr().err
-    code = main(["run", "--particles", "64", "--packing-seed", "7", "--n-target", "1000",
-                 "--out", str(tmp_path / "o"), "--quiet"])
-    err = capsys.readouterr().err
-    assert code == 2 and "run.n_target" in err and not (tmp_path / "o").exists()
-    assert not list(tmp_path.glob("o.partial-*"))
+    # more than the disks: refused with the scene, before any packing; more than the active
+    # disks (known once the packing is made): refused then
+    for target, word in (("1000", "exceeds the 64 disks"), ("60", "active disks")):
+        code = main(["run", "--particles", "64", "--packing-seed", "7", "--n-target", target,
+                     "--out", str(tmp_path / "o"), "--quiet"])
+        err = capsys.readouterr().err
+        assert code == 2 and "run.n_target" in err and word in err and not (tmp_path / "o").exists()
+        assert not list(tmp_path.glob("o.partial-*"))
 
 
 CHEAP = ["--particles", "64", "--packing-seed", "7", "--n-target", "2", "--quiet", "--no-figures",
