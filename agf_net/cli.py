@@ -139,13 +139,12 @@ def _step_progress(method: str):
 
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
+    from .solvers import METHODS
 
     p = _Parser(prog="agf-net", description="Active granular fluid model: sparse network solver.")
     p.add_argument("--version", action="version", version=f"agf-net {__version__}")
     sub = p.add_subparsers(dest="command", parser_class=_Parser)
     sub.required = True
-    from .solvers import METHODS
-
     r = sub.add_parser("relax", help="mechanical equilibrium of a network file")
     r.add_argument("input", help="network file (.npz, the INTERFACES.md format)")
     r.add_argument("--out", required=True, help="network file to write, with 'stress' (replaced if it exists)")
