@@ -97,7 +97,8 @@ def cmd_relax(args) -> int:
         # the costlier robust path, and said: a failure of the chosen method is not the last word
         from .solvers import fallback
 
-        res, record = fallback(net, res, args.ftol)
+        with _step_progress("fire") as progress:
+            res, record = fallback(net, res, args.ftol, progress=progress)
         fallbacks.append(record)
         warnings.warn(f"{record['method']} did not converge ({record['failure']}); "
                       f"{record['fallback']}: {'converged' if res.converged else 'did not converge'}",

@@ -60,13 +60,14 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
     return res
 
 
-def fallback(net, failed: MinimizeResult, ftol: float) -> tuple[MinimizeResult, dict]:
+def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[MinimizeResult, dict]:
     """The robust alternative where a method failed: FIRE to ``max(ftol, 1e-6)``, then a fresh
     Newton (500 iterations, trust radius 0.1) to ``ftol``, from the failed end point if it is finite.
 
     Costlier than Newton alone (FIRE's hundreds to thousands of force evaluations), so it is
     used only after a failure, and said: the returned record (method, failure, residual, steps,
     converged, seconds) is what callers report.  The result may still be unconverged.
+    ``progress``: FIRE's observer (see :class:`FIRESolver`).
     """
     import time
 
@@ -74,7 +75,7 @@ def fallback(net, failed: MinimizeResult, ftol: float) -> tuple[MinimizeResult, 
 
     t0 = time.perf_counter()
     start = failed.network if np.isfinite(failed.max_force) else net
-    fire = FIRESolver(ftol=max(ftol, 1e-6)).minimize(start)
+    fire = FIRESolver(ftol=max(ftol, 1e-6), progress=progress).minimize(start)
     base = fire.network if np.isfinite(fire.max_force) else net
     res = NewtonSolver(ftol=ftol, maxiter=500, max_step=0.1).minimize(base)
     record = {"method": failed.method, "failure": failed.message, "residual": float(failed.max_force),
