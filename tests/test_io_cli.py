@@ -287,3 +287,25 @@ def test_version_and_short_network_repr(capsys, net64):
     assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"agf-net {agf_net.__version__}"
     text = repr(net64)
     assert text.startswith(f"Network({net64.n} disks, {net64.n_bonds} bonds") and "\n" not in text and len(text) < 200
+
+
+def test_relax_fire_progress_bar_on_a_terminal_only(tmp_path, capsys, monkeypatch, net64):
+    """The step methods report progress through tqdm on a terminal; elsewhere nothing is drawn,
+    and the result is the same either way."""
+    import io
+    import sys
+
+    src = write(tmp_path, **good_arrays(net64))
+    code, stdout, err = run_cli(["relax", src, "--out", tmp_path / "a.npz", "--method", "fire"], capsys)
+    assert code == 0 and err == "" and json.loads(stdout.splitlines()[-1])["method"] == "fire"
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    term = Terminal()
+    monkeypatch.setattr(sys, "stderr", term)
+    assert main(["relax", str(src), "--out", str(tmp_path / "b.npz"), "--method", "fire"]) == 0
+    drawn = term.getvalue()
+    assert "fire" in drawn and "max|F| = " in drawn and "step" in drawn
+    np.testing.assert_array_equal(load_network(tmp_path / "a.npz").pos, load_network(tmp_path / "b.npz").pos)
