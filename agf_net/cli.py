@@ -131,7 +131,8 @@ def _step_progress(method: str):
         return
     from tqdm import tqdm
 
-    with tqdm(desc=method, unit="step", disable=None, leave=False) as bar:
+    # mininterval 0: the observer is called only every PROGRESS_EVERY steps, so every call redraws
+    with tqdm(desc=method, unit="step", disable=None, leave=False, mininterval=0.0) as bar:
         def progress(step, fmax):
             bar.set_postfix_str(f"max|F| = {fmax:.2e}", refresh=False)
             bar.update(step - bar.n)
