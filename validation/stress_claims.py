@@ -43,12 +43,13 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import ensemble  # noqa: E402
+from agf_net.network import ACTIVE, CONSTRICTED, INACTIVE  # noqa: E402
 from claims import mean_ci  # noqa: E402
 
 BETAS = [1e4, 0.0, -1e4]
 NS = [0, 25, 50, 75, 100, 125, 141]
 POPS = ("active", "constricted", "inactive")
-STATE = {"inactive": 0, "active": 1, "constricted": 2}
+STATE = {"inactive": INACTIVE, "active": ACTIVE, "constricted": CONSTRICTED}  # agf_net.network's codes
 MIDDLE = 0.6  # fraction of a sorted population whose slope is taken
 MIN_SLOPE_POINTS = 10  # fewer disks in the middle part: no slope (nan)
 AFFECTED = 0.05  # an inactive disk is "affected" when its stress moved by more than this since n = 0
