@@ -6,16 +6,35 @@ Stable entry points::
     res = agf_net.relax(net, method="newton", ftol=1e-12)
     sigma = agf_net.particle_stress(res.network)
     agf_net.save_network(res.network, "out.npz")
+
+The names below are imported on first use (PEP 562), so that ``import agf_net.cli``
+does not load NumPy and SciPy before the command line has set up its handling of
+Ctrl-C and errors.
 """
-from .box import Box
-from .errors import ConvergenceError, InputError
-from .io import load_network, save_network
-from .mechanics import hessian, particle_stress
-from .network import ACTIVE, CONSTRICTED, INACTIVE, Network, build_bonds, constrict
-from .solvers import MinimizeResult, make_solver, relax
+import importlib
 
 __version__ = "0.1.0"
+
+_EXPORTS = {
+    "Box": "box", "InputError": "errors", "ConvergenceError": "errors",
+    "load_network": "io", "save_network": "io", "hessian": "mechanics", "particle_stress": "mechanics",
+    "ACTIVE": "network", "CONSTRICTED": "network", "INACTIVE": "network", "Network": "network",
+    "build_bonds": "network", "constrict": "network",
+    "MinimizeResult": "solvers", "make_solver": "solvers", "relax": "solvers",
+}
 
 __all__ = ["Box", "Network", "build_bonds", "constrict", "load_network", "save_network",
            "relax", "make_solver", "particle_stress", "hessian", "MinimizeResult",
            "InputError", "ConvergenceError", "INACTIVE", "ACTIVE", "CONSTRICTED"]
+
+
+def __getattr__(name):
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

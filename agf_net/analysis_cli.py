@@ -39,7 +39,7 @@ import numpy as np
 
 from .cli import EXIT_OK, extra_command, print_json
 from .errors import InputError
-from .io import atomic_write, load_network, read_events
+from .io import atomic_write_all, load_network, read_events
 from .network import ACTIVE, CONSTRICTED
 
 HEADLINE = ("n_constricted", "n_components", "largest", "percolates", "mean_constricted_neighbors")
@@ -214,8 +214,8 @@ def analyze_run(run) -> dict:
     }
 
 
-def draw_analysis_figure(result: dict, path) -> None:
-    """Metrics of ``analyze_run`` against n, written atomically as a PNG (Agg, no pyplot)."""
+def analysis_figure(result: dict):
+    """Metrics of ``analyze_run`` against n: a matplotlib Figure (Agg, no pyplot)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -269,17 +269,17 @@ def draw_analysis_figure(result: dict, path) -> None:
     a.legend(fontsize=8)
     a.set_title("orientation (all c-c bonds); shapes (non-wrapping components)", fontsize=9)
     fig.suptitle(Path(result["run_dir"]).name)
-    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110), suffix=".png")
+    return fig
 
 
-def _write_json(obj, path) -> None:
+def _json_writer(obj):
     text = json.dumps(obj, indent=1, allow_nan=False)
 
     def write(tmp):
         with open(tmp, "w") as fh:
             fh.write(text + "\n")
 
-    atomic_write(path, write, suffix=".json")
+    return write
 
 
 def cmd_analyze(args) -> int:
@@ -301,9 +301,12 @@ def cmd_analyze(args) -> int:
               f"({res['n_events']} events, replayed on {res['base_snapshot']})")
         for w in res["warnings"]:
             print(f"agf-net: warning: {w}", file=sys.stderr)
-        _write_json(res, path / "analysis.json")
+        outputs = [(path / "analysis.json", _json_writer(res), ".json")]
         if not args.no_figure:
-            draw_analysis_figure(res, path / "figures" / "analysis.png")
+            fig = analysis_figure(res)
+            outputs.append((path / "figures" / "analysis.png",
+                            lambda tmp: fig.savefig(tmp, format="png", dpi=110), ".png"))
+        atomic_write_all(outputs)  # both or neither
         final = res["snapshots"][-1]
         out = {k: final[k] for k in HEADLINE}
         out.update(n_star=n_star, snapshots=len(res["snapshots"]), n_star_y=res["n_star_y"],

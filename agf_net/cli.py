@@ -22,7 +22,7 @@ EXIT_OK, EXIT_INPUT, EXIT_CONVERGENCE = 0, 2, 3
 
 # what argparse takes for a negative number, not an option: also exponents ("--beta -1e4";
 # argparse's own pattern knows only -10 and -1.5, and read "-1e4" as an unknown option)
-_NEGATIVE_NUMBER = re.compile(r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\Z")
+_NEGATIVE_NUMBER = re.compile(r"^-((\d+\.?\d*|\.\d+)([eE][-+]?\d+)?|inf|infinity|nan)\Z", re.IGNORECASE)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -221,12 +221,12 @@ def _on_sigterm(handler):
 
 
 def main(argv=None) -> int:
-    _load_extra_commands()
-    parser = build_parser()
     shown = warnings.showwarning
     warnings.showwarning = _one_line_warning
     previous = _on_sigterm(_terminate)
     try:
+        _load_extra_commands()  # inside the try: Ctrl-C while the modules import is exit 130 too
+        parser = build_parser()
         args = parser.parse_args(argv)
         return args.func(args)
     except Terminated:
@@ -251,5 +251,19 @@ def main(argv=None) -> int:
             _on_sigterm(previous)
 
 
+def console() -> int:
+    """The ``agf-net`` executable: :func:`main`, then no Ctrl-C traceback at interpreter exit.
+
+    Once ``main`` has returned, its outputs are complete (or removed); an interrupt that
+    arrives while the interpreter shuts down (joining tqdm's or Dask's threads) would
+    only print a traceback, so it is ignored from then on.
+    """
+    import signal
+
+    code = main()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return code
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.exit(console())

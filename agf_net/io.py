@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import errno
 import os
 import tempfile
 import zipfile
@@ -190,17 +191,44 @@ def umask() -> int:
 
 def atomic_write(path, write_fn, suffix=""):
     """Write through a temporary file in the same folder, then rename into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=suffix + ".part", dir=path.parent)
-    os.close(fd)
+    atomic_write_all([(path, write_fn, suffix)])
+
+
+def atomic_write_all(items) -> None:
+    """Write several files all or none: ``items`` = ``[(path, write_fn, suffix), ...]``.
+
+    Every file is first written to a temporary file beside its target
+    (``write_fn(tmp)``); only when all are written are they renamed into place.
+    On any failure the temporaries, and the folders made for them, are removed
+    and the targets are left as they were.
+    """
+    for path, _, _ in items:
+        if Path(path).is_dir():  # os.replace would fail only after the others were replaced
+            raise IsADirectoryError(errno.EISDIR, "is a directory, not a file", str(path))
+    made, temps = [], []
     try:
-        write_fn(tmp)
-        os.chmod(tmp, 0o666 & ~umask())
-        os.replace(tmp, path)
+        for path, write_fn, suffix in items:
+            path = Path(path)
+            for p in reversed([path.parent, *path.parent.parents]):
+                if not p.exists():
+                    p.mkdir()
+                    made.append(p)
+            fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=suffix + ".part", dir=path.parent)
+            os.close(fd)
+            temps.append((tmp, path))
+            write_fn(tmp)
+            os.chmod(tmp, 0o666 & ~umask())
+        for tmp, path in temps:
+            os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        for tmp, _ in temps:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+        for p in reversed(made):
+            try:
+                p.rmdir()
+            except OSError:
+                break
         raise
 
 

@@ -35,6 +35,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InputError
+
 
 def constriction_probability(sigma_active: np.ndarray, beta: float, alpha: float = 1.0, p: int = 3,
                              probability: str = "paper", stress_scale: float = 0.464676666,
@@ -67,9 +69,11 @@ def constriction_probability(sigma_active: np.ndarray, beta: float, alpha: float
     if n_active == 0:
         return np.zeros(0), 0.0
     if probability == "floored":
-        s = sigma_active / stress_scale
-        P = alpha * np.maximum(floor, 1.0 + beta * s**p) / ((1.0 + beta) * n_active)
-        return np.clip(P, 0.0, 1.0), float(stress_scale)
+        with np.errstate(over="ignore", invalid="ignore"):  # saturation is clipped, 0 * inf checked
+            s = sigma_active / stress_scale
+            term = beta * s**p if beta != 0 else np.zeros_like(s)  # (overflowed s^p times 0 is 0)
+            P = alpha * np.maximum(floor, 1.0 + term) / ((1.0 + beta) * n_active)
+        return _clipped(P, "activity.stress_scale"), float(stress_scale)
     if probability != "paper":
         raise ValueError(f"unknown probability {probability!r}")
     smax = float(np.max(np.sign(beta) * sigma_active))
@@ -77,8 +81,21 @@ def constriction_probability(sigma_active: np.ndarray, beta: float, alpha: float
         return np.full(n_active, min(1.0, alpha / n_active)), smax
     if not smax > 0:
         return None, smax
-    P = alpha * (1.0 + beta * (sigma_active / smax) ** p) / ((1.0 + abs(beta)) * n_active)
-    return np.clip(P, 0.0, 1.0), smax
+    with np.errstate(over="ignore", invalid="ignore"):
+        P = alpha * (1.0 + beta * (sigma_active / smax) ** p) / ((1.0 + abs(beta)) * n_active)
+    return _clipped(P, "activity.alpha, activity.beta"), smax
+
+
+def _clipped(P: np.ndarray, keys: str) -> np.ndarray:
+    """``P`` clipped to [0, 1] (overflow to +-inf saturates); InputError where it is NaN.
+
+    NaN arises only from ``0 * inf``: a term ``beta * (sigma / scale)^p`` that overflowed
+    where ``beta = 0``, or ``alpha`` times an overflowed term that is also 0.
+    """
+    if np.isnan(P).any():
+        raise InputError(f"constriction probabilities are not numbers (0 * inf: {keys} and "
+                         "activity.p overflow double precision)")
+    return np.clip(P, 0.0, 1.0)
 
 
 def next_event(P: np.ndarray, rng: np.random.Generator):

@@ -120,11 +120,28 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
                  "n_active_initial": int(np.sum(net.state == ACTIVE)),
                  "seconds_packing": time.perf_counter() - t0})
     if info["n_active_initial"] == 0:
-        raise InputError("'activity.stripe' contains no disk")
-    nt = scene["run"]["n_target"]
-    if nt > info["n_active_initial"]:
-        raise InputError(f"'run.n_target' = {nt} exceeds the {info['n_active_initial']} active disks")
+        raise InputError("the source network's 'state' has no active disk"
+                         if info.get("state_from") == "source file" else "'activity.stripe' contains no disk")
+    check_target(scene, net)
     return net, info
+
+
+def check_target(scene: dict, net: Network) -> None:
+    """InputError unless ``net`` has an active disk and ``run.n_target`` can be reached.
+
+    The target counts constricted disks, so at most the active plus the already
+    constricted ones.  :func:`initial_network` checks it once per network; runs that
+    share a network with other scenes (``agf-net sweep``) check it for each scene.
+    :func:`run_protocol` itself does not: from Python, a run may simply go until the
+    protocol stops.
+    """
+    active = int(np.sum(net.state == ACTIVE))
+    if active == 0:
+        raise InputError("the network has no active disk")
+    reachable = active + int(np.sum(net.state == CONSTRICTED))
+    nt = scene["run"]["n_target"]
+    if nt > reachable:
+        raise InputError(f"'run.n_target' = {nt} exceeds the {reachable} active disks")
 
 
 def warn_unconverged_packing(packing) -> None:
@@ -381,7 +398,8 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
             if idle < 0:
                 stop_reason = "all constriction probabilities are zero"
                 break
-            if steps + idle + 1 > rn["max_steps"]:
+            if steps + idle + 1 > rn["max_steps"]:  # every remaining step is idle
+                idle_total += rn["max_steps"] - steps
                 steps = rn["max_steps"]
                 stop_reason = "max_steps reached"
                 break

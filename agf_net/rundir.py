@@ -68,6 +68,8 @@ def check_out_dir(out, overwrite: bool | None, marker: str) -> Path:
     if str(out).strip() == "":
         raise InputError("--out must name a directory, got an empty path")
     out = Path(out)
+    if out.is_symlink():  # replacing it would replace the link, not the results it points to
+        raise InputError(f"--out {out} is a symbolic link: name the directory itself")
     here, target = Path.cwd().resolve(), out.resolve()
     if target == here or target in here.parents or target == Path.home().resolve() or target == Path("/"):
         raise InputError(f"--out {out} is the current directory, one of its parents, the home "
@@ -105,7 +107,8 @@ class OutDir:
             for p in missing:
                 p.mkdir()
                 self.created.append(p)
-            self.tmp = Path(tempfile.mkdtemp(prefix=self.out.name + ".partial-", dir=self.out.parent))
+            # (a name of up to 255 bytes must leave room for the suffix)
+            self.tmp = Path(tempfile.mkdtemp(prefix=self.out.name[:200] + ".partial-", dir=self.out.parent))
         except OSError as exc:
             self.discard()
             where = Path(exc.filename).parent if exc.filename else self.out.parent
@@ -114,10 +117,22 @@ class OutDir:
         return self.tmp
 
     def commit(self) -> None:
+        """Move the results into place; an old directory (``--overwrite``) is moved aside
+        first and removed only once the new one is in place."""
         os.chmod(self.tmp, 0o777 & ~io.umask())
+        old = None
         if self.out.exists():
-            shutil.rmtree(self.out)
-        self.tmp.rename(self.out)
+            old = Path(tempfile.mkdtemp(prefix=self.out.name[:200] + ".old-", dir=self.out.parent))
+            self.out.rename(old / "d")
+        try:
+            self.tmp.rename(self.out)
+        except BaseException:
+            if old is not None:
+                (old / "d").rename(self.out)
+                old.rmdir()
+            raise
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
         self.created = []
 
     def discard(self) -> None:

@@ -9,15 +9,16 @@ the key.  ``to_toml`` writes the fully resolved scene (enough to rerun).
 Keys (type, default)
 --------------------
 [packing]
-    n (int, 512) disks, 16 to 10**7; size_ratio (float, 1.1); fraction_small (float, 0.5);
+    n (int, 512) disks, 16 to 10**7; size_ratio (float, 1.1; 1 to 10); fraction_small (float, 0.5);
     seed (int, 1) packing seed; energy_window (two floats, [1e-14, 2e-14]): the
     window ``low <= E/N <= high`` of the packing's residual energy per disk
-    (``0 < low < high <= 1e-3``; a wider or higher window trades how close to
+    (``1e-20 <= low < high <= 1e-3``; a wider or higher window trades how close to
     jamming the packing is for time, see ``validation/packing_window.md``);
     source (str, "") a network ``.npz`` or an
     initial-configuration ``.npz`` (``pos``, ``diam``, ``box``) to use instead
     of generating a packing; strip_center, strip_half_width (float, nan):
-    cut the strip ``|y - y0| <= h`` of the source (periodic x, free y);
+    cut the strip ``|y - y0| <= h`` of the source (periodic x, free y; nan = unset, the only
+    non-finite value a scene accepts);
     first_relaxation (str, "newton", or "authors-md": the 2021 program's loose
     damped MD) for the first relaxation of a source that needs one
     (see :mod:`agf_net.sources`).
@@ -29,7 +30,7 @@ Keys (type, default)
     positions with stiffness tether_k (float, 0.0), as in the authors' 2021 code.
 [activity]
     stripe (two floats, [0.25, 0.75]) active band as fractions of L, by the
-    initial (packing) position; constriction_factor (float, 0.6); alpha (1.0);
+    initial (packing) position; constriction_factor (float, 0.6; 0.01 <= f < 1); alpha (1.0);
     p (odd int, 3); beta (float, 1e4; |beta| <= 1e100); probability (str, "paper" = Eq. 7, or
     "floored" = the authors' 2021 code); stress_scale (float, 0.464676666):
     fixed normalisation of the floored variant; floor (float, 1.0) its cut;
@@ -40,7 +41,7 @@ Keys (type, default)
 [run]
     n_target (int, 100); snapshots (ints, [25, 50, 100]); seed (int, 0)
     constriction randomness; solver (str, "newton"); ftol (float, 1e-12);
-    max_steps (int, 10**9) protocol steps including idle ones;
+    max_steps (int, 10**9; at most 10**15) protocol steps including idle ones;
     trajectory (bool, true) write ``trajectory.gsd``; figures (bool, true).
 """
 from __future__ import annotations
@@ -66,6 +67,10 @@ DEFAULTS = {
 MAX_DISKS = 10**7  # packing.n: far beyond what a packing can be made of in hours here
 MAX_WINDOW = 1e-3  # packing.energy_window: above ~1e-3 eps per disk a state is compressed, not "just jammed"
 MAX_BETA = 1e100  # |activity.beta|: (1 + |beta|) N_A must stay finite in Eq. (7)
+MIN_WINDOW = 1e-20  # packing.energy_window: contact forces ~ sqrt(E/N) must stay far above the ftol ~1e-13
+MAX_SIZE_RATIO = 10.0  # packing.size_ratio: beyond it the small disks rattle in the large ones' gaps
+MIN_CONSTRICTION = 0.01  # activity.constriction_factor: two constricted partners' bond is 1/f^2 stiffer
+MAX_STEPS = 10**15  # run.max_steps: far beyond any run, below numpy's int64 geometric draws
 NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width"),
           ("activity", "active_half_width")}
 CHOICES = {("network", "boundary"): ("periodic-x", "periodic-xy"),
@@ -120,9 +125,17 @@ def merge(scene: dict, overrides: dict) -> dict:
             if not _type_ok(default, value):
                 raise InputError(f"'{section}.{key}' must be {_typename(default)}, got {value!r}")
             if isinstance(default, float):
-                value = float(value)
+                value = _as_float(value, f"{section}.{key}")
             out[section][key] = value
     return out
+
+
+def _as_float(value, name: str) -> float:
+    """``float(value)``; InputError naming the key for an integer beyond double precision's range."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise InputError(f"'{name}' must be finite, got an integer of {len(str(abs(value)))} digits") from None
 
 
 def validate(scene: dict) -> dict:
@@ -131,7 +144,10 @@ def validate(scene: dict) -> dict:
         for key, value in values.items():
             nums = value if isinstance(value, list) else [value]
             for v in nums:
-                if isinstance(v, float) and not math.isfinite(v) and (section, key) not in NAN_OK:
+                if isinstance(v, float) and math.isinf(v):
+                    unset = " (or nan: unset)" if (section, key) in NAN_OK else ""
+                    raise InputError(f"'{section}.{key}' must be finite{unset}, got {v}")
+                if isinstance(v, float) and math.isnan(v) and (section, key) not in NAN_OK:
                     raise InputError(f"'{section}.{key}' must be finite, got {v}")
             if (section, key) in CHOICES and value not in CHOICES[(section, key)]:
                 raise InputError(f"'{section}.{key}' must be one of {', '.join(CHOICES[(section, key)])}, "
@@ -139,16 +155,17 @@ def validate(scene: dict) -> dict:
     pk, nw, ac, rn = scene["packing"], scene["network"], scene["activity"], scene["run"]
     if not pk["source"] and not 16 <= pk["n"] <= MAX_DISKS:
         raise InputError(f"'packing.n' must be in [16, {MAX_DISKS}], got {pk['n']}")
-    if not pk["size_ratio"] >= 1.0:
-        raise InputError(f"'packing.size_ratio' must be >= 1, got {pk['size_ratio']}")
-    if not 0.0 < pk["fraction_small"] < 1.0 and pk["size_ratio"] != 1.0:
-        raise InputError(f"'packing.fraction_small' must be in (0, 1), got {pk['fraction_small']}")
+    if not 1.0 <= pk["size_ratio"] <= MAX_SIZE_RATIO:
+        raise InputError(f"'packing.size_ratio' must be in [1, {MAX_SIZE_RATIO:g}], got {pk['size_ratio']}")
+    if not 0.0 <= pk["fraction_small"] <= 1.0 or (pk["size_ratio"] != 1.0 and pk["fraction_small"] in (0.0, 1.0)):
+        raise InputError(f"'packing.fraction_small' must be in (0, 1) (or [0, 1] when size_ratio = 1), "
+                         f"got {pk['fraction_small']}")
     if pk["seed"] < 0:
         raise InputError(f"'packing.seed' must be >= 0, got {pk['seed']}")
     pk["energy_window"] = _number_pair(pk["energy_window"], "packing.energy_window")
     low, high = pk["energy_window"]
-    if not 0.0 < low < high <= MAX_WINDOW:
-        raise InputError(f"'packing.energy_window' must satisfy 0 < low < high <= {MAX_WINDOW:g}, "
+    if not MIN_WINDOW <= low < high <= MAX_WINDOW:
+        raise InputError(f"'packing.energy_window' must satisfy {MIN_WINDOW:g} <= low < high <= {MAX_WINDOW:g}, "
                          f"got {pk['energy_window']!r}")
     if math.isfinite(pk["strip_half_width"]) != math.isfinite(pk["strip_center"]):
         raise InputError("'packing.strip_center' and 'packing.strip_half_width' go together")
@@ -173,8 +190,9 @@ def validate(scene: dict) -> dict:
     lo, hi = ac["stripe"]
     if not (0.0 <= lo < hi <= 1.0):
         raise InputError(f"'activity.stripe' must satisfy 0 <= low < high <= 1, got {ac['stripe']!r}")
-    if not 0.0 < ac["constriction_factor"] < 1.0:
-        raise InputError(f"'activity.constriction_factor' must be in (0, 1), got {ac['constriction_factor']}")
+    if not MIN_CONSTRICTION <= ac["constriction_factor"] < 1.0:
+        raise InputError(f"'activity.constriction_factor' must be in [{MIN_CONSTRICTION:g}, 1), "
+                         f"got {ac['constriction_factor']}")
     if not ac["alpha"] > 0:
         raise InputError(f"'activity.alpha' must be > 0, got {ac['alpha']}")
     if ac["p"] < 1 or ac["p"] % 2 == 0:
@@ -199,8 +217,8 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'run.seed' must be >= 0, got {rn['seed']}")
     if not rn["ftol"] > 0:
         raise InputError(f"'run.ftol' must be > 0, got {rn['ftol']}")
-    if rn["max_steps"] < 1:
-        raise InputError(f"'run.max_steps' must be >= 1, got {rn['max_steps']}")
+    if not 1 <= rn["max_steps"] <= MAX_STEPS:
+        raise InputError(f"'run.max_steps' must be in [1, 10**15], got {rn['max_steps']}")
     run_solvers = run_solver_names()
     if rn["solver"] not in run_solvers:
         raise InputError(f"'run.solver' must be one of {', '.join(run_solvers)}, got {rn['solver']!r}")
@@ -211,26 +229,34 @@ def _number_pair(value, name: str) -> list:
     """``[low, high]`` as two floats; InputError naming the key if it is not two numbers."""
     if len(value) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
         raise InputError(f"'{name}' must be two numbers [low, high], got {value!r}")
-    return [float(value[0]), float(value[1])]
+    return [_as_float(value[0], name), _as_float(value[1], name)]
 
 
 def read_toml(path, kind: str = "scene") -> dict:
     """Parse a TOML file; InputError (one line) if it is missing or not TOML."""
+    if str(path).strip() == "":
+        raise InputError(f"the {kind} file name is empty")
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise InputError(f"{kind} file {path} does not exist")
+    if not path.is_file():
+        raise InputError(f"{kind} file {path} is not a regular file")
     try:
         return tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError, ValueError) as exc:
+        # ValueError: an integer beyond Python's 4300-digit conversion limit
         raise InputError(f"{kind} file {path} is not valid TOML: {str(exc).splitlines()[0]}") from None
+    except RecursionError:
+        raise InputError(f"{kind} file {path} is not valid TOML: nested too deeply") from None
 
 
 def load_scene(path=None, overrides: dict | None = None) -> dict:
     """Defaults, then the file at ``path`` (if any), then ``overrides``; validated."""
     scene = default_scene()
     if path is not None:
+        data = read_toml(path, "scene")
         path = Path(path)
-        scene = merge(scene, read_toml(path, "scene"))
+        scene = merge(scene, data)
         src = scene["packing"]["source"]
         if src and not Path(src).is_absolute():  # relative to the scene file
             scene["packing"]["source"] = str((path.parent / src).resolve())

@@ -55,17 +55,28 @@ def load_sweep(path) -> dict:
     if not (isinstance(metrics_n, list)
             and all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in metrics_n)):
         raise InputError("'sweep.metrics_n' must be a list of non-negative integers")
-    base = data.get("base", {})
+    base = copy.deepcopy(data.get("base", {}))
+    here = Path(path).resolve().parent
+    if isinstance(base.get("packing"), dict) and isinstance(base["packing"].get("source"), str):
+        base["packing"]["source"] = _relative_to(base["packing"]["source"], here)
     load_scene(overrides=base)  # validate early
     grid = data.get("grid", {})
     axes = []
     for key, values in grid.items():
+        if isinstance(values, dict):
+            raise InputError(f"grid key {key!r} is a table: quote dotted keys, "
+                             f'"{key}.{next(iter(values), "key")}" = [...]')
         if key.count(".") != 1:
             raise InputError(f"grid key {key!r} must be 'section.key'")
         if not isinstance(values, list) or not values:
             raise InputError(f"grid '{key}' must be a non-empty list")
+        if key == "packing.source":
+            values = [_relative_to(v, here) if isinstance(v, str) else v for v in values]
         axes.append((key, values))
-    runs = []
+    size = math.prod(len(v) for _, v in axes)
+    if size > MAX_RUNS:
+        raise InputError(f"the grid has {size} combinations, more than {MAX_RUNS}: split the sweep")
+    runs, seen = [], set()
     for combo in itertools.product(*[v for _, v in axes]) if axes else [()]:
         over = copy.deepcopy(base)
         params = {}
@@ -74,8 +85,19 @@ def load_sweep(path) -> dict:
             over = merge(load_scene(overrides=over), {sec: {k: value}})
             params[key] = value
         scene = load_scene(overrides=over)
-        runs.append({"id": run_id(scene), "params": params, "scene": scene})
+        rid = run_id(scene)
+        if rid not in seen:  # a value listed twice on an axis is one run, not two
+            seen.add(rid)
+            runs.append({"id": rid, "params": params, "scene": scene})
     return {"metrics_n": sorted(set(metrics_n)), "runs": runs, "axes": [k for k, _ in axes]}
+
+
+MAX_RUNS = 100_000  # combinations of one sweep file (enumerating them costs ~0.6 ms each)
+
+
+def _relative_to(source: str, folder: Path) -> str:
+    """A relative ``packing.source`` of a sweep file names a file beside it (as in a scene file)."""
+    return str(folder / source) if source and not Path(source).is_absolute() else source
 
 
 def run_id(scene: dict) -> str:
@@ -122,29 +144,29 @@ def run_group(runs: list, metrics_n: list, out: str) -> list:
     packings were certified jammed states (``initial_network``'s warning of an uncertified one is
     printed by the worker process, not recorded with the results)."""
     from .io import write_json
-    from .run import initial_network, run_protocol
+    from .run import check_target, initial_network, run_protocol
 
     out = Path(out)
-    done = []
-    initial = None
-    for item in runs:
-        path = out / "runs" / f"{item['id']}.json"
-        if finished_rows(path) is not None:
-            done.append(item["id"])
-            continue
-        t0 = time.perf_counter()
-        if initial is None:
-            initial = initial_network(item["scene"])
-            t_pack = time.perf_counter() - t0
-        else:
-            t_pack = 0.0
+    done = [item["id"] for item in runs if finished_rows(out / "runs" / f"{item['id']}.json") is not None]
+    pending = [item for item in runs if item["id"] not in done]
+    if not pending:
+        return done
+    t0 = time.perf_counter()
+    initial = initial_network(pending[0]["scene"])
+    t_pack = time.perf_counter() - t0
+    for item in pending[1:]:
+        check_target(item["scene"], initial[0])  # as agf-net run would, before any run of the group
+    for k, item in enumerate(pending):
+        t_run = time.perf_counter()
+        shared = t_pack if k == 0 else 0.0  # the packing is charged to the group's first run
         result = run_protocol(initial[0], item["scene"], keep_frames=True)
         rows = measure_run(result, result.frames[0].network, metrics_n)
         for r in rows:
-            r.update({"run_id": item["id"], **item["params"], "seconds_packing": t_pack,
-                      "seconds_run": time.perf_counter() - t0,
+            r.update({"run_id": item["id"], **item["params"], "seconds_packing": shared,
+                      "seconds_run": time.perf_counter() - t_run + shared,
                       **{k: initial[1].get(k) for k in PACKING_COLUMNS}})
-        write_json(path, {"run_id": item["id"], "params": item["params"], "rows": rows})
+        write_json(out / "runs" / f"{item['id']}.json", {"run_id": item["id"], "params": item["params"],
+                                                          "rows": rows})
         done.append(item["id"])
     return done
 
@@ -191,6 +213,8 @@ def sweep(path, out, scheduler=None, workers=None, progress=True) -> dict:
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
     out = _sweep_dir(out)
+    if (out / "table.csv").exists() and not (out / "table.csv").is_file():
+        raise InputError(f"{out / 'table.csv'} exists and is not a file: cannot write the table")
     made = [p for p in (*reversed(out.parents), out, out / "runs") if not p.exists()]
     (out / "runs").mkdir(parents=True, exist_ok=True)
     try:
@@ -209,6 +233,8 @@ def _sweep_dir(out) -> Path:
     """``--out``: a new directory or a sweep directory (one with ``runs/``) to resume."""
     from .rundir import check_out_dir
 
+    if str(out).strip() == "":
+        raise InputError("--out must name a directory, got an empty path")
     out = Path(out)
     if out.is_dir() and (out / "runs").is_dir():
         return out

@@ -495,3 +495,18 @@ def test_cli_analyze_negative_n_and_unwritable_targets_exit_2(tmp_path, capsys):
     code, out, err = run_cli(["analyze", str(run2)], capsys)
     assert code == 2 and len(err.strip().splitlines()) == 1 and "figures" in err
     assert not (run2 / "analysis.json").exists()
+
+
+def test_cli_analyze_writes_both_outputs_or_neither(tmp_path, capsys):
+    """A figure that cannot be written (its path is a directory) leaves analysis.json as it was."""
+    run = make_run(tmp_path)
+    (run / "figures" / "analysis.png").mkdir(parents=True)
+    code, out, err = run_cli(["analyze", str(run)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert not (run / "analysis.json").exists() and not list(run.rglob("*.part"))
+    (run / "analysis.json").write_text("old")
+    code, out, err = run_cli(["analyze", str(run)], capsys)
+    assert code == 2 and (run / "analysis.json").read_text() == "old"
+    (run / "figures" / "analysis.png").rmdir()
+    code, out, err = run_cli(["analyze", str(run)], capsys)
+    assert code == 0 and json.loads((run / "analysis.json").read_text())["n_star"] == 10

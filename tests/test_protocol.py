@@ -111,3 +111,25 @@ def test_sampling_is_reproducible():
     a = [next_event(P, np.random.default_rng(5)) for _ in range(3)]
     b = [next_event(P, np.random.default_rng(5)) for _ in range(3)]
     assert all(x[0] == y[0] and np.array_equal(x[1], y[1]) for x, y in zip(a, b))
+
+
+def test_overflowing_terms_saturate_and_nan_is_refused():
+    """(sigma/scale)^p beyond double precision saturates P at 0 or 1 (no warning); the floored
+    probability at beta = 0 is uniform whatever the scale; a NaN probability is an error."""
+    import warnings
+
+    from agf_net.errors import InputError
+
+    s = np.array([0.1, -0.2, 0.3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        P, _ = constriction_probability(s, 0.0, probability="floored", stress_scale=1e-308)
+        assert P.tolist() == [1 / 3] * 3
+        P, _ = constriction_probability(s, 5.0, probability="floored", stress_scale=1e-308)
+        assert P[0] == P[2] == 1.0 and 0 < P[1] < 1
+        P, _ = constriction_probability(s, 1e4, alpha=1e308)
+        assert P.tolist() == [1.0, 0.0, 1.0]
+        P, _ = constriction_probability(s, 1e4, p=1000001)
+        assert np.all((P >= 0) & (P <= 1))
+    with pytest.raises(InputError, match="not numbers"):
+        constriction_probability(np.array([0.1, np.nan]), 1e4, probability="floored")

@@ -11,7 +11,7 @@ from agf_net.errors import InputError
 from agf_net.io import load_network
 from agf_net.io import read_events as _read_events
 from agf_net.network import ACTIVE, CONSTRICTED
-from agf_net.run import run_protocol
+from agf_net.run import initial_network, run_protocol
 from agf_net.scene import load_scene
 from conftest import brute_force_bonds, brute_force_mechanics
 
@@ -231,6 +231,17 @@ REFUSED = [
     ("[packing]\nenergy_window = [1e-14, \"x\"]\n", "packing.energy_window"),
     ("[packing]\nenergy_window = [1e-14, inf]\n", "packing.energy_window"),
     ("[activity]\nstripe = [0.25]\n", "activity.stripe"),
+    # beyond double precision, Python's digit limit, or the parser's recursion: one line, not a traceback
+    ("[activity]\nbeta = 1" + "0" * 400 + "\n", "activity.beta"),
+    ("[packing]\nenergy_window = [1, 1" + "0" * 400 + "]\n", "packing.energy_window"),
+    ("[packing]\nn = " + "9" * 5000 + "\n", "TOML"),
+    ("x = " + "[" * 100000 + "]" * 100000 + "\n", "TOML"),
+    ("[packing]\nsize_ratio = 1e154\n", "packing.size_ratio"),
+    ("[packing]\nenergy_window = [5e-324, 1e-323]\n", "packing.energy_window"),
+    ("[packing]\nsize_ratio = 1.0\nfraction_small = 5.0\n", "packing.fraction_small"),
+    ("[activity]\nactive_half_width = -inf\n", "activity.active_half_width' must be finite (or nan"),
+    ("[activity]\nconstriction_factor = 1e-300\n", "constriction_factor"),
+    ("[run]\nmax_steps = 10000000000000000\n", "run.max_steps"),
 ]
 
 
@@ -249,6 +260,9 @@ def test_refused_scenes(tmp_path, capsys, text, word):
 def test_refused_missing_scene_and_too_large_target(tmp_path, capsys):
     code = main(["run", str(tmp_path / "none.toml"), "--out", str(tmp_path / "o"), "--quiet"])
     assert code == 2 and "does not exist" in capsys.readouterr().err
+    for scene, word in ((tmp_path, "is not a regular file"), ("", "file name is empty")):
+        code = main(["run", str(scene), "--out", str(tmp_path / "o"), "--quiet"])
+        assert code == 2 and word in capsys.readouterr().err
     # more than the disks: refused with the scene, before any packing; more than the active
     # disks (known once the packing is made): refused then
     for target, word in (("1000", "exceeds the 64 disks"), ("60", "active disks")):
@@ -290,6 +304,24 @@ def test_overwrite_replaces_only_agf_net_results(tmp_path, capsys, small_run):
     shutil.copytree(small_run, old)
     assert main(["run", "--out", str(old), "--overwrite", *CHEAP]) == 0  # a run directory: replaced
     assert json.loads((old / "summary.json").read_text())["n"] >= 2 and not (old / "figures").exists()
+    # the old directory was moved aside, not deleted before the new one was in place: nothing left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "old_run"]
+
+
+def test_symlinked_and_long_out_paths(tmp_path, capsys):
+    """A symbolic link as --out is refused at once (replacing it would replace the link); a
+    250-byte name works although its temporary sibling would exceed 255 bytes."""
+    (tmp_path / "real").mkdir()
+    for target in (tmp_path / "real", tmp_path / "nowhere"):
+        link = tmp_path / "link"
+        link.symlink_to(target)
+        code = main(["run", "--out", str(link), "--overwrite", *CHEAP])
+        err = capsys.readouterr().err
+        assert code == 2 and "symbolic link" in err and len(err.strip().splitlines()) == 1
+        link.unlink()
+    long = tmp_path / ("r" * 250)
+    assert main(["run", "--out", str(long), *CHEAP]) == 0
+    assert (long / "summary.json").is_file()
 
 
 def test_failed_run_leaves_no_parent_directories(tmp_path, capsys):
@@ -508,3 +540,20 @@ def test_snapshots_beyond_the_target_are_said_and_uncreatable_out_is_one_line(tm
         code = main(["run", "--out", "/proc/agf-net-test/r", "--particles", "64", "--n-target", "2", "--quiet"])
         err = capsys.readouterr().err
         assert code == 2 and err.count("\n") == 1 and "cannot create" in err and ".partial" not in err
+
+
+def test_max_steps_counts_the_idle_steps_it_ends_in():
+    """A run that reaches max_steps while nothing constricts spent all those steps idle."""
+    scene = load_scene(overrides={**SMALL, "activity": {"beta": 0.0, "alpha": 1e-300},
+                                  "run": {"n_target": 5, "max_steps": 1000}})
+    net, _ = initial_network(scene)
+    r = run_protocol(net, scene)
+    assert r.stop_reason == "max_steps reached" and r.steps == 1000 and r.idle_steps == 1000
+    assert r.final.n == 0
+
+
+def test_negative_infinity_after_a_space_is_a_value(tmp_path, capsys):
+    for v in ("-inf", "-NaN", "-Infinity"):
+        code = main(["run", "--beta", v, "--out", str(tmp_path / "o"), *CHEAP])
+        err = capsys.readouterr().err
+        assert code == 2 and "'activity.beta' must be finite" in err, err

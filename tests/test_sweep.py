@@ -93,6 +93,10 @@ def test_bad_workers_refused_before_anything_is_written(tmp_path, capsys):
     ("[sweep]\nmetrics_n = [true]\n", "metrics_n"),
     ("sweep = 3\n", "sweep] must be a table"),
     ("grid = 3\n", "grid] must be a table"),
+    ("[grid]\npacking.seed = [1]\n", "quote dotted keys"),
+    ("[grid]\n\"activity.beta\" = [" + "9" * 400 + "]\n", "activity.beta"),
+    ("[grid]\n\"run.seed\" = [" + ", ".join(map(str, range(400))) + "]\n"
+     "\"packing.seed\" = [" + ", ".join(map(str, range(1, 400))) + "]\n", "combinations"),
 ])
 def test_bad_sweep_files(tmp_path, capsys, text, word):
     p = tmp_path / "s.toml"
@@ -120,3 +124,52 @@ def test_a_busy_dashboard_port_gives_no_warning(tmp_path, capsys):
         held.close()
     err = capsys.readouterr().err
     assert "already in use" not in err and "warning" not in err
+
+
+def test_grid_values_listed_twice_are_one_run(tmp_path):
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP.replace('"run.seed" = [0, 1]', '"run.seed" = [1, 1]'))
+    spec = load_sweep(p)
+    assert len(spec["runs"]) == 2 and len({r["id"] for r in spec["runs"]}) == 2
+
+
+def test_targets_beyond_the_active_disks_are_refused_before_any_run(tmp_path, capsys):
+    """As ``agf-net run`` refuses them, whatever the grid order: no run is done or kept."""
+    for grid in ("[3, 40]", "[40, 3]"):
+        p = tmp_path / "s.toml"
+        p.write_text(f"[base]\npacking = {{ n = 64, seed = 7 }}\nrun = {{ n_target = 3 }}\n"
+                     f"[grid]\n\"run.n_target\" = {grid}\n")
+        out = tmp_path / f"o{grid[1]}"
+        assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "run.n_target' = 40 exceeds" in err and len(err.strip().splitlines()) == 1
+        assert not out.exists()
+
+
+def test_relative_source_in_base_is_beside_the_sweep_file(tmp_path, monkeypatch):
+    import numpy as np
+
+    from agf_net import save_network
+    from agf_net.packing import jammed_packing
+    from agf_net.run import network_from_packing
+    from agf_net.scene import load_scene
+
+    (tmp_path / "sub").mkdir()
+    pk = jammed_packing(64, np.random.default_rng(7))
+    save_network(network_from_packing(pk, load_scene()), tmp_path / "sub" / "net.npz")
+    p = tmp_path / "sub" / "s.toml"
+    p.write_text('[base]\npacking = { source = "net.npz" }\n[grid]\n"packing.source" = ["net.npz"]\n')
+    monkeypatch.chdir(tmp_path)  # not the sweep file's folder
+    spec = load_sweep(p)
+    assert spec["runs"][0]["scene"]["packing"]["source"] == str((tmp_path / "sub" / "net.npz").resolve())
+
+
+def test_a_table_path_that_is_a_directory_is_refused_first(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP)
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    (out / "table.csv").mkdir()
+    assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+    assert "table.csv exists and is not a file" in capsys.readouterr().err
+    assert not list((out / "runs").iterdir())
