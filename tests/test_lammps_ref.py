@@ -6,10 +6,14 @@ Install it into the venv with ``.venv/bin/pip install lammps mpich`` (see
 import sys
 from pathlib import Path
 
+import importlib.util
+
 import numpy as np
 import pytest
 
-pytest.importorskip("lammps")
+# a mark, not importorskip: the tests are collected and skipped, so that running this file alone
+# without LAMMPS exits 0 (a module-level skip collects nothing: pytest's exit code 5)
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("lammps") is None, reason="LAMMPS is not installed")
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
 import lammps_ref  # noqa: E402

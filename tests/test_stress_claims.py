@@ -146,3 +146,6 @@ def test_bad_arguments_exit_2(tmp_path, capsys):
     assert sc.main(["--packings", "1"]) == 2
     err = capsys.readouterr().err
     assert "no table" in err and "--packings" in err
+    # a --csv in a missing folder is refused before the ensemble runs, not after it
+    assert sc.main(["--packings", "2", "--workers", "1", "--csv", str(tmp_path / "no" / "t.csv")]) == 2
+    assert "does not exist" in capsys.readouterr().err and not (tmp_path / "no").exists()

@@ -26,7 +26,8 @@ Usage::
     OMP_NUM_THREADS=1 .venv/bin/python validation/bench_run.py [--repeats 5] [--states 20]
 
 Prints a table and writes ``validation/bench_run.csv`` (one row per repeat).  Without
-LAMMPS (``pip install lammps mpich`` into the venv) only the run side is measured.
+LAMMPS (``pip install lammps mpich`` into the venv) only the run side is measured, and only
+into an explicit ``--out FILE`` (the committed CSV keeps its LAMMPS columns).
 """
 from __future__ import annotations
 
@@ -87,7 +88,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--states", type=int, default=20, help="LAMMPS FIRE minimisations per repeat")
-    ap.add_argument("--out", default=str(HERE / "bench_run.csv"))
+    ap.add_argument("--out", default=None, help="CSV to write (default validation/bench_run.csv, which "
+                    "holds the LAMMPS columns: without LAMMPS an explicit --out is needed)")
     args = ap.parse_args(argv)
     if args.repeats < 1 or args.states < 1:
         print("error: --repeats and --states must be >= 1", file=sys.stderr)
@@ -98,8 +100,15 @@ def main(argv=None):
         load_lammps()
         have_lammps = True
     except Exception as exc:  # LammpsUnavailable or an import problem
+        if args.out is None:  # the committed CSV has the LAMMPS columns: do not replace it by fewer
+            print(f"error: LAMMPS is not available ({str(exc).splitlines()[0]}); the committed "
+                  "validation/bench_run.csv holds its columns: pass --out FILE to measure the run only",
+                  file=sys.stderr)
+            return 2
         print(f"LAMMPS not available ({exc}); measuring the run only", file=sys.stderr)
         have_lammps = False
+    if args.out is None:
+        args.out = str(HERE / "bench_run.csv")
     scene = default_scene()
     net = default_network()
     rows = []

@@ -246,8 +246,11 @@ def report(rows, path: Path, seconds: float | None, packings: int):
         fin = np.array([x for x in v if isinstance(x, float) and math.isfinite(x)])
         q = np.percentile(fin, [25, 50, 75]) if fin.size else [math.nan] * 3
         L.append(f"| {beta:g} | {len(v)} | {fin.size} | {q[1]:.0f} | {q[0]:.0f}–{q[2]:.0f} |")
-    med = {b: np.nanmedian([x if isinstance(x, float) else math.nan for x in per_run(rows, b, "n_star")] or [math.nan])
-           for b in BETAS}
+    def median_or_nan(values):  # NaN, without numpy's all-NaN warning, where no run percolates
+        fin = [x for x in values if isinstance(x, float) and not math.isnan(x)]
+        return float(np.median(fin)) if fin else math.nan
+
+    med = {b: median_or_nan(per_run(rows, b, "n_star")) for b in BETAS}
     L += ["", f"- Paper: percolation at about n = 100 for beta = 1e4: measured median n* = {med[1e4]:.0f}.",
           f"- Paper: about n = 130 for beta = 10: measured median n* = {med[10.0]:.0f}.",
           f"- Paper: much later for beta < 0: measured median n* = {med[-10.0]:.0f} (beta = -10), "
@@ -286,6 +289,7 @@ def main(argv=None):
         t0 = time.perf_counter()
         summary = sweep(sweep_file, work, workers=args.workers, progress=True)
         seconds = time.perf_counter() - t0
+        summary["table"] = str(Path(summary["table"]).relative_to(HERE.parent))  # not this machine's path
         (work / "seconds.txt").write_text(f"{seconds:.1f}\n{summary}\n")
     elif (work / "seconds.txt").is_file():
         seconds = float((work / "seconds.txt").read_text().split()[0])

@@ -33,6 +33,9 @@ def rows_and_seconds(args, per_packing, fields, text_keys, name: str, digits: in
             return None
         seconds = float(seconds_file.read_text().split()[0]) if seconds_file.is_file() else None
         return read_rows(args.csv, text_keys), seconds
+    if not args.csv.parent.is_dir():  # found now, not after the whole ensemble has run
+        print(f"{name}: the folder of --csv {args.csv} does not exist", file=sys.stderr)
+        return None
     from concurrent.futures import ProcessPoolExecutor
 
     from tqdm import tqdm

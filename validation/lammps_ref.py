@@ -45,7 +45,7 @@ max`` (LAMMPS's max over atoms of the per-atom force length, i.e. agf-net's
 
 Usage::
 
-    .venv/bin/python validation/lammps_ref.py [--repeats 7] [--tune]
+    .venv/bin/python validation/lammps_ref.py [--repeats 21] [--tune]
 
 Prints a table, writes ``validation/lammps_ref.csv`` (one row per constriction);
 ``--tune`` first times the FIRE and CG settings of :data:`FIRE_TRIALS` and
@@ -643,7 +643,7 @@ def main(argv=None):
             rest = sys.argv[1:] if argv is None else list(argv)
             sys.stdout.flush()
             os.execve(sys.executable, [sys.executable, str(Path(__file__).resolve()), *rest], env)
-        print(f"lammps_ref: LAMMPS is not available: {exc}")
+        print(f"lammps_ref: LAMMPS is not available: {exc}", file=sys.stderr)
         return 2
     print(f"LAMMPS {lammps_version()}")
     if args.tune:

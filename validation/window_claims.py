@@ -83,7 +83,7 @@ def compare(ref_rows, rows, ns=N_SHOWN) -> tuple[list[str], int, int, int]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("table", type=Path, help="table.csv of the other-window sweep")
     ap.add_argument("--reference", type=Path, default=HERE / "claims" / "table.csv")
     ap.add_argument("--out", type=Path, default=HERE / "window_claims.md")

@@ -78,7 +78,7 @@ def plot(pairs, out: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()))
     ap.add_argument("--pair", nargs=3, action="append", metavar=("LABEL", "REFERENCE", "OTHER"),
                     required=True, help="a system size: its label, default-window table, other table")
     ap.add_argument("--out", type=Path, default=HERE / "window_claims.png")
