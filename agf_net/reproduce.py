@@ -10,6 +10,7 @@ those beyond its ends (:func:`chain_neighbourhood`).
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from pathlib import Path
@@ -18,6 +19,7 @@ import numpy as np
 
 from . import figures as F
 from .cli import EXIT_OK, extra_command, print_json
+from .errors import InputError
 from .io import write_text
 
 BETAS = (1e4, 10.0, 0.0, -10.0, -1e4)
@@ -138,6 +140,19 @@ def chain_neighbourhood(net, chain: list[int], stress: np.ndarray, reach: float 
             "n_alongside": int(side.sum()), "n_beyond_ends": int(ends.sum())}
 
 
+@contextlib.contextmanager
+def _target_said_as_reproduce():
+    """A too-small system is said in reproduce's terms: its n_target is not a flag of it."""
+    try:
+        yield
+    except InputError as exc:
+        msg = str(exc)
+        if not msg.startswith("'run.n_target'"):
+            raise
+        raise InputError("reproduce runs to n = 141 constricted disks, and " + msg.split(" exceeds ")[1]
+                         .replace("the ", "this scene has only ", 1) + ": use more --particles") from None
+
+
 def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) -> dict:
     """The five runs, figures, movies and ``report.md`` in ``out``: written in a partial
     directory and renamed into place at the end (nothing is left after a failure)."""
@@ -148,7 +163,8 @@ def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) 
     target = OutDir(out, overwrite, marker="report.md")
     base = merge(load_scene(), overrides or {})
     base = merge(base, {"run": {"n_target": 141, "snapshots": SNAPS, "figures": False}})
-    base = load_scene(overrides=base)  # validate
+    with _target_said_as_reproduce():
+        base = load_scene(overrides=base)  # validate
     tmp = target.open()
     try:
         summary = _reproduce_into(tmp, base, progress, movies, t0)
@@ -165,7 +181,7 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
     from .run import initial_network, packing_progress
     from .scene import load_scene, merge
 
-    with packing_progress(base, progress) as tick:
+    with packing_progress(base, progress) as tick, _target_said_as_reproduce():
         initial = initial_network(base, progress=tick)
     t_setup = time.perf_counter() - t0
     results, timings = {}, {}

@@ -488,6 +488,15 @@ def test_reproduce_refuses_the_flags_it_sets_itself(tmp_path, flag, capsys):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.parametrize("particles,word", [("64", "only 64 disks"), ("200", "active disks")])
+def test_reproduce_says_a_too_small_system_in_its_own_terms(tmp_path, particles, word, capsys):
+    """Its n_target of 141 is not a flag of reproduce: the message says so, and what to change."""
+    code = main(["reproduce", "--out", str(tmp_path / "rep"), "--particles", particles, "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "reproduce runs to n = 141" in err and word in err and "--particles" in err
+    assert len(err.strip().splitlines()) == 1 and not list(tmp_path.iterdir())
+
+
 def test_sigterm_handler_only_where_sigterm_would_kill():
     """agf-net takes SIGTERM over only from its default action: an inherited SIG_IGN (nohup-like
     launchers) and a host program's own handler are left in place."""
