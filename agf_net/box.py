@@ -10,8 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InputError
 
-@dataclass(frozen=True)
+
+@dataclass(frozen=True, eq=False)
 class Box:
     """Rectangular 2-D box, each direction periodic or free.
 
@@ -22,27 +24,51 @@ class Box:
     periodic : (2,) bool
         Default ``[True, False]``: periodic in x, free in y (the paper's geometry).
 
+    Boxes compare equal (and hash alike) when their lengths and periodicity are equal.
+
     Examples
     --------
     >>> b = Box([10.0, 10.0])
     >>> b.minimum_image(np.array([[9.0, 9.0]]))
     array([[-1.,  9.]])
+    >>> b.wrap(np.array([[-1.0, -1.0]]))
+    array([[ 9., -1.]])
     """
 
     lengths: np.ndarray
     periodic: np.ndarray = None  # type: ignore[assignment]
 
     def __post_init__(self):
-        lengths = np.asarray(self.lengths, dtype=np.float64).reshape(2)
-        periodic = np.array([True, False] if self.periodic is None else self.periodic,
-                            dtype=bool).reshape(2)
+        try:
+            lengths = np.asarray(self.lengths, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(f"box lengths must be two numbers, got {self.lengths!r}") from None
+        periodic = np.asarray([True, False] if self.periodic is None else self.periodic)
+        if lengths.shape != (2,):
+            raise InputError(f"box lengths must be two numbers [Lx, Ly], got shape {lengths.shape}")
+        if periodic.shape != (2,) or not (periodic.dtype == bool or (
+                periodic.dtype.kind in "iu" and np.isin(periodic, (0, 1)).all())):
+            raise InputError(f"periodic must be two booleans [x, y], got {self.periodic!r}")
+        lengths, periodic = lengths.copy(), periodic.astype(bool)
         if not np.all(np.isfinite(lengths)) or np.any(lengths <= 0):
-            raise ValueError(f"box lengths must be finite and positive, got {lengths.tolist()}")
+            raise InputError(f"box lengths must be finite and positive, got {lengths.tolist()}")
         lengths.setflags(write=False)
         periodic.setflags(write=False)
         object.__setattr__(self, "lengths", lengths)
         object.__setattr__(self, "periodic", periodic)
         object.__setattr__(self, "_periodic_axes", tuple(int(k) for k in np.flatnonzero(periodic)))
+
+    def __eq__(self, other) -> bool:
+        if not isinstance(other, Box):
+            return NotImplemented
+        return (np.array_equal(self.lengths, other.lengths)
+                and np.array_equal(self.periodic, other.periodic))
+
+    def __hash__(self) -> int:
+        return hash((tuple(self.lengths.tolist()), tuple(self.periodic.tolist())))
+
+    def __repr__(self) -> str:
+        return f"Box(lengths={self.lengths.tolist()}, periodic={self.periodic.tolist()})"
 
     # ------------------------------------------------------------------
     @property
@@ -52,7 +78,13 @@ class Box:
 
     def minimum_image(self, dr: np.ndarray, inplace: bool = False) -> np.ndarray:
         """Map displacements ``(..., 2)`` to their minimum image (a new array, or ``dr`` itself
-        when ``inplace`` and ``dr`` is a float64 array)."""
+        when ``inplace`` and ``dr`` is a float64 array).
+
+        Along a periodic direction the result lies in ``[-L/2, L/2]``; a displacement of
+        exactly half the box (an odd multiple of ``L/2``) has two minimum images at the same
+        distance, and which one is returned follows NumPy's round-half-to-even.  No pair of
+        the model is ever that far apart (interaction ranges are checked to stay below L/2).
+        """
         out = dr if inplace and isinstance(dr, np.ndarray) and dr.dtype == np.float64 else \
             np.array(dr, dtype=np.float64, copy=True)
         for k in self._periodic_axes:
@@ -62,19 +94,22 @@ class Box:
         return out
 
     def image_shift(self, dr: np.ndarray) -> np.ndarray:
-        """Integer image counts ``(..., 2)`` with ``minimum_image(dr) = dr - shift * L``."""
-        shift = np.rint(dr / self.lengths)
+        """Image counts ``(..., 2)`` int64 with ``minimum_image(dr) = dr - shift * L``."""
+        shift = np.rint(np.asarray(dr, dtype=np.float64) / self.lengths)
         shift[..., ~self.periodic] = 0.0
-        return shift
+        return shift.astype(np.int64)
 
     def wrap(self, pos: np.ndarray, axes=(0, 1)) -> np.ndarray:
-        """Wrap positions ``(N, 2)`` into ``[0, L)`` along the periodic directions among ``axes``."""
+        """Wrap positions ``(..., 2)`` into ``[0, L)`` along the periodic directions among ``axes``
+        (an axis index or a sequence of them).  The image counts that :meth:`unwrap` needs are
+        ``np.floor(pos / L)`` along those directions, taken before wrapping."""
+        axes = (axes,) if np.isscalar(axes) else tuple(axes)
         out = np.array(pos, dtype=np.float64, copy=True)
         for k in np.flatnonzero(self.periodic):
             if k not in axes:
                 continue
-            out[:, k] = np.mod(out[:, k], self.lengths[k])
-            out[out[:, k] >= self.lengths[k], k] = 0.0  # mod can round up to L
+            col = np.mod(out[..., k], self.lengths[k])
+            out[..., k] = np.where(col >= self.lengths[k], 0.0, col)  # mod can round up to L
         return out
 
     def unwrap(self, pos: np.ndarray, images: np.ndarray) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import pair as pairlaw
+from .errors import InputError
 from .network import Network, pairs_within
 from .spkernels import RawCSR, csr_matvec, csr_matvecs
 
@@ -35,21 +36,37 @@ class PairList:
     ----------
     net : Network
     skin : float
-        Extra range of the candidate list, in small-disk diameters.
+        Extra range of the candidate list, in small-disk diameters.  In a periodic box too
+        small for it (range ``max(d) + skin`` not below half the box) the skin is reduced
+        to fit, to 0.9 of the room left (``skin_requested`` keeps the asked value): a
+        smaller skin only means more frequent rebuilds.  A box with no room at all
+        (``max(d)`` not below half of it) is an :class:`InputError`.
     """
 
     def __init__(self, net: Network, skin: float = 0.3):
         self.skin = float(skin)
+        if not (math.isfinite(self.skin) and self.skin >= 0):  # a negative skin would drop contacts
+            raise InputError(f"the pair list's skin must be finite and >= 0, got {skin}")
         self.box = net.box
         self.bonds = net.bonds
         self.n = net.n
         self.epoch = -1
+        self.skin_requested = self.skin
         self._max_diam = float(net.diam.max())
         self._bkey = None
         self.rebuild(net.pos)
 
     def rebuild(self, pos: np.ndarray) -> None:
-        cand = pairs_within(pos, self.box, self._max_diam + self.skin)
+        reach = self._max_diam + self.skin
+        half = 0.5 * self.box.lengths[self.box.periodic]
+        if half.size and reach >= half.min():
+            room = float(half.min()) - self._max_diam
+            if not room > 0:
+                raise InputError(f"the largest disk ({self._max_diam:.3g}) is not below half the periodic "
+                                 f"box ({half.min():.3g}): pairs would interact with more than one image")
+            self.skin = 0.9 * room  # (see the class docstring)
+            reach = self._max_diam + self.skin
+        cand = pairs_within(pos, self.box, reach)
         if self.bonds.size and cand.size:
             if self._bkey is None:
                 self._bkey = np.sort(self.bonds[:, 0] * self.n + self.bonds[:, 1])
@@ -419,7 +436,7 @@ def tether_diagonal(net: Network) -> np.ndarray | None:
 
 def hessian(net: Network, pos=None, plist: PairList | None = None) -> sp.csr_matrix:
     """Full sparse Hessian ``(2N, 2N)`` (dof ``2*i + axis``), symmetric, all entries."""
-    pos = net.pos if pos is None else pos
+    pos = net.pos if pos is None else _checked_positions(pos, net)
     plist = PairList(net) if plist is None else plist
     pat = HessianPattern(plist.i, plist.j, net.n, lower=False)
     return pat.assemble(pair_stiffness(pos, net, plist), tether_diagonal(net)).tocsr()
@@ -433,14 +450,30 @@ def particle_stress(net: Network, pos=None, plist: PairList | None = None) -> np
 
     Examples
     --------
-    Two bonded disks stretched to r = 1.2 d: each carries sigma = 0.2.
+    Two bonded disks stretched to r = 1.2 d: each carries sigma = 0.2 (tensile).
+
+    >>> from agf_net import Box, Network
+    >>> net = Network([[1.0, 1.0], [2.2, 1.0]], [1.0, 1.0], [[0, 1]], Box([10.0, 10.0]))
+    >>> particle_stress(net).round(12).tolist()
+    [0.2, 0.2]
     """
-    pos = net.pos if pos is None else pos
+    pos = net.pos if pos is None else _checked_positions(pos, net)
     plist = PairList(net) if plist is None else plist
     _, r, dij, on = _geometry(pos, net, plist)
     s = pairlaw.strain(r[on], dij[on])
     ii, jj = plist.i[on], plist.j[on]
-    return np.bincount(ii, s, minlength=net.n) + np.bincount(jj, s, minlength=net.n)
+    out = np.bincount(ii, s, minlength=net.n) + np.bincount(jj, s, minlength=net.n)
+    return out.astype(np.float64, copy=False)  # (bincount of no pair at all is integer)
+
+
+def _checked_positions(pos, net: Network) -> np.ndarray:
+    """``pos`` given to a public function instead of ``net.pos``: (N, 2) finite floats."""
+    a = np.asarray(pos, dtype=np.float64)
+    if a.shape != net.pos.shape:
+        raise InputError(f"positions must have shape {net.pos.shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError("positions contain NaN or inf")
+    return a
 
 
 def net_energy_forces(net: Network):

@@ -1,7 +1,10 @@
 """The bonded disk network: positions, diameters, bonds, box, states, tethers.
 
-A :class:`Network` is a small immutable-by-convention dataclass; functions that
-change it (:func:`constrict`, :meth:`Network.with_positions`) return a new one.
+A :class:`Network` is a small immutable dataclass: its arrays are its own
+copies, made read-only, so that networks derived from one another
+(:func:`constrict`, :meth:`Network.with_positions`) can share the arrays they
+do not change, and neither the caller's arrays nor another network can change
+it afterwards.
 """
 from __future__ import annotations
 
@@ -35,6 +38,21 @@ class Network:
     tether_anchor : (N, 2) float64 or None
     tether_k : (N,) float64 or None
         Tether stiffness, 0 for untethered disks.
+    meta : dict
+        Free-form information about the network's origin (e.g. ``source_index``);
+        not written by :func:`agf_net.io.save_network`.
+
+    The arrays are copied on construction and read-only.
+
+    Examples
+    --------
+    Two bonded disks of diameter 1 at distance 1.2, in a 10 x 10 box periodic in x:
+
+    >>> net = Network([[1.0, 1.0], [2.2, 1.0]], [1.0, 1.0], [[0, 1]], Box([10.0, 10.0]))
+    >>> net
+    Network(2 disks, 1 bond, box 10 x 10, periodic x)
+    >>> net.pos.flags.writeable
+    False
     """
 
     pos: np.ndarray
@@ -73,9 +91,12 @@ class Network:
         return self.tether_k is not None and bool(np.any(self.tether_k > 0))
 
     def with_positions(self, pos: np.ndarray) -> "Network":
-        pos = np.ascontiguousarray(pos, dtype=np.float64)
+        """The same network at positions ``pos`` (N, 2), copied; every other array is shared."""
+        pos = np.array(real_array(pos, "pos"), dtype=np.float64, order="C", copy=True)
         if pos.shape != self.pos.shape:
             raise InputError(f"positions must have shape {self.pos.shape}, got {pos.shape}")
+        if not np.all(np.isfinite(pos)):
+            raise InputError("positions contain NaN or inf")
         return _derived(self, pos=pos)
 
     def bond_images(self) -> np.ndarray:
@@ -96,8 +117,12 @@ def _derived(net: Network, **changes) -> Network:
     positions from a solver, diameters scaled by a factor in (0, 1).
     """
     new = object.__new__(Network)
-    for f in ("pos", "diam", "bonds", "box", "state", "tether_anchor", "tether_k", "meta"):
-        object.__setattr__(new, f, changes.get(f, getattr(net, f)))
+    for f in ("pos", "diam", "bonds", "box", "state", "tether_anchor", "tether_k"):
+        value = changes.get(f, getattr(net, f))
+        if f in changes and isinstance(value, np.ndarray):
+            value.setflags(write=False)  # a new array owned by the new network
+        object.__setattr__(new, f, value)
+    object.__setattr__(new, "meta", dict(changes.get("meta", net.meta)))
     return new
 
 
@@ -125,13 +150,18 @@ def validate(net: Network) -> None:
     for name in ("pos", "diam", "bonds", "state", "tether_anchor", "tether_k"):
         if getattr(net, name) is not None:
             real_array(getattr(net, name), name)
-    object.__setattr__(net, "pos", np.ascontiguousarray(net.pos, dtype=np.float64))
-    object.__setattr__(net, "diam", np.ascontiguousarray(net.diam, dtype=np.float64))
+    if not isinstance(net.box, Box):
+        _fail(f"box must be an agf_net.Box, got {type(net.box).__name__}")
+    object.__setattr__(net, "pos", np.array(net.pos, dtype=np.float64, order="C", copy=True))
+    object.__setattr__(net, "diam", np.array(net.diam, dtype=np.float64, order="C", copy=True))
     bonds = np.asarray(net.bonds)
     if bonds.size and not np.issubdtype(bonds.dtype, np.integer):
         if not np.all(np.isfinite(bonds)) or np.any(bonds != np.round(bonds)):
             _fail("bonds must be integer indices")
-    object.__setattr__(net, "bonds", np.ascontiguousarray(bonds, dtype=np.int64).reshape(-1, 2))
+    if bonds.size and (bonds.ndim != 2 or bonds.shape[1] != 2):
+        _fail(f"bonds must have shape (M, 2), got {bonds.shape}")
+    object.__setattr__(net, "bonds", np.array(bonds, dtype=np.int64, order="C", copy=True).reshape(-1, 2))
+    object.__setattr__(net, "meta", dict(net.meta))
     pos, diam, bonds = net.pos, net.diam, net.bonds
     if pos.ndim != 2 or pos.shape[1] != 2:
         _fail(f"pos must have shape (N, 2), got {pos.shape}")
@@ -178,8 +208,11 @@ def validate(net: Network) -> None:
             _fail("tether_anchor or tether_k contains NaN or inf")
         if np.any(k < 0):
             _fail("tether_k must be >= 0")
-        object.__setattr__(net, "tether_anchor", anc)
-        object.__setattr__(net, "tether_k", k)
+        object.__setattr__(net, "tether_anchor", anc.copy())
+        object.__setattr__(net, "tether_k", k.copy())
+    for name in ("pos", "diam", "bonds", "state", "tether_anchor", "tether_k"):
+        if getattr(net, name) is not None:
+            getattr(net, name).setflags(write=False)
 
 
 def pairs_within(pos: np.ndarray, box: Box, rmax: float) -> np.ndarray:
@@ -207,6 +240,10 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
     Returns (M, 2) int64 sorted pairs ``i < j``.  Only minimum images are
     considered, so along a free direction no pair is bonded "through" the edge.
     """
+    pos = np.asarray(real_array(pos, "pos"), dtype=np.float64)
+    diam = np.asarray(real_array(diam, "diam"), dtype=np.float64)
+    if pos.ndim != 2 or pos.shape[1] != 2 or diam.shape != (pos.shape[0],):
+        raise InputError(f"need pos (N, 2) and diam (N,), got {pos.shape} and {diam.shape}")
     cand = pairs_within(pos, box, cutoff * float(diam.max()) * (1 + 1e-12))
     if cand.size == 0:
         return cand
@@ -217,9 +254,22 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
 
 
 def constrict(net: Network, idx, factor: float) -> Network:
-    """Return a copy where disks ``idx`` have diameter ``factor * d`` and state constricted."""
-    if not 0.0 < factor:
-        raise InputError(f"constriction factor must be positive, got {factor}")
+    """A new network where disks ``idx`` have diameter ``factor * d`` and state constricted.
+
+    ``idx``: distinct disk indices; ``factor`` in (0, 1].  A disk already constricted is
+    constricted again (its diameter scales once more); the protocol never does that.  The
+    positions, bonds and box are shared with ``net`` (they are read-only).
+    """
+    if not 0.0 < factor <= 1.0:
+        raise InputError(f"constriction factor must be in (0, 1], got {factor}")
+    idx = np.asarray(idx)
+    if idx.size and (idx.dtype.kind not in "iu" or idx.ndim > 1):
+        raise InputError(f"disk indices must be integers (a 1-D list), got {idx.dtype} {idx.shape}")
+    idx = idx.astype(np.int64).ravel()
+    if idx.size and (idx.min() < 0 or idx.max() >= net.n):
+        raise InputError(f"disk index out of range [0, {net.n})")
+    if np.unique(idx).size != idx.size:
+        raise InputError("disk indices must be distinct")
     diam = net.diam.copy()
     diam[idx] *= factor
     state = None

@@ -216,7 +216,8 @@ class Packing:
 
         ``periodic`` sets the network's boundary: ``(True, False)`` (the paper's:
         periodic x, free y; pairs that are neighbours only through the y edge get
-        no bond) or ``(True, True)``.
+        no bond) or ``(True, True)``.  The network has no ``state``:
+        :func:`agf_net.run.network_from_packing` gives it the scene's active stripe.
         """
         from .network import build_bonds
 
@@ -434,12 +435,12 @@ def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
                           shift_floor=opts["shift_floor"], **_NEWTON_LEGACY).minimize(net)
         out["newton_iterations"] += r1.iterations
     else:
-        r1 = LBFGSSolver(ftol=f_lbfgs, maxiter=opts["lbfgs_maxiter"]).minimize(net)
+        r1 = LBFGSSolver(ftol=f_lbfgs, maxiter=opts["lbfgs_maxiter"], certify=False).minimize(net)
         out["lbfgs_iterations"] += r1.iterations
     e = r1.energy / n
     if opts["e_zero"] <= e < opts["e_check"] and not compress:
         # too little energy to tell a barely jammed state from an unjammed one: relax further
-        r1 = LBFGSSolver(ftol=opts["lbfgs_check"], maxiter=opts["lbfgs_maxiter"]).minimize(r1.network)
+        r1 = LBFGSSolver(ftol=opts["lbfgs_check"], maxiter=opts["lbfgs_maxiter"], certify=False).minimize(r1.network)
         out["lbfgs_iterations"] += r1.iterations
         e = r1.energy / n
     cur = r1.network
@@ -455,7 +456,7 @@ def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
             if not r2.converged and r2.max_force > 1e3 * f_newton:
                 # Newton is stuck in a rearrangement (shifted, damped steps): let L-BFGS move on
                 r3 = LBFGSSolver(ftol=max(1e-10, 1e-2 * r2.max_force),
-                                 maxiter=opts["lbfgs_maxiter"]).minimize(cur)
+                                 maxiter=opts["lbfgs_maxiter"], certify=False).minimize(cur)
                 out["lbfgs_iterations"] += r3.iterations
                 cur = r3.network
                 e = r3.energy / n

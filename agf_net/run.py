@@ -346,6 +346,9 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
     default an :class:`Equilibrator` for ``scene["run"]["solver"]``.
     """
     ac, rn = scene["activity"], scene["run"]
+    if net.state is None:
+        raise InputError("run_protocol needs a network with a 'state' (0 inactive, 1 active, 2 constricted): "
+                         "initial_network(scene) or network_from_packing(packing, scene) give one")
     rng = np.random.default_rng(rn["seed"])
     options = {}
     if rn["solver"] == "md":  # the paper's masses: from the initial diameters, unchanged by constriction

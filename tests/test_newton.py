@@ -264,3 +264,24 @@ def test_floppy_diagonal_cache_matches_a_direct_computation():
     assert not weak3[4] and weak3[5]
     np.testing.assert_array_equal(floppy_diagonal(touch, net, plist), ref3)
     assert not plist.update(touch) and plist.epoch == 0
+
+
+@pytest.mark.parametrize("method", ["newton", "fire", "md", "lbfgs", "linear"])
+def test_a_stationary_saddle_start_is_not_converged(method):
+    """A compressed periodic ring of four disks is stationary by symmetry but a saddle (its
+    bonds buckle).  Started there, every method must say so -- through relax() and through its
+    solver object alike -- instead of "already at equilibrium"."""
+    from agf_net import Box, Network, build_bonds, make_solver, relax
+
+    box = Box([3.6, 10.0])
+    pos = np.c_[np.arange(4) * 0.9 + 0.45, np.full(4, 5.0)]
+    net = Network(pos, np.ones(4), build_bonds(pos, np.ones(4), box), box)
+    H = mech.hessian(net).toarray()
+    assert np.linalg.eigvalsh(H)[0] < -0.1  # a saddle, by the Hessian
+    for res in (relax(net, method, ftol=1e-10), make_solver(method, ftol=1e-10).minimize(net)):
+        assert res.iterations == 0 and not res.converged
+        assert "saddle" in res.message and np.array_equal(res.network.pos, net.pos)
+    # an actual minimum started at is still "already at equilibrium", with no iteration
+    ok = relax(relax(net.with_positions(pos + [[0.0, 0.02], [0, -0.03], [0, 0.01], [0, 0]])).network, method,
+               ftol=1e-10)
+    assert ok.converged and ok.iterations == 0 and ok.message == "already at equilibrium"

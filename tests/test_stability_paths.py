@@ -26,6 +26,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from agf_net.errors import InputError
+
 from agf_net import mechanics as mech
 from agf_net.box import Box
 from agf_net.errors import ConvergenceError
@@ -334,14 +336,19 @@ def coincident(eq):
 
 
 def _relax_quiet(net, method, m0, ftol=1e-10):
+    """The solver object itself (relax() refuses coincident disks before any solver runs)."""
+    from agf_net.solvers import make_solver
+
     kw = {"masses": m0, "maxsteps": 2000} if method == "md" else {"maxsteps": 2000} if method == "fire" else {}
     with np.errstate(all="ignore"):
-        return relax(net, method=method, ftol=ftol, **kw)
+        return make_solver(method, ftol=ftol, **kw).minimize(net)
 
 
 @pytest.mark.parametrize("method", ["newton", "fire", "md", "linear"])
 def test_coincident_disks_are_never_called_converged(coincident, method):
     net, m0 = coincident
+    with pytest.raises(InputError, match="same position"):
+        relax(net, method=method)
     res = _relax_quiet(net, method, m0)
     assert not res.converged
     assert not np.isfinite(res.max_force)  # the residual is reported as what it is

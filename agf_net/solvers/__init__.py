@@ -43,16 +43,39 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
     raise_on_failure : bool
         Raise :class:`ConvergenceError` instead of returning ``converged=False``.
 
+    Raises
+    ------
+    InputError
+        ``net`` is not a :class:`~agf_net.network.Network`, two disks coincide, ``ftol`` is
+        not a positive number, or an option is unknown or out of range.
+
+    Notes
+    -----
+    A disk with a single bond and an unstressed mechanism are zero modes: the end point
+    along them depends on where the minimiser starts (and, for a reused solver object,
+    on its earlier calls); energies and stresses do not.
+
     Examples
     --------
-    >>> res = relax(net)                      # doctest: +SKIP
-    >>> res.converged, res.max_force <= 1e-12  # doctest: +SKIP
-    (True, True)
+    Three disks in a periodic chain, bonded, one pulled out of line:
+
+    >>> import numpy as np
+    >>> from agf_net import Box, Network, build_bonds
+    >>> pos = np.array([[0.5, 2.0], [1.5, 2.1], [2.5, 2.0]])
+    >>> box = Box([3.0, 6.0])
+    >>> net = Network(pos, np.ones(3), build_bonds(pos, np.ones(3), box), box)
+    >>> res = relax(net)
+    >>> res.converged, res.max_force <= 1e-12, res.iterations > 0
+    (True, True, True)
     """
-    if not ftol > 0:
-        raise InputError(f"ftol must be positive, got {ftol}")
-    if method == "lbfgs":
-        options.setdefault("certify", True)
+    from ..io import reject_coincident
+    from ..network import Network
+
+    if not isinstance(net, Network):
+        raise InputError(f"relax expects an agf_net.Network, got {type(net).__name__}")
+    if isinstance(ftol, bool) or not isinstance(ftol, (int, float)) or not ftol > 0:
+        raise InputError(f"ftol must be a positive number, got {ftol!r}")
+    reject_coincident(net)  # (Network() accepts them: the check is O(N log N), not on the hot path)
     res = make_solver(method, ftol=ftol, **options).minimize(net)
     if raise_on_failure and not res.converged:
         raise ConvergenceError(f"{method}: {res.message} after {res.iterations} iterations "

@@ -46,6 +46,7 @@ def certify_minimum(res: MinimizeResult) -> bool:
     ok = NewtonSolver(ftol=np.inf).certify(res)
     if not ok:
         res.converged = False
-        res.message = (f"converged to a saddle point: the Hessian is not positive definite there "
+        where = "converged to a saddle point" if res.iterations else "the start is a saddle point"
+        res.message = (f"{where}: the Hessian is not positive definite there "
                        f"(max|F| = {res.max_force:.3e})")
     return ok

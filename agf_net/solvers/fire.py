@@ -91,7 +91,9 @@ class FIRESolver:
                  alpha_start: float | None = None, f_alpha: float = 0.99, maxsteps: int = 100000,
                  initial_delay: bool = True, backstep: bool = True, max_uphill: int = 2000,
                  max_step: float = 0.1, masses=None, skin: float = 0.3, n_min: int | None = None,
-                 certify: bool = True, progress=None):
+                 certify: bool = True, progress=None, maxiter: int | None = None):
+        if maxiter is not None:  # the name the other methods use for their step cap
+            maxsteps = maxiter
         self.progress = progress  # observer: progress(step, max_force) every PROGRESS_EVERY steps
         variant = str(variant)
         if variant not in _DEFAULTS:
@@ -222,6 +224,6 @@ class FIRESolver:
             message += " (positions reset to the input)"
         res = MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
                              message, history, self.method, stats)
-        if step and not checks.ended_uphill(res, E_start) and self.certify:
+        if not checks.ended_uphill(res, E_start) and self.certify:  # also a stationary start
             checks.certify_minimum(res)
         return res

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .. import mechanics as mech
+from ..errors import InputError
 from ..network import Network
 from . import checks
 from .result import MinimizeResult
@@ -26,12 +27,15 @@ class LBFGSSolver:
     method = "lbfgs"
 
     def __init__(self, ftol: float = 1e-12, maxiter: int = 20000, memory: int = 20, skin: float = 0.3,
-                 certify: bool = False):
+                 certify: bool = True):
         self.ftol = float(ftol)
-        self.certify = bool(certify)  # off for the packing's quenches; relax() turns it on
+        self.certify = bool(certify)  # the packing's quenches turn it off (their states are not final)
         self.maxiter = int(maxiter)
         self.memory = int(memory)
         self.skin = float(skin)
+        if not (self.ftol > 0 and self.maxiter >= 0 and self.memory >= 1 and self.skin >= 0):
+            raise InputError(f"need ftol > 0, maxiter >= 0, memory >= 1, skin >= 0 (got {ftol}, {maxiter}, "
+                             f"{memory}, {skin})")
 
     def minimize(self, net: Network) -> MinimizeResult:
         t0 = time.perf_counter()
@@ -55,20 +59,25 @@ class LBFGSSolver:
             history.append(best["fmax"])
 
         message = ""
+        iters = 0
         try:
+            fun(net.pos.ravel())  # the initial state: history[0], and nothing to do if it is stationary
+            history.append(best["fmax"])
             out = minimize(fun, net.pos.ravel(), jac=True, method="L-BFGS-B", callback=callback,
                            options={"maxiter": self.maxiter, "maxcor": self.memory, "ftol": 0.0,
                                     "gtol": 0.0, "maxls": 50, "maxfun": 4 * self.maxiter})
-            message = f"stopped: {out.message}"
             iters = int(out.nit)
+            message = (f"not converged: L-BFGS stopped after {iters} iterations at max|F| = "
+                       f"{best['fmax']:.3e} (SciPy: {out.message})")
         except _Converged:
-            message = "converged"
-            iters = len(history) + 1
+            iters = len(history)  # the completed iterations (history[0] is the start), + the last
         pos = best["x"].reshape(n, 2)
         converged = best["fmax"] <= self.ftol
+        if converged:
+            message = "converged" if iters else "already at equilibrium"
         res = MinimizeResult(net.with_positions(pos), float(best["E"]), float(best["fmax"]), iters,
-                             bool(converged), message if not converged else "converged", history,
-                             self.method, {"seconds": time.perf_counter() - t0})
-        if self.certify and iters:
+                             bool(converged), message, history, self.method,
+                             {"seconds": time.perf_counter() - t0})
+        if self.certify:
             checks.certify_minimum(res)
         return res

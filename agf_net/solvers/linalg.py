@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import warnings
 
+from ..errors import InputError
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -50,9 +51,9 @@ class SPDSolver:
                               "which is slower", RuntimeWarning, stacklevel=2)
                 _warned = True
         if backend == "cholmod" and not HAVE_CHOLMOD:
-            raise ValueError("backend 'cholmod' requested but scikit-sparse is not installed")
+            raise InputError("backend 'cholmod' requested but scikit-sparse is not installed")
         if backend not in ("cholmod", "scipy"):
-            raise ValueError(f"unknown linear-algebra backend {backend!r}")
+            raise InputError(f"unknown linear-algebra backend {backend!r}; choose from auto, cholmod, scipy")
         self.backend = backend
         self.lower_only = backend == "cholmod"
         self._key = None

@@ -29,6 +29,7 @@ import scipy.sparse as sp
 
 from .. import mechanics as mech
 from .. import pair as pairlaw
+from ..errors import InputError
 from ..network import Network
 from .linalg import NotPositiveDefinite, SPDSolver
 from .newton import NewtonSolver
@@ -42,6 +43,9 @@ class OneStepSolver(NewtonSolver):
     approximate = True
 
     def __init__(self, ftol: float = 1e-12, backend: str = "auto", **kw):
+        if kw.get("maxiter", 1) != 1:
+            raise InputError(f"method 'linear' takes exactly one step: maxiter = {kw['maxiter']} does not apply")
+        kw.pop("maxiter", None)
         super().__init__(ftol=ftol, maxiter=1, backend=backend, chord=False, **kw)
 
     def minimize(self, net: Network) -> MinimizeResult:
@@ -66,11 +70,16 @@ class OneStepSolver(NewtonSolver):
         fmax = mech.max_force(F)
         stats["seconds"] = time.perf_counter() - t0
         ok = fmax <= self.ftol
-        return MinimizeResult(net.with_positions(pos), E, fmax, 1 if f0 > self.ftol else 0, ok,
-                              ("already at equilibrium" if f0 <= self.ftol else "converged")
-                              if ok else ("one linear-response step (approximate)" if stats["step_taken"]
-                                          else "no step: no descent direction (Hessian shifts exhausted)"),
-                              [f0, fmax], self.method, stats)
+        res = MinimizeResult(net.with_positions(pos), E, fmax, 1 if f0 > self.ftol else 0, ok,
+                             ("already at equilibrium" if f0 <= self.ftol else "converged")
+                             if ok else ("one linear-response step (approximate)" if stats["step_taken"]
+                                         else "no step: no descent direction (Hessian shifts exhausted)"),
+                             [f0, fmax], self.method, stats)
+        if ok and not self.certify(res):  # a stationary point reached (or started at) may be a saddle
+            res.converged = False
+            res.message = ("stationary point is not a minimum: the Hessian is not positive definite "
+                           f"there (a saddle; max|F| = {fmax:.3e})")
+        return res
 
 
 class LinearElasticNetwork:

@@ -259,9 +259,11 @@ class DampedMDSolver:
                  maxsteps: int = 10**6, check_every: int = 10, masses=None, skin: float = 0.3,
                  stop_rule: str = "force", energy_rtol: float = 1e-3, window: int = 1000,
                  tether_damping: float = 0.0, b: float | None = None, certify: bool = True,
-                 progress=None):
+                 progress=None, maxiter: int | None = None):
         if b is not None:
             damping = b
+        if maxiter is not None:  # the name the other methods use for their step cap
+            maxsteps = maxiter
         self.progress = progress  # observer: progress(step, max_force) at the first force check past
         # every multiple of PROGRESS_EVERY steps
         self.ftol = float(ftol)
@@ -411,7 +413,7 @@ class DampedMDSolver:
             stats["omega_max"] = omega
         res = MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
                              message, history, self.method, stats)
-        if step and not checks.ended_uphill(res, E_start) and self.certify:
+        if not checks.ended_uphill(res, E_start) and self.certify:  # also a stationary start
             checks.certify_minimum(res)
         return res
 

@@ -23,7 +23,8 @@ class MinimizeResult:
         Hessian is not positive definite is reported as not converged).
     message : str
     history : list of float
-        ``max_force`` after every iteration, starting with the initial state.
+        ``max_force`` after every iteration, starting with the initial state (damped MD:
+        at every force check, i.e. every ``check_every`` steps).
     method : str
     stats : dict
         Method-specific counters (factorisations, shifts, fallbacks, seconds, ...).
@@ -38,6 +39,12 @@ class MinimizeResult:
     history: list = field(default_factory=list)
     method: str = ""
     stats: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:  # one line; the history can have 10^5 entries
+        return (f"MinimizeResult(method={self.method!r}, converged={self.converged}, "
+                f"energy={self.energy:.12g}, max_force={self.max_force:.3e}, "
+                f"iterations={self.iterations}, message={self.message!r}, "
+                f"history=[{len(self.history)} values], network={self.network!r})")
 
     @property
     def positions(self) -> np.ndarray:

@@ -1,0 +1,109 @@
+"""The Python API's contracts: immutable networks, checked arguments, one-line errors.
+
+Found by a library walkthrough: each case here used to be accepted silently, give a wrong
+answer, or fail deep inside NumPy.
+"""
+import numpy as np
+import pytest
+
+import agf_net
+from agf_net import Box, InputError, Network, build_bonds, constrict, particle_stress, relax
+
+
+def two_disks(**kw):
+    return Network([[1.0, 1.0], [1.8, 1.0]], [1.0, 1.0], np.zeros((0, 2), int), Box([10.0, 10.0]), **kw)
+
+
+def test_networks_own_read_only_arrays():
+    P = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]])
+    net = Network(P, np.ones(3), [[0, 1], [1, 2]], Box([10.0, 10.0]))
+    P[0, 0] = 9.0  # the caller's array is not the network's
+    assert net.pos[0, 0] == 1.0 and not np.shares_memory(net.pos, P)
+    c = constrict(net, [0], 0.6)
+    for a in (net.pos, net.diam, net.bonds, c.pos, c.diam):
+        assert not a.flags.writeable
+    with pytest.raises(ValueError):
+        c.pos[0, 0] += 0.1
+    net.meta["tag"] = 1
+    assert "tag" not in c.meta  # a derived network has its own meta dict
+    moved = net.with_positions(P)
+    P[1, 0] = 7.0
+    assert moved.pos[1, 0] == 2.0 and moved.pos[0, 0] == 9.0
+
+
+@pytest.mark.parametrize("make,word", [
+    (lambda: Network(np.zeros((6, 2)) + np.arange(6)[:, None], np.ones(6), np.array([[0, 1, 2], [3, 4, 5]]),
+                     Box([20.0, 20.0])), "shape (M, 2)"),
+    (lambda: Network(np.zeros((6, 2)) + np.arange(6)[:, None], np.ones(6), np.array([0, 1, 2]),
+                     Box([20.0, 20.0])), "shape (M, 2)"),
+    (lambda: Network([[0, 0], [2, 0]], [1, 1], [[0, 1]], [10, 10]), "agf_net.Box"),
+    (lambda: Box([-1, 3]), "finite and positive"),
+    (lambda: Box([1, 2, 3]), "two numbers"),
+    (lambda: Box([1, 2], periodic="xy"), "two booleans"),
+    (lambda: build_bonds([[0, 0], [1, 0]], [1.0], Box([10.0, 10.0])), "diam (N,)"),
+    (lambda: relax(np.zeros((2, 2))), "expects an agf_net.Network"),
+    (lambda: relax(two_disks(), ftol="1e-8"), "positive number"),
+    (lambda: relax(two_disks(), skin=-0.5), "skin"),
+    (lambda: relax(two_disks(), maxiter=-1), "maxiter"),
+    (lambda: relax(two_disks(), max_step=-1.0), "max_step"),
+    (lambda: relax(two_disks(), backend="mkl"), "backend"),
+    (lambda: relax(two_disks(), method="linear", maxiter=5), "exactly one step"),
+    (lambda: relax(two_disks(), method="lbfgs", memory=0), "memory"),
+    (lambda: agf_net.mechanics.PairList(two_disks(), skin=-0.1), "skin"),
+    (lambda: relax(Network([[1, 1], [1, 1], [2, 2]], np.ones(3), [[0, 1]], Box([10, 10]))), "same position"),
+    (lambda: constrict(two_disks(), [5], 0.6), "out of range"),
+    (lambda: constrict(two_disks(), [0], 1.5), "(0, 1]"),
+    (lambda: constrict(two_disks(), [0, 0], 0.6), "distinct"),
+    (lambda: particle_stress(two_disks(), pos=np.zeros((3, 2))), "shape (2, 2)"),
+    (lambda: agf_net.hessian(two_disks(), pos=np.zeros((4, 2))), "shape (2, 2)"),
+    (lambda: two_disks().with_positions(np.full((2, 2), np.nan)), "NaN"),
+    (lambda: relax(Network([[0.5, 1.0], [1.4, 1.0]], np.ones(2), [[0, 1]], Box([1.8, 5.0]))), "half the periodic"),
+])
+def test_bad_arguments_are_input_errors(make, word):
+    with pytest.raises(InputError, match=word.replace("(", r"\(").replace(")", r"\)")):
+        make()
+
+
+def test_a_negative_skin_can_no_longer_hide_an_overlap():
+    """It used to drop the overlapping pair from the list: converged, E = 0, max|F| = 0."""
+    net = two_disks()
+    E, F = agf_net.mechanics.net_energy_forces(net)
+    assert E == pytest.approx(0.02) and np.abs(F).max() == pytest.approx(0.2)
+    res = relax(net)
+    assert res.converged and res.network.pos[1, 0] - res.network.pos[0, 0] == pytest.approx(1.0)
+
+
+def test_a_small_periodic_box_gets_a_smaller_skin():
+    """A ring of 3 disks in Lx = 2.7: Newton's default skin (0.6) would reach past half the box;
+    it is reduced to fit (only rebuilds get more frequent), and the ring relaxes."""
+    pos = np.c_[np.arange(3) * 0.9 + 0.45, np.full(3, 2.5)]
+    box = Box([2.7, 5.0])
+    net = Network(pos + [[0, 0.05], [0, -0.05], [0, 0.02]], np.ones(3), build_bonds(pos, np.ones(3), box), box)
+    res = relax(net)
+    assert res.converged and res.max_force <= 1e-12
+    pl = agf_net.mechanics.PairList(net, skin=0.6)
+    assert pl.skin_requested == 0.6 and 0 < pl.skin < 0.35 and 1.0 + pl.skin < 1.35
+
+
+def test_stress_is_float_and_boxes_compare_by_value():
+    net = Network([[0, 0], [3, 0]], [1, 1], np.zeros((0, 2), int), Box([10, 10]))
+    assert particle_stress(net).dtype == np.float64  # also with no interacting pair
+    assert Box([10, 10]) == Box([10.0, 10.0]) and hash(Box([10, 10])) == hash(Box([10.0, 10.0]))
+    assert Box([10, 10]) != Box([10, 10], periodic=(True, True))
+    b = Box([10.0, 10.0])
+    assert b.image_shift(np.array([[12.0, 3.0]])).dtype == np.int64
+    assert b.wrap(np.array([12.0, -3.0])).tolist() == [2.0, -3.0]  # one (2,) position
+    assert b.wrap(np.array([[12.0, -3.0]]), axes=1).tolist() == [[12.0, -3.0]]  # y is free
+
+
+def test_every_method_takes_maxiter_and_reports_history_from_the_start():
+    from agf_net.packing import jammed_packing
+
+    net = constrict(jammed_packing(64, np.random.default_rng(7)).network(), [3, 10], 0.6)
+    f0 = agf_net.mechanics.max_force(agf_net.mechanics.net_energy_forces(net)[1])
+    for method in ("newton", "fire", "md", "lbfgs"):
+        res = relax(net, method, ftol=1e-10, maxiter=3)
+        assert not res.converged and res.iterations <= 3 and "3" in res.message, (method, res.message)
+        assert res.history[0] == pytest.approx(f0, rel=1e-12), method
+    r = repr(res)
+    assert "\n" not in r and "values]" in r and len(r) < 400
