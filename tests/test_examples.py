@@ -40,3 +40,13 @@ def test_python_api_example_runs():
     assert out.returncode == 0, out.stderr[-2000:]
     lines = out.stdout.strip().splitlines()
     assert len(lines) == 3 and "max|F| = " in lines[0] and "n_target reached" in lines[2]
+
+
+def test_readme_network_by_hand_runs():
+    """The README's Python block from "a network by hand" on (the part that needs no file)."""
+    text = (EXAMPLES.parent / "README.md").read_text()
+    block = text.split("```python\n", 1)[1].split("```", 1)[0]
+    code = block[block.index("# a network by hand"):]
+    env = {}
+    exec(compile(code, "README.md", "exec"), env)
+    assert env["eq"].converged and env["eq"].network.diam[1] == 0.6
