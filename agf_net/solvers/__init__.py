@@ -78,8 +78,9 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
     reject_coincident(net)  # (Network() accepts them: the check is O(N log N), not on the hot path)
     res = make_solver(method, ftol=ftol, **options).minimize(net)
     if raise_on_failure and not res.converged:
-        raise ConvergenceError(f"{method}: {res.message} after {res.iterations} iterations "
-                               f"(max|F| = {res.max_force:.3e})", res)
+        where = "" if "max|F|" in res.message else (f" after {res.iterations} iterations "
+                                                     f"(max|F| = {res.max_force:.3e})")
+        raise ConvergenceError(f"{method}: {res.message}{where}", res)
     return res
 
 
