@@ -28,12 +28,20 @@ __all__ = ["Box", "Network", "build_bonds", "constrict", "load_network", "save_n
            "InputError", "ConvergenceError", "INACTIVE", "ACTIVE", "CONSTRICTED"]
 
 
+_SUBMODULES = {"analysis", "analysis_cli", "box", "check", "check_cli", "cli", "errors", "figures", "io",
+               "mechanics", "network", "packing", "pair", "protocol", "reproduce", "run", "run_cli",
+               "run_figures", "rundir", "scene", "solvers", "sources", "spkernels", "sweep"}
+
+
 def __getattr__(name):
     if name in _EXPORTS:
         value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    elif name in _SUBMODULES:  # ``agf_net.mechanics`` after a bare ``import agf_net``
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
 
 
 def __dir__():

@@ -58,6 +58,11 @@ class Box:
         object.__setattr__(self, "periodic", periodic)
         object.__setattr__(self, "_periodic_axes", tuple(int(k) for k in np.flatnonzero(periodic)))
 
+    def __setstate__(self, state):  # pickle and deepcopy: NumPy does not keep the read-only flag
+        self.__dict__.update(state)
+        self.lengths.setflags(write=False)
+        self.periodic.setflags(write=False)
+
     def __eq__(self, other) -> bool:
         if not isinstance(other, Box):
             return NotImplemented
@@ -101,8 +106,8 @@ class Box:
 
     def wrap(self, pos: np.ndarray, axes=(0, 1)) -> np.ndarray:
         """Wrap positions ``(..., 2)`` into ``[0, L)`` along the periodic directions among ``axes``
-        (an axis index or a sequence of them).  The image counts that :meth:`unwrap` needs are
-        ``np.floor(pos / L)`` along those directions, taken before wrapping."""
+        (an axis index or a sequence of them).  ``unwrap(wrapped, images)`` undoes it with the
+        image counts ``np.rint((pos - wrapped) / L)``."""
         axes = (axes,) if np.isscalar(axes) else tuple(axes)
         out = np.array(pos, dtype=np.float64, copy=True)
         for k in np.flatnonzero(self.periodic):

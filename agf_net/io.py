@@ -199,8 +199,10 @@ def atomic_write_all(items) -> None:
 
     Every file is first written to a temporary file beside its target
     (``write_fn(tmp)``); only when all are written are they renamed into place.
-    On any failure the temporaries, and the folders made for them, are removed
-    and the targets are left as they were.
+    A failure while writing (or a target that is a directory) removes the
+    temporaries and the folders made for them and leaves the targets as they
+    were.  The renames themselves are not one atomic step: an interrupt between
+    two of them leaves the first target new and the second old.
     """
     for path, _, _ in items:
         if Path(path).is_dir():  # os.replace would fail only after the others were replaced
@@ -211,7 +213,10 @@ def atomic_write_all(items) -> None:
             path = Path(path)
             for p in reversed([path.parent, *path.parent.parents]):
                 if not p.exists():
-                    p.mkdir()
+                    try:
+                        p.mkdir()
+                    except FileExistsError:  # made by someone else meanwhile: not ours to remove
+                        continue
                     made.append(p)
             fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=suffix + ".part", dir=path.parent)
             os.close(fd)

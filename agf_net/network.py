@@ -67,6 +67,12 @@ class Network:
     def __post_init__(self):
         validate(self)
 
+    def __setstate__(self, state):  # pickle and deepcopy: NumPy does not keep the read-only flag
+        self.__dict__.update(state)
+        for name in ("pos", "diam", "bonds", "state", "tether_anchor", "tether_k"):
+            if isinstance(state.get(name), np.ndarray):
+                state[name].setflags(write=False)
+
     def __repr__(self) -> str:
         counts = ""
         if self.state is not None:
@@ -161,7 +167,7 @@ def validate(net: Network) -> None:
     if bonds.size and (bonds.ndim != 2 or bonds.shape[1] != 2):
         _fail(f"bonds must have shape (M, 2), got {bonds.shape}")
     object.__setattr__(net, "bonds", np.array(bonds, dtype=np.int64, order="C", copy=True).reshape(-1, 2))
-    object.__setattr__(net, "meta", dict(net.meta))
+    object.__setattr__(net, "meta", dict(net.meta or {}))
     pos, diam, bonds = net.pos, net.diam, net.bonds
     if pos.ndim != 2 or pos.shape[1] != 2:
         _fail(f"pos must have shape (N, 2), got {pos.shape}")

@@ -68,6 +68,8 @@ def constriction_probability(sigma_active: np.ndarray, beta: float, alpha: float
     n_active = sigma_active.size
     if n_active == 0:
         return np.zeros(0), 0.0
+    if not np.all(np.isfinite(sigma_active)):
+        raise InputError("an active disk's stress is NaN or inf: no constriction probability")
     if probability == "floored":
         with np.errstate(over="ignore", invalid="ignore"):  # saturation is clipped, 0 * inf checked
             s = sigma_active / stress_scale
@@ -89,12 +91,13 @@ def constriction_probability(sigma_active: np.ndarray, beta: float, alpha: float
 def _clipped(P: np.ndarray, keys: str) -> np.ndarray:
     """``P`` clipped to [0, 1] (overflow to +-inf saturates); InputError where it is NaN.
 
-    NaN arises only from ``0 * inf``: a term ``beta * (sigma / scale)^p`` that overflowed
-    where ``beta = 0``, or ``alpha`` times an overflowed term that is also 0.
+    With finite stresses, a validated scene (``alpha > 0``) and the ``beta = 0`` case
+    taken apart, overflow gives only +-inf; a NaN would be ``0 * inf`` from parameters
+    outside the scene's ranges.
     """
     if np.isnan(P).any():
-        raise InputError(f"constriction probabilities are not numbers (0 * inf: {keys} and "
-                         "activity.p overflow double precision)")
+        raise InputError(f"constriction probabilities are not numbers ({keys} and activity.p give "
+                         "0 * inf in double precision)")
     return np.clip(P, 0.0, 1.0)
 
 

@@ -138,10 +138,11 @@ def check_target(scene: dict, net: Network) -> None:
     active = int(np.sum(net.state == ACTIVE))
     if active == 0:
         raise InputError("the network has no active disk")
-    reachable = active + int(np.sum(net.state == CONSTRICTED))
+    done = int(np.sum(net.state == CONSTRICTED))
     nt = scene["run"]["n_target"]
-    if nt > reachable:
-        raise InputError(f"'run.n_target' = {nt} exceeds the {reachable} active disks")
+    if nt > active + done:
+        also = f" (+{done} already constricted)" if done else ""
+        raise InputError(f"'run.n_target' = {nt} exceeds the {active} active disks{also}")
 
 
 def warn_unconverged_packing(packing) -> None:
@@ -191,6 +192,8 @@ class Equilibrator:
             self.solver = make_solver("newton", ftol=ftol, **options)
         else:
             self.solver = make_solver(method, ftol=ftol, **options)
+        if hasattr(self.solver, "certify_start"):
+            self.solver.certify_start = False  # an unchanged state is certified here (_certified)
         self.approximate = method == "linear-elastic" or getattr(self.solver, "approximate", False)
         self.count = 0
         self.iterations = 0
@@ -302,7 +305,7 @@ class Equilibrator:
         if self.method == "linear-elastic":
             return self.solver
         if not hasattr(self, "_exact_solver"):
-            self._exact_solver = make_solver("newton", ftol=self.ftol)
+            self._exact_solver = make_solver("newton", ftol=self.ftol, certify_start=False)
         return self._exact_solver
 
     def stats(self) -> dict:

@@ -87,6 +87,11 @@ def check_out_dir(out, overwrite: bool | None, marker: str) -> Path:
     return out
 
 
+def _short(name: str) -> str:
+    """At most 200 bytes of ``name`` (UTF-8), so that a suffix keeps it below the 255-byte limit."""
+    return name.encode()[:200].decode("utf-8", "ignore")
+
+
 class OutDir:
     """A results directory written in a ``.partial-*`` sibling and renamed into place.
 
@@ -108,7 +113,7 @@ class OutDir:
                 p.mkdir()
                 self.created.append(p)
             # (a name of up to 255 bytes must leave room for the suffix)
-            self.tmp = Path(tempfile.mkdtemp(prefix=self.out.name[:200] + ".partial-", dir=self.out.parent))
+            self.tmp = Path(tempfile.mkdtemp(prefix=_short(self.out.name) + ".partial-", dir=self.out.parent))
         except OSError as exc:
             self.discard()
             where = Path(exc.filename).parent if exc.filename else self.out.parent
@@ -122,7 +127,7 @@ class OutDir:
         os.chmod(self.tmp, 0o777 & ~io.umask())
         old = None
         if self.out.exists():
-            old = Path(tempfile.mkdtemp(prefix=self.out.name[:200] + ".old-", dir=self.out.parent))
+            old = Path(tempfile.mkdtemp(prefix=_short(self.out.name) + ".old-", dir=self.out.parent))
             self.out.rename(old / "d")
         try:
             self.tmp.rename(self.out)

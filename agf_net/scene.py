@@ -68,7 +68,7 @@ MAX_DISKS = 10**7  # packing.n: far beyond what a packing can be made of in hour
 MAX_WINDOW = 1e-3  # packing.energy_window: above ~1e-3 eps per disk a state is compressed, not "just jammed"
 MAX_BETA = 1e100  # |activity.beta|: (1 + |beta|) N_A must stay finite in Eq. (7)
 MIN_WINDOW = 1e-20  # packing.energy_window: contact forces ~ sqrt(E/N) must stay far above the ftol ~1e-13
-MAX_SIZE_RATIO = 10.0  # packing.size_ratio: beyond it the small disks rattle in the large ones' gaps
+MAX_SIZE_RATIO = 10.0  # packing.size_ratio: generous; from ~6.5 on a small disk fits the gap of 3 large ones
 MIN_CONSTRICTION = 0.01  # activity.constriction_factor: two constricted partners' bond is 1/f^2 stiffer
 MAX_STEPS = 10**15  # run.max_steps: far beyond any run, below numpy's int64 geometric draws
 NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width"),
@@ -135,7 +135,8 @@ def _as_float(value, name: str) -> float:
     try:
         return float(value)
     except OverflowError:
-        raise InputError(f"'{name}' must be finite, got an integer of {len(str(abs(value)))} digits") from None
+        digits = int(value.bit_length() * 0.30103) + 1  # (str() of a huge int is itself limited)
+        raise InputError(f"'{name}' must be finite, got an integer of about {digits} digits") from None
 
 
 def validate(scene: dict) -> dict:

@@ -231,10 +231,9 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
             raise InputError(f"'packing.strip_half_width' = {h:g} is not below half the source box "
                              f"height {0.5 * box.lengths[1]:g}")
         y = pos[:, 1]
-        slack = 0.5 * box.lengths[1] if box.periodic[1] else 0.0  # a periodic y also wraps around
-        lo, hi = float(y.min()) - slack, float(y.max()) + slack
-        if not lo <= y0 <= hi:  # (far beyond, the minimum image of y - y0 loses every digit)
-            raise InputError(f"'packing.strip_center' = {y0:g} lies outside the source's disks "
+        span = max(float(box.lengths[1]), float(y.max() - y.min()))
+        if abs(y0 - float(y.mean())) > 10.0 * span:  # far beyond, y - y0 (minimum image) loses its digits
+            raise InputError(f"'packing.strip_center' = {y0:g} lies far outside the source's disks "
                              f"(y from {float(y.min()):g} to {float(y.max()):g})")
         dy = y_offsets(pos, box, y0)
         keep = np.flatnonzero(strip_mask(dy, h))

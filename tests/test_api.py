@@ -43,6 +43,7 @@ def test_networks_own_read_only_arrays():
     (lambda: build_bonds([[0, 0], [1, 0]], [1.0], Box([10.0, 10.0])), "diam (N,)"),
     (lambda: relax(np.zeros((2, 2))), "expects an agf_net.Network"),
     (lambda: relax(two_disks(), ftol="1e-8"), "positive number"),
+    (lambda: relax(two_disks(), ftol=np.float32(0.0)), "positive number"),
     (lambda: relax(two_disks(), skin=-0.5), "skin"),
     (lambda: relax(two_disks(), maxiter=-1), "maxiter"),
     (lambda: relax(two_disks(), max_step=-1.0), "max_step"),
@@ -65,12 +66,33 @@ def test_bad_arguments_are_input_errors(make, word):
 
 
 def test_a_negative_skin_can_no_longer_hide_an_overlap():
-    """It used to drop the overlapping pair from the list: converged, E = 0, max|F| = 0."""
+    """It used to drop the overlapping pair from the list: converged, E = 0, max|F| = 0, where
+    the true energy is 0.02 and max|F| = 0.2."""
     net = two_disks()
     E, F = agf_net.mechanics.net_energy_forces(net)
     assert E == pytest.approx(0.02) and np.abs(F).max() == pytest.approx(0.2)
+    for skin in (-0.5, -1e-9, float("nan")):
+        with pytest.raises(InputError, match="skin"):
+            relax(net, skin=skin)
     res = relax(net)
     assert res.converged and res.network.pos[1, 0] - res.network.pos[0, 0] == pytest.approx(1.0)
+
+
+def test_submodules_pickles_and_copies():
+    """``agf_net.mechanics`` after a bare import; read-only arrays survive pickle and deepcopy."""
+    import copy
+    import pickle
+    import subprocess
+    import sys
+
+    code = "import agf_net; print(agf_net.mechanics.__name__, agf_net.solvers.relax.__name__)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["agf_net.mechanics", "relax"]
+    net = two_disks(state=np.array([1, 0]))
+    for twin in (pickle.loads(pickle.dumps(net)), copy.deepcopy(net)):
+        assert np.array_equal(twin.pos, net.pos) and twin.box == net.box
+        for a in (twin.pos, twin.diam, twin.bonds, twin.state, twin.box.lengths):
+            assert not a.flags.writeable
 
 
 def test_a_small_periodic_box_gets_a_smaller_skin():
@@ -105,5 +127,13 @@ def test_every_method_takes_maxiter_and_reports_history_from_the_start():
         res = relax(net, method, ftol=1e-10, maxiter=3)
         assert not res.converged and res.iterations <= 3 and "3" in res.message, (method, res.message)
         assert res.history[0] == pytest.approx(f0, rel=1e-12), method
+    pos = 5.0 + 1.05 * np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.75 ** 0.5]])  # a stretched triangle
+    chain = Network(pos, np.ones(3), [[0, 1], [0, 2], [1, 2]], Box([10.0, 10.0]))
+    c0 = agf_net.mechanics.max_force(agf_net.mechanics.net_energy_forces(chain)[1])
+    for method in ("newton", "fire", "md", "lbfgs"):
+        done = relax(chain, method, ftol=1e-8)
+        assert done.converged, (method, done.message)
+        assert done.history[0] == pytest.approx(c0, rel=1e-12) and done.history[-1] == done.max_force, method
+    assert relax(done.network, "lbfgs", ftol=1e-8).history == [done.max_force]  # a stationary start
     r = repr(res)
     assert "\n" not in r and "values]" in r and len(r) < 400

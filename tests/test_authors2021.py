@@ -266,7 +266,7 @@ def test_empty_strip(tmp_path):
     _raises_one_line(_scene(src, packing={"strip_center": y0, "strip_half_width": h}), "contains no disk")
     # a centre far outside the disks (where y - y0 keeps no digit of y) is refused as such
     _raises_one_line(_scene(src, packing={"strip_center": 1e300, "strip_half_width": h}),
-                     r"strip_center' = 1e\+300 lies outside the source's disks")
+                     r"strip_center' = 1e\+300 lies far outside the source's disks")
 
 
 def test_strip_wider_than_box_and_tethers_without_strip(tmp_path):

@@ -131,5 +131,5 @@ def test_overflowing_terms_saturate_and_nan_is_refused():
         assert P.tolist() == [1.0, 0.0, 1.0]
         P, _ = constriction_probability(s, 1e4, p=1000001)
         assert np.all((P >= 0) & (P <= 1))
-    with pytest.raises(InputError, match="not numbers"):
+    with pytest.raises(InputError, match="stress is NaN"):
         constriction_probability(np.array([0.1, np.nan]), 1e4, probability="floored")

@@ -304,7 +304,7 @@ def test_overwrite_replaces_only_agf_net_results(tmp_path, capsys, small_run):
     shutil.copytree(small_run, old)
     assert main(["run", "--out", str(old), "--overwrite", *CHEAP]) == 0  # a run directory: replaced
     assert json.loads((old / "summary.json").read_text())["n"] >= 2 and not (old / "figures").exists()
-    # the old directory was moved aside, not deleted before the new one was in place: nothing left
+    # nothing is left beside it (the old directory, moved aside first, is removed at the end)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "old_run"]
 
 
@@ -319,9 +319,10 @@ def test_symlinked_and_long_out_paths(tmp_path, capsys):
         err = capsys.readouterr().err
         assert code == 2 and "symbolic link" in err and len(err.strip().splitlines()) == 1
         link.unlink()
-    long = tmp_path / ("r" * 250)
-    assert main(["run", "--out", str(long), *CHEAP]) == 0
-    assert (long / "summary.json").is_file()
+    for name in ("r" * 250, "\u3042" * 83):  # 250 and 249 bytes (UTF-8)
+        long = tmp_path / name
+        assert main(["run", "--out", str(long), *CHEAP]) == 0
+        assert (long / "summary.json").is_file()
 
 
 def test_failed_run_leaves_no_parent_directories(tmp_path, capsys):

@@ -72,7 +72,10 @@ def main(argv=None) -> int:
         net0, _ = relaxed_network(512)
         active = np.flatnonzero(net0.state == ACTIVE)
         picks = np.random.default_rng(0).choice(active, size=min(args.constrictions, len(active)), replace=False)
-        so, sn = old["solvers.newton"].NewtonSolver(ftol=1e-12), NewtonSolver(ftol=1e-12)
+        so = old["solvers.newton"].NewtonSolver(ftol=1e-12)
+        sn = NewtonSolver(ftol=1e-12)
+        if hasattr(sn, "certify_start") and not hasattr(so, "certify_start"):
+            sn.certify_start = False  # the older revision did not certify a stationary start
         ro, rn = so.minimize(to_old(net0)), sn.minimize(net0)
         t_old, t_new = [], []
         for i in picks:

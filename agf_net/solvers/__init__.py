@@ -5,6 +5,8 @@ convergence measure, ``max_i |F_i| <= ftol``.
 """
 from __future__ import annotations
 
+import numbers
+
 from ..errors import ConvergenceError, InputError
 from .fire import FIRESolver
 from .lbfgs import LBFGSSolver
@@ -73,7 +75,7 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
 
     if not isinstance(net, Network):
         raise InputError(f"relax expects an agf_net.Network, got {type(net).__name__}")
-    if isinstance(ftol, bool) or not isinstance(ftol, (int, float)) or not ftol > 0:
+    if isinstance(ftol, bool) or not isinstance(ftol, numbers.Real) or not ftol > 0:
         raise InputError(f"ftol must be a positive number, got {ftol!r}")
     reject_coincident(net)  # (Network() accepts them: the check is O(N log N), not on the hot path)
     res = make_solver(method, ftol=ftol, **options).minimize(net)

@@ -71,6 +71,8 @@ class LBFGSSolver:
                        f"{best['fmax']:.3e} (SciPy: {out.message})")
         except _Converged:
             iters = len(history)  # the completed iterations (history[0] is the start), + the last
+        if not history or history[-1] != best["fmax"]:
+            history.append(best["fmax"])  # the end state (or a stationary start) closes the history
         pos = best["x"].reshape(n, 2)
         converged = best["fmax"] <= self.ftol
         if converged:

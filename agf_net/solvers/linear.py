@@ -75,7 +75,7 @@ class OneStepSolver(NewtonSolver):
                              if ok else ("one linear-response step (approximate)" if stats["step_taken"]
                                          else "no step: no descent direction (Hessian shifts exhausted)"),
                              [f0, fmax], self.method, stats)
-        if ok and not self.certify(res):  # a stationary point reached (or started at) may be a saddle
+        if ok and (f0 > self.ftol or self.certify_start) and not self.certify(res):  # (may be a saddle)
             res.converged = False
             res.message = ("stationary point is not a minimum: the Hessian is not positive definite "
                            f"there (a saddle; max|F| = {fmax:.3e})")

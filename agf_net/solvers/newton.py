@@ -170,6 +170,12 @@ class NewtonSolver:
         Refresh a preconditioner that predates this minimisation once ``max|F|``
         is below ``refresh_ratio`` times its initial value and the last CG solve
         took at least ``refresh_cg`` iterations (see :meth:`_stale`).
+    certify_start : bool
+        Certify a start that is already stationary (0 iterations) as a minimum: one
+        Cholesky factorisation, which then serves as the next call's preconditioner.
+        The run loop turns it off: it knows that an unchanged state was certified when
+        it was reached (:class:`agf_net.run.Equilibrator`); so do the benchmarks, which
+        time constriction sequences as a run meets them.
     """
 
     method = "newton"
@@ -180,7 +186,7 @@ class NewtonSolver:
                  chord: bool = True, chord_ratio: float = 0.05,
                  floppy_shift: bool = True, krylov: bool = True,
                  krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
-                 refresh_ratio: float = 0.03, refresh_cg: int = 3):
+                 refresh_ratio: float = 0.03, refresh_cg: int = 3, certify_start: bool = True):
         self.ftol = float(ftol)
         self.floppy_shift = bool(floppy_shift)
         self.krylov = bool(krylov)
@@ -189,6 +195,7 @@ class NewtonSolver:
         self.krylov_power = float(krylov_power)
         self.refresh_ratio = float(refresh_ratio)
         self.refresh_cg = int(refresh_cg)
+        self.certify_start = bool(certify_start)
         self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
         self._assembled_at = None
@@ -547,7 +554,7 @@ class NewtonSolver:
             message = "converged" if it else "already at equilibrium"
         result = MinimizeResult(net.with_positions(pos), float(E), float(fmax), it, converged,
                                 message, history, self.method, stats)
-        if converged and (it == 0 or (self.krylov and not stats["unshifted_last"])):
+        if converged and ((it == 0 and self.certify_start) or (it and self.krylov and not stats["unshifted_last"])):
             # the last factorisation needed a shift (or there was none): Krylov steps may have
             # followed a gradient that never saw the negative curvature, so certify the end point;
             # a start already stationary is certified too (it may be a saddle, e.g. a compressed ring)
