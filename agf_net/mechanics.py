@@ -16,7 +16,7 @@ import scipy.sparse as sp
 
 from . import pair as pairlaw
 from .errors import InputError
-from .network import Network, pairs_within
+from .network import Network, checked_positions, pairs_within
 from .spkernels import RawCSR, csr_matvec, csr_matvecs
 
 
@@ -436,7 +436,7 @@ def tether_diagonal(net: Network) -> np.ndarray | None:
 
 def hessian(net: Network, pos=None, plist: PairList | None = None) -> sp.csr_matrix:
     """Full sparse Hessian ``(2N, 2N)`` (dof ``2*i + axis``), symmetric, all entries."""
-    pos = net.pos if pos is None else _checked_positions(pos, net)
+    pos = net.pos if pos is None else checked_positions(pos, net)
     plist = PairList(net) if plist is None else plist
     pat = HessianPattern(plist.i, plist.j, net.n, lower=False)
     return pat.assemble(pair_stiffness(pos, net, plist), tether_diagonal(net)).tocsr()
@@ -457,7 +457,7 @@ def particle_stress(net: Network, pos=None, plist: PairList | None = None) -> np
     >>> particle_stress(net).round(12).tolist()
     [0.2, 0.2]
     """
-    pos = net.pos if pos is None else _checked_positions(pos, net)
+    pos = net.pos if pos is None else checked_positions(pos, net)
     plist = PairList(net) if plist is None else plist
     _, r, dij, on = _geometry(pos, net, plist)
     s = pairlaw.strain(r[on], dij[on])
@@ -465,15 +465,6 @@ def particle_stress(net: Network, pos=None, plist: PairList | None = None) -> np
     out = np.bincount(ii, s, minlength=net.n) + np.bincount(jj, s, minlength=net.n)
     return out.astype(np.float64, copy=False)  # (bincount of no pair at all is integer)
 
-
-def _checked_positions(pos, net: Network) -> np.ndarray:
-    """``pos`` given to a public function instead of ``net.pos``: (N, 2) finite floats."""
-    a = np.asarray(pos, dtype=np.float64)
-    if a.shape != net.pos.shape:
-        raise InputError(f"positions must have shape {net.pos.shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise InputError("positions contain NaN or inf")
-    return a
 
 
 def net_energy_forces(net: Network):

@@ -98,12 +98,7 @@ class Network:
 
     def with_positions(self, pos: np.ndarray) -> "Network":
         """The same network at positions ``pos`` (N, 2), copied; every other array is shared."""
-        pos = np.array(real_array(pos, "pos"), dtype=np.float64, order="C", copy=True)
-        if pos.shape != self.pos.shape:
-            raise InputError(f"positions must have shape {self.pos.shape}, got {pos.shape}")
-        if not np.all(np.isfinite(pos)):
-            raise InputError("positions contain NaN or inf")
-        return _derived(self, pos=pos)
+        return _derived(self, pos=np.array(checked_positions(pos, self), order="C", copy=True))
 
     def bond_images(self) -> np.ndarray:
         """(M, 2) integer image shift of each bond: ``x_j - x_i + shift*L`` is the bond vector.
@@ -130,6 +125,17 @@ def _derived(net: Network, **changes) -> Network:
         object.__setattr__(new, f, value)
     object.__setattr__(new, "meta", dict(changes.get("meta", net.meta)))
     return new
+
+
+def checked_positions(pos, net: Network) -> np.ndarray:
+    """``pos`` for ``net`` given by a caller: (N, 2) finite real numbers, as float64 (not copied
+    when it already is), or :class:`InputError`."""
+    a = np.asarray(real_array(pos, "pos"), dtype=np.float64)
+    if a.shape != net.pos.shape:
+        raise InputError(f"positions must have shape {net.pos.shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError("positions contain NaN or inf")
+    return a
 
 
 def _fail(msg: str):
