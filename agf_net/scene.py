@@ -27,7 +27,7 @@ Keys (type, default)
     boundary (str, "periodic-x") or "periodic-xy";
     tether_width (float, 0.0): disks within this distance of the strip's top or
     bottom edge (by the first relaxed positions) are tethered to those
-    positions with stiffness tether_k (float, 0.0), as in the authors' 2021 code.
+    positions with stiffness tether_k (float, 0.0, at most 1e6), as in the authors' 2021 code.
 [activity]
     stripe (two floats, [0.25, 0.75]) active band as fractions of L, by the
     initial (packing) position; constriction_factor (float, 0.6; 0.01 <= f < 1); alpha (1.0);
@@ -70,6 +70,7 @@ MAX_BETA = 1e100  # |activity.beta|: (1 + |beta|) N_A must stay finite in Eq. (7
 MIN_WINDOW = 1e-20  # packing.energy_window: contact forces ~ sqrt(E/N) must stay far above the ftol ~1e-13
 MAX_SIZE_RATIO = 10.0  # packing.size_ratio: generous; from ~6.5 on a small disk fits the gap of 3 large ones
 MIN_CONSTRICTION = 0.01  # activity.constriction_factor: two constricted partners' bond is 1/f^2 stiffer
+MAX_TETHER_K = 1e6  # network.tether_k: 10^6 bond stiffnesses (1e300 overflowed the Hessian: exit 3)
 MAX_STEPS = 10**15  # run.max_steps: far beyond any run, below numpy's int64 geometric draws
 NAN_OK = {("packing", "strip_center"), ("packing", "strip_half_width"),
           ("activity", "active_half_width")}
@@ -181,6 +182,9 @@ def validate(scene: dict) -> dict:
                 raise InputError(f"'{sec}.{key}' needs 'packing.source' (a strip cut from a file)")
     if nw["tether_width"] < 0 or nw["tether_k"] < 0:
         raise InputError("'network.tether_width' and 'network.tether_k' must be >= 0")
+    if nw["tether_k"] > MAX_TETHER_K:
+        raise InputError(f"'network.tether_k' must be at most {MAX_TETHER_K:g} (the bonds' stiffness is "
+                         f"about 1; stiffer tethers are clamps), got {nw['tether_k']:g}")
     if (nw["tether_width"] > 0) != (nw["tether_k"] > 0):
         raise InputError("'network.tether_width' and 'network.tether_k' must both be set (> 0) or both 0")
     if math.isfinite(ac["active_half_width"]) and ac["active_half_width"] <= 0:

@@ -273,6 +273,9 @@ def test_strip_wider_than_box_and_tethers_without_strip(tmp_path):
     src = _ic(tmp_path)
     _raises_one_line(_scene(src, packing={"strip_center": 0.0, "strip_half_width": 12.0}), "half the source box")
     _raises_one_line(_scene(src, network={"tether_width": 1.0, "tether_k": 0.1}), "needs a strip")
+    with pytest.raises(InputError, match="tether_k' must be at most"):  # refused with the scene
+        _scene(src, packing={"strip_center": 0.0, "strip_half_width": 3.0},
+               network={"tether_width": 1.0, "tether_k": 1e300})
     _raises_one_line(_scene(src, packing={"strip_center": 0.0, "strip_half_width": 3.0},
                             network={"boundary": "periodic-xy"}), "periodic-x")
     _raises_one_line(_scene(src, packing={"strip_center": 0.0, "strip_half_width": 3.0},
