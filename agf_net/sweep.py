@@ -29,6 +29,7 @@ import io as _io
 import itertools
 import json
 import math
+import os
 import time
 import warnings
 from pathlib import Path
@@ -210,8 +211,9 @@ def table_csv(rows: list, first=()) -> str:
 def sweep(path, out, scheduler=None, workers=None, progress=True) -> dict:
     """Run a sweep file on Dask; return a summary dict."""
     spec = load_sweep(path)
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers must be at least 1, got {workers}")
+    cap = 8 * (os.cpu_count() or 1)  # each local worker is a process with its own solver memory
+    if workers is not None and not 1 <= workers <= cap:
+        raise InputError(f"--workers must be in [1, {cap}] (8 per core here), got {workers}")
     out = _sweep_dir(out)
     if (out / "table.csv").exists() and not (out / "table.csv").is_file():
         raise InputError(f"{out / 'table.csv'} exists and is not a file: cannot write the table")
@@ -271,8 +273,6 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
             except (OSError, ValueError, TimeoutError) as exc:
                 raise InputError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0]})") from None
         else:
-            import os
-
             nw = workers or os.cpu_count() or 1
             # worker errors reach the caller as the re-raised exception (one line), not as logs;
             # the scheduler's HTTP server (no dashboard) moves to a free port when another

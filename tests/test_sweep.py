@@ -80,8 +80,9 @@ def test_sweep_runs_and_resumes(tmp_path, capsys):
 def test_bad_workers_refused_before_anything_is_written(tmp_path, capsys):
     p = tmp_path / "s.toml"
     p.write_text("[base]\npacking = { n = 64 }\nrun = { n_target = 2 }\n")
-    assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--workers", "-1", "--quiet"]) == 2
-    assert "--workers" in capsys.readouterr().err and not (tmp_path / "o").exists()
+    for bad in ("-1", "100000"):
+        assert main(["sweep", str(p), "--out", str(tmp_path / "o"), "--workers", bad, "--quiet"]) == 2
+        assert "--workers" in capsys.readouterr().err and not (tmp_path / "o").exists()
 
 
 @pytest.mark.parametrize("text,word", [
