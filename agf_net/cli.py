@@ -93,7 +93,7 @@ def cmd_relax(args) -> int:
                                    f"> ftol {args.ftol:g}{hint}", res)
         warnings.warn(f"{res.method} is approximate ({res.message}): the result is not an equilibrium "
                       f"(max|F| = {res.max_force:.3e} > ftol {args.ftol:g})", RuntimeWarning, stacklevel=1)
-    elif not res.converged and args.fallback and "not a minimum" not in res.message:
+    elif not res.converged and args.fallback and not _at_saddle(res):
         # the costlier robust path, and said: a failure of the chosen method is not the last word
         from .solvers import fallback
 
@@ -218,6 +218,12 @@ def _on_sigterm(handler):
     if handler is _terminate and signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
         return None
     return signal.signal(signal.SIGTERM, handler)
+
+
+def _at_saddle(res) -> bool:
+    """A result certified a saddle (by any method): that is the answer (exit 3), not a failure
+    that another method from the same state could mend; leaving it would need a kick."""
+    return "not a minimum" in res.message or "saddle point" in res.message
 
 
 def main(argv=None) -> int:

@@ -236,6 +236,24 @@ def test_relax_falls_back_where_newton_fails_and_says_so(tmp_path, capsys, net64
     assert load_network(out).n == net64.n
 
 
+@pytest.mark.parametrize("method", ["newton", "fire", "lbfgs"])
+def test_relax_of_a_saddle_is_exit_3_for_every_method(tmp_path, capsys, method):
+    """A compressed periodic ring is stationary but a saddle. Before, relax wrote it as 'already
+    at equilibrium' (exit 0); now every method certifies it as a saddle, exit 3, nothing written,
+    and no fallback is tried (it would start from the same saddle)."""
+    from agf_net.box import Box
+    from agf_net.network import Network, build_bonds
+
+    box = Box([3.6, 10.0])
+    pos = np.c_[np.arange(4) * 0.9 + 0.45, np.full(4, 5.0)]
+    src = tmp_path / "ring.npz"
+    save_network(Network(pos, np.ones(4), build_bonds(pos, np.ones(4), box), box), src)
+    out = tmp_path / "out.npz"
+    code, _, err = run_cli(["relax", src, "--out", out, "--method", method], capsys)
+    assert code == 3 and "saddle" in err and "fallback" not in err and not out.exists()
+    assert len(err.strip().splitlines()) == 1
+
+
 def test_relax_linear_is_exit_3_unless_its_approximation_is_accepted(tmp_path, capsys, net64):
     """``--method linear`` is one linear-response step. Not an equilibrium: exit 3 and nothing
     written (INTERFACES.md), no fallback; with ``--accept-approximate`` its result is written
