@@ -52,18 +52,19 @@ class PairList:
         self.n = net.n
         self.epoch = -1
         self.skin_requested = self.skin
+        periodic = self.box.lengths[self.box.periodic]
+        self._half = 0.5 * float(periodic.min()) if periodic.size else math.inf  # the box does not change
         self._max_diam = float(net.diam.max())
         self._bkey = None
         self.rebuild(net.pos)
 
     def rebuild(self, pos: np.ndarray) -> None:
         reach = self._max_diam + self.skin
-        half = 0.5 * self.box.lengths[self.box.periodic]
-        if half.size and reach >= half.min():
-            room = float(half.min()) - self._max_diam
+        if reach >= self._half:
+            room = self._half - self._max_diam
             if not room > 0:
                 raise InputError(f"the largest disk ({self._max_diam:.3g}) is not below half the periodic "
-                                 f"box ({half.min():.3g}): pairs would interact with more than one image")
+                                 f"box ({self._half:.3g}): pairs would interact with more than one image")
             self.skin = 0.9 * room  # (see the class docstring)
             reach = self._max_diam + self.skin
         cand = pairs_within(pos, self.box, reach)

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import figures as F
 from .cli import EXIT_OK, extra_command, print_json
-from .errors import InputError
+from .errors import InputError, TargetError
 from .io import write_text
 
 BETAS = (1e4, 10.0, 0.0, -10.0, -1e4)
@@ -145,12 +145,9 @@ def _target_said_as_reproduce():
     """A too-small system is said in reproduce's terms: its n_target is not a flag of it."""
     try:
         yield
-    except InputError as exc:
-        msg = str(exc)
-        if not msg.startswith("'run.n_target'"):
-            raise
-        raise InputError("reproduce runs to n = 141 constricted disks, and " + msg.split(" exceeds ")[1]
-                         .replace("the ", "this scene has only ", 1) + ": use more --particles") from None
+    except TargetError as exc:
+        raise InputError(f"reproduce runs to n = 141 constricted disks, and this scene has only "
+                         f"{exc.available} {exc.what}: use more --particles") from None
 
 
 def reproduce(out, overrides=None, progress=True, movies=True, overwrite=False) -> dict:

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import mechanics as mech
-from .errors import ConvergenceError, InputError
+from .errors import ConvergenceError, InputError, TargetError
 from .figures import population_extremes
 from .network import ACTIVE, CONSTRICTED, INACTIVE, Network, constrict
 from .protocol import constriction_probability, next_event
@@ -127,7 +127,7 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
 
 
 def check_target(scene: dict, net: Network) -> None:
-    """InputError unless ``net`` has an active disk and ``run.n_target`` can be reached.
+    """:class:`~agf_net.errors.TargetError` unless ``run.n_target`` can be reached.
 
     The target counts constricted disks, so at most the active plus the already
     constricted ones.  :func:`initial_network` checks it once per network; runs that
@@ -136,13 +136,12 @@ def check_target(scene: dict, net: Network) -> None:
     protocol stops.
     """
     active = int(np.sum(net.state == ACTIVE))
-    if active == 0:
-        raise InputError("the network has no active disk")
     done = int(np.sum(net.state == CONSTRICTED))
     nt = scene["run"]["n_target"]
     if nt > active + done:
         also = f" (+{done} already constricted)" if done else ""
-        raise InputError(f"'run.n_target' = {nt} exceeds the {active} active disks{also}")
+        raise TargetError(f"'run.n_target' = {nt} exceeds the {active} active disks{also}", active,
+                          "active disks" + also)
 
 
 def warn_unconverged_packing(packing) -> None:

@@ -51,7 +51,7 @@ import math
 import tomllib
 from pathlib import Path
 
-from .errors import InputError
+from .errors import InputError, TargetError
 
 DEFAULTS = {
     "packing": {"n": 512, "size_ratio": 1.1, "fraction_small": 0.5, "seed": 1,
@@ -213,7 +213,8 @@ def validate(scene: dict) -> dict:
         raise InputError(f"'run.n_target' must be at least 1, got {rn['n_target']}")
     if not scene["packing"]["source"] and rn["n_target"] > scene["packing"]["n"]:
         # (the active count, known only once the packing is made, is checked then)
-        raise InputError(f"'run.n_target' = {rn['n_target']} exceeds the {scene['packing']['n']} disks")
+        raise TargetError(f"'run.n_target' = {rn['n_target']} exceeds the {scene['packing']['n']} disks",
+                          scene["packing"]["n"], "disks")
     snaps = rn["snapshots"]
     if not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in snaps):
         raise InputError(f"'run.snapshots' must be non-negative integers, got {snaps!r}")

@@ -235,11 +235,8 @@ def _sweep_dir(out) -> Path:
     """``--out``: a new directory or a sweep directory (one with ``runs/``) to resume."""
     from .rundir import check_out_dir
 
-    if str(out).strip() == "":
-        raise InputError("--out must name a directory, got an empty path")
-    out = Path(out)
-    if out.is_dir() and (out / "runs").is_dir():
-        return out
+    if str(out).strip() and Path(out).is_dir() and (Path(out) / "runs").is_dir():
+        return Path(out)  # (an empty name would be "."; check_out_dir refuses it)
     return check_out_dir(out, overwrite=None, marker="table.csv")
 
 

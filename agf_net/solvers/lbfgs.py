@@ -13,10 +13,9 @@ import numpy as np
 from scipy.optimize import minimize
 
 from .. import mechanics as mech
-from ..errors import InputError
 from ..network import Network
 from . import checks
-from .result import MinimizeResult
+from .result import MinimizeResult, check_options
 
 
 class _Converged(Exception):
@@ -33,9 +32,8 @@ class LBFGSSolver:
         self.maxiter = int(maxiter)
         self.memory = int(memory)
         self.skin = float(skin)
-        if not (self.ftol > 0 and self.maxiter >= 0 and self.memory >= 1 and self.skin >= 0):
-            raise InputError(f"need ftol > 0, maxiter >= 0, memory >= 1, skin >= 0 (got {ftol}, {maxiter}, "
-                             f"{memory}, {skin})")
+        check_options(positive={"ftol": self.ftol, "memory": self.memory},
+                      nonnegative={"maxiter": self.maxiter, "skin": self.skin})
 
     def minimize(self, net: Network) -> MinimizeResult:
         t0 = time.perf_counter()

@@ -53,10 +53,9 @@ import time
 import numpy as np
 
 from .. import mechanics as mech
-from ..errors import InputError
 from ..network import Network
 from .linalg import NotPositiveDefinite, SPDSolver, lower_symmetric_matvec
-from .result import MinimizeResult
+from .result import MinimizeResult, check_options
 
 EPS = np.finfo(float).eps
 
@@ -114,17 +113,6 @@ def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
         t = mech._pair_coefficient(pos, net, plist)[owned]  # V'/r of the dangling bonds
         mu[owner] = FLOPPY_SHIFT - 2.0 * np.minimum(t, 0.0)
     return np.repeat(mu, 2)
-
-
-def _check_options(**values) -> None:
-    """InputError for a tolerance, step or count that would make the solver wrong or meaningless:
-    ``ftol``, ``max_step`` > 0; ``maxiter``, ``skin``, ``contact_margin``, ``shift_floor`` >= 0
-    (a negative skin would drop overlapping contacts from the pair list)."""
-    for name, v in values.items():
-        positive = name in ("ftol", "max_step")
-        ok = (v > 0 if positive else v >= 0) and (math.isfinite(v) or (name == "ftol" and v == math.inf))
-        if not ok:
-            raise InputError(f"{name} must be {'> 0' if positive else '>= 0'} and finite, got {v}")
 
 
 class NewtonSolver:
@@ -213,8 +201,9 @@ class NewtonSolver:
         self._extra_keys = np.zeros(0, np.int64)
         self.contact_margin = float(contact_margin)
         self.chord = bool(chord)
-        _check_options(ftol=self.ftol, maxiter=self.maxiter, max_step=self.max_step, skin=self.skin,
-                       contact_margin=self.contact_margin, shift_floor=self.shift_floor)
+        check_options(positive={"ftol": self.ftol, "max_step": self.max_step},
+                      nonnegative={"maxiter": self.maxiter, "skin": self.skin,
+                                   "contact_margin": self.contact_margin, "shift_floor": self.shift_floor})
         self.warm_start = True
         self._last_shifted = False
         self.chord_ratio = float(chord_ratio)

@@ -3,7 +3,23 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import math
+
 import numpy as np
+
+from ..errors import InputError
+
+
+def check_options(positive: dict = None, nonnegative: dict = None) -> None:
+    """InputError for a solver option that would make it wrong or meaningless: the values of
+    ``positive`` must be > 0, those of ``nonnegative`` >= 0, all finite (``ftol`` may be inf,
+    as for a solver used only to certify).  E.g. a negative skin would drop overlapping
+    contacts from the pair list."""
+    for values, bound in ((positive or {}, "> 0"), (nonnegative or {}, ">= 0")):
+        for name, v in values.items():
+            ok = (v > 0 if bound == "> 0" else v >= 0) and (math.isfinite(v) or (name == "ftol" and v == math.inf))
+            if not ok:
+                raise InputError(f"{name} must be {bound} and finite, got {v}")
 
 
 @dataclass
