@@ -229,12 +229,19 @@ def atomic_write_all(items) -> None:
         for tmp, _ in temps:
             if os.path.exists(tmp):
                 os.unlink(tmp)
-        for p in reversed(made):
-            try:
-                p.rmdir()
-            except OSError:
-                break
+        remove_made_dirs(made)
         raise
+
+
+def remove_made_dirs(made) -> None:
+    """Remove the folders ``made`` (outermost first in the list) innermost first, stopping at
+    the first that is not empty or cannot be removed: undoes the ``mkdir`` calls of a failed
+    write without touching what someone else put there."""
+    for p in reversed(made):
+        try:
+            Path(p).rmdir()
+        except OSError:
+            break
 
 
 def save_network(net: Network, path, stress=None) -> None:

@@ -223,11 +223,9 @@ def sweep(path, out, scheduler=None, workers=None, progress=True) -> dict:
         return _sweep_in(spec, out, scheduler, workers, progress)
     except BaseException:
         # a failed invocation leaves the runs it finished (resumable), but no empty directories
-        for p in reversed(made):
-            try:
-                p.rmdir()
-            except OSError:
-                break
+        from .io import remove_made_dirs
+
+        remove_made_dirs(made)
         raise
 
 
