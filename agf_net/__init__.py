@@ -28,7 +28,7 @@ __all__ = ["Box", "Network", "build_bonds", "constrict", "load_network", "save_n
            "InputError", "ConvergenceError", "INACTIVE", "ACTIVE", "CONSTRICTED"]
 
 
-_SUBMODULES = {"analysis", "analysis_cli", "box", "check", "check_cli", "cli", "errors", "figures", "io",
+_SUBMODULES = {"analysis", "analysis_cli", "blas", "box", "check", "check_cli", "cli", "errors", "figures", "io",
                "mechanics", "network", "packing", "pair", "protocol", "reproduce", "run", "run_cli",
                "run_figures", "rundir", "scene", "solvers", "sources", "spkernels", "sweep"}
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import mechanics as mech
+from .blas import single_threaded
 from .errors import ConvergenceError
 from .network import ACTIVE, Network
 from .solvers import relax
@@ -22,6 +23,7 @@ def _top(values, idx, k, largest=True):
     return idx[sel]
 
 
+@single_threaded()
 def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     """Compare ``net`` with the Newton equilibrium reached from it.
 

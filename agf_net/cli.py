@@ -234,7 +234,10 @@ def main(argv=None) -> int:
         _load_extra_commands()  # inside the try: Ctrl-C while the modules import is exit 130 too
         parser = build_parser()
         args = parser.parse_args(argv)
-        return args.func(args)
+        from .blas import single_threaded
+
+        with single_threaded():  # results independent of the BLAS thread count (agf_net.blas)
+            return args.func(args)
     except Terminated:
         print("agf-net: terminated", file=sys.stderr)
         return 143
@@ -272,4 +275,8 @@ def console() -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(console())
+    # ``python -m agf_net.cli``: the commands register on the module ``agf_net.cli``, which this
+    # ``__main__`` copy is not; run that module's console
+    from agf_net.cli import console as _console
+
+    sys.exit(_console())

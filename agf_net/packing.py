@@ -70,7 +70,7 @@ minutes: its first L-BFGS quench alone is still relaxing after 4500 iterations
 
 Reproducibility.  The only randomness is ``rng.random((n, 2))``; the
 minimisers are deterministic and run with single-threaded BLAS
-(:func:`single_threaded_blas`), so the same seed gives the same packing bit
+(:func:`agf_net.blas.single_threaded`), so the same seed gives the same packing bit
 for bit on a given machine and library build.
 
 Long runs.  ``observer(count, trial)`` sees every trial's state as it ends
@@ -150,7 +150,6 @@ the quench and the minimisers:
 """
 from __future__ import annotations
 
-import contextlib
 import math
 import time
 from dataclasses import dataclass, field
@@ -158,6 +157,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import mechanics as mech
+from .blas import single_threaded
 from .box import Box
 from .errors import InputError
 from .network import Network
@@ -242,75 +242,6 @@ def box_length(diam: np.ndarray, phi: float) -> float:
 def default_ftol(L: float) -> float:
     """Force tolerance for a box of length ``L``: ``max(1e-13, 4e-15 L)`` (round-off grows with L)."""
     return max(1e-13, 4e-15 * float(L))
-
-
-# ----------------------------------------------------------------------------
-# single-threaded BLAS
-_BLAS_HANDLES = None
-
-
-def _openblas_handles():
-    """(get, set) thread-count functions of the OpenBLAS copies bundled with NumPy and SciPy."""
-    global _BLAS_HANDLES
-    if _BLAS_HANDLES is not None:
-        return _BLAS_HANDLES
-    handles = []
-    try:
-        import ctypes
-        import glob
-        import os
-
-        import scipy
-
-        for mod in (np, scipy):
-            libdir = os.path.join(os.path.dirname(os.path.dirname(mod.__file__)), mod.__name__ + ".libs")
-            for path in sorted(glob.glob(os.path.join(libdir, "*openblas*"))):
-                lib = ctypes.CDLL(path)
-                for get_name, set_name in (("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-                                           ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-                                           ("openblas_get_num_threads", "openblas_set_num_threads")):
-                    get, set_ = getattr(lib, get_name, None), getattr(lib, set_name, None)
-                    if get is not None and set_ is not None:
-                        get.restype = ctypes.c_int
-                        set_.argtypes = [ctypes.c_int]
-                        handles.append((get, set_))
-                        break
-    except Exception:  # pragma: no cover - other platforms / builds
-        handles = []
-    _BLAS_HANDLES = handles
-    return handles
-
-
-@contextlib.contextmanager
-def single_threaded_blas():
-    """Run the block with one BLAS thread (restored afterwards).
-
-    SciPy's L-BFGS-B does many small BLAS calls per iteration; with OpenBLAS'
-    default threading they cost several times more on a loaded 2-core machine
-    (measured: 5x for N = 512) than on one thread, and single-threaded BLAS also
-    makes the results independent of the thread count.  Uses ``threadpoolctl``
-    when it is installed, else the thread-count functions of the OpenBLAS
-    copies bundled with the NumPy/SciPy wheels; a no-op where neither exists.
-    The setting is process-wide while the block runs.
-    """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        threadpool_limits = None
-    if threadpool_limits is not None:
-        with threadpool_limits(limits=1, user_api="blas"):
-            yield
-        return
-    handles = _openblas_handles()
-    old = []
-    for get, set_ in handles:
-        old.append(int(get()))
-        set_(1)
-    try:
-        yield
-    finally:
-        for (get, set_), k in zip(handles, old):
-            set_(max(k, 1))
 
 
 # ----------------------------------------------------------------------------
@@ -561,15 +492,17 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         Called after every minimisation as ``observer(count, trial)`` with that trial's
         record, a dict (read only) with at least ``phi``, ``L``, ``unit`` ((N, 2) positions
         in units of the box length), ``pos``, ``kind``, ``energy_per_disk``, ``max_force``,
-        ``ftol`` and ``seconds``: e.g. to checkpoint the states of a long run
+        ``ftol``, ``seconds`` and, on the staged path, ``continued``: e.g. to checkpoint the states of a long run
         (``validation/bench_packing.py --checkpoint DIR``).
     resume : mapping or None
         Continue a staged run from a checkpointed trial instead of starting from
         random positions: a mapping with ``unit``, ``phi``, ``kind`` and optionally
-        ``pos`` (e.g. the ``np.load`` of a ``--checkpoint`` file).  That trial is taken
-        as the first one (its record is rebuilt from its state; ``stable`` from its
-        ``kind``); with ``pos`` the run goes on bit for bit as it would have after it,
-        unless a packing fraction known to unjam before it mattered (it is forgotten).
+        ``pos`` and ``continued`` (e.g. the ``np.load`` of a ``--checkpoint`` file).
+        That trial is taken as the first one (its record is rebuilt from its state;
+        ``stable`` from its ``kind``); with ``pos`` and ``continued`` (the continuation
+        rounds at its phi that led to it, see "Large systems") the run goes on bit for
+        bit as it would have after it, unless a packing fraction known to unjam before
+        it mattered (it is forgotten).
         ``rng`` is then not used.  Staged path only; an ``"unjammed"`` trial cannot be
         resumed from.
     shift_floor : float
@@ -646,7 +579,7 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
     lo = 0.0  # largest phi known to unjam
     trials = []
     result = None
-    with single_threaded_blas():
+    with single_threaded():
         while len(trials) < max_minimizations:
             tol = default_ftol(box_length(diam, phi)) if ftol is None else float(ftol)
             res = _minimise(unit, phi, diam, tol, e_hint, opts, compress)
@@ -1087,6 +1020,18 @@ STAGED_STEP_RATIO = math.sqrt(10.0)  # staged path: largest reduction of phi - p
 STAGED_CONTINUATIONS = 2  # staged path: Newton rounds added at one phi to an unfinished trial in the window
 
 
+def _continued(record) -> int:
+    """How many continuation rounds led to a checkpointed trial (0 for a record without the entry,
+    as written before it was recorded: such a resume may add up to ``STAGED_CONTINUATIONS`` rounds)."""
+    try:
+        k = int(np.asarray(record.get("continued", 0)))
+    except (TypeError, ValueError):
+        raise InputError("resume: 'continued' must be an integer") from None
+    if not 0 <= k <= STAGED_CONTINUATIONS:
+        raise InputError(f"resume: 'continued' must be in [0, {STAGED_CONTINUATIONS}], got {k}")
+    return k
+
+
 def _resumed_trial(record, diam, ftol) -> dict:
     """The trial record of a checkpointed state (``unit``, ``phi``, ``kind``), for ``resume=``."""
     n = len(diam)
@@ -1112,7 +1057,8 @@ def _resumed_trial(record, diam, ftol) -> dict:
     tol = default_ftol(L) if ftol is None else float(ftol)
     out = {"phi": phi, "L": L, "box": box, "lbfgs_iterations": 0, "newton_iterations": 0,
            "polish_iterations": 0, "predictor_iterations": 0, "stable": kind != "unstable",
-           "stats": {"factorizations": 0}, "ftol": tol, "resumed": True}
+           "stats": {"factorizations": 0}, "ftol": tol, "resumed": True,
+           "continued": _continued(record)}
     _finish_trial(out, box.wrap(pos), diam, box, L, {"e_zero": 0.0}, tol, time.perf_counter())
     out["kind"] = kind if not (kind == "jammed" and out["max_force"] > tol) else "converged"
     return out
@@ -1129,8 +1075,10 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
     e_aim = math.sqrt(e_low * e_high)
     trials, base, lo, result = [], None, 0.0, None
     phi, e_exp, bil, quench = float(phi_quench if start is None else start["phi"]), None, None, start is None
-    cont, continued = None, 0  # positions of an in-window trial to go on minimising, and how often
-    with single_threaded_blas():
+    # positions of an in-window trial to go on minimising, and how often that was done at this phi
+    # (a resumed trial brings its own count: the run then goes on as it would have)
+    cont, continued = None, 0 if start is None else start["continued"]
+    with single_threaded():
         while len(trials) < max_minimizations:
             if start is not None:
                 res, start = start, None  # the resumed trial stands for the first one
@@ -1139,6 +1087,7 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 res = _staged_trial(unit, phi, diam, tol, e_aim if e_exp is None else e_exp, opts, bil, quench,
                                     resume_pos=cont)
                 res["ftol"] = tol
+                res["continued"] = continued
             trials.append(res)
             if progress is not None:
                 progress(len(trials), res)
@@ -1170,6 +1119,6 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
             continued = 0
             new, e_exp = _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, lo)
             phi, unit, bil = new, res["unit"], res["contacts"]
-    summary = [{k: t[k] for k in _TRIAL_KEYS + ("predictor_iterations",)}
+    summary = [{k: t[k] for k in _TRIAL_KEYS + ("predictor_iterations", "continued")}
                | {"factorizations": t["stats"]["factorizations"]} for t in trials]
     return _make_packing(result or base, diam, summary, e_low, e_high, t0, "phi_quench")

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from . import mechanics as mech
+from .blas import single_threaded
 from .errors import ConvergenceError, InputError, TargetError
 from .figures import population_extremes
 from .network import ACTIVE, CONSTRICTED, INACTIVE, Network, constrict
@@ -331,6 +332,7 @@ class StopRun(Exception):
     """Raised by an observer to end a run early; the message becomes the stop reason."""
 
 
+@single_threaded()
 def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False,
                  keep_frames: bool = False, equilibrate=None) -> RunResult:
     """Run the constriction protocol from the (unrelaxed) network ``net`` with states.

@@ -34,6 +34,7 @@ import time
 import warnings
 from pathlib import Path
 
+from .blas import single_threaded
 from .cli import EXIT_OK, extra_command, print_json
 from .errors import InputError
 
@@ -124,7 +125,8 @@ def measure_run(result, net0, metrics_n) -> list:
         fr = next((f for f in result.frames if f.n >= n), None)
         if fr is None:
             continue
-        m = snapshot_metrics(fr.network)
+        net = fr.network  # wrapped as in the snapshot files, so that rows equal `agf-net analyze` of them
+        m = snapshot_metrics(net.with_positions(net.box.wrap(net.pos)))
         flat = {k: v for k, v in m.items() if isinstance(v, (int, float, bool, str)) or v is None}
         rows.append({"n_requested": n, **flat})
     common = {"n_star": onset["n_star"], "stop_reason": result.stop_reason, "n_final": result.final.n,
@@ -137,6 +139,7 @@ def measure_run(result, net0, metrics_n) -> list:
 PACKING_COLUMNS = ("phi", "packing_energy_per_disk", "packing_converged", "n_bonds", "n_active_initial")
 
 
+@single_threaded()
 def run_group(runs: list, metrics_n: list, out: str) -> list:
     """Dask task: the runs that share one packing; each run's rows written atomically.
 

@@ -137,3 +137,16 @@ def test_every_method_takes_maxiter_and_reports_history_from_the_start():
     assert relax(done.network, "lbfgs", ftol=1e-8).history == [done.max_force]  # a stationary start
     r = repr(res)
     assert "\n" not in r and "values]" in r and len(r) < 400
+
+
+@pytest.mark.parametrize("module", ["agf_net", "agf_net.cli"])
+def test_python_dash_m_offers_every_command(module):
+    """``python -m agf_net`` and ``python -m agf_net.cli`` are the ``agf-net`` executable (the
+    second used to know only ``relax``: the other commands registered on another module copy)."""
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", module, "run", "--help"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("usage: agf-net run")

@@ -153,6 +153,8 @@ def test_staged_resume_from_checkpoint_continues_bit_for_bit(tmp_path):
     ({"unit": np.zeros((128, 2)), "phi": 1.2, "kind": "jammed"}, "phi"),
     ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "unjammed"}, "unjammed"),
     ({"unit": np.zeros((128, 2)), "pos": np.ones((128, 2)), "phi": 0.85, "kind": "jammed"}, "disagree"),
+    ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "jammed", "continued": 7}, "continued"),
+    ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "jammed", "continued": "x"}, "continued"),
 ])
 def test_resume_rejects_bad_records(bad, match):
     with pytest.raises(InputError, match=match):
@@ -253,3 +255,37 @@ def test_staged_unfinished_trial_in_the_window_is_continued_at_its_phi(p_staged,
     assert last["lbfgs_iterations"] == 0 and last["predictor_iterations"] == 0 and last["newton_iterations"] >= 1
     assert q.minimizations == p_staged.minimizations + 1
     assert np.max(np.abs(q.box.minimum_image(q.pos - p_staged.pos))) < 1e-6  # the same minimum
+
+
+def test_staged_resume_from_a_continuation_keeps_its_count(tmp_path, monkeypatch):
+    """Resumed from a trial that was itself the last allowed continuation of an unfinished
+    in-window trial, the run re-aims as the original did, instead of starting the count of
+    continuations again (it used to add up to STAGED_CONTINUATIONS more rounds at that phi)."""
+    import agf_net.packing as pk
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
+    from bench_packing import checkpointer
+
+    real = pk._staged_trial
+    first = {}
+
+    def staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
+        out = real(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
+        if 1e-14 <= out["energy_per_disk"] <= 2e-14 and first.setdefault("phi", phi) == phi:
+            # every trial at the first in-window phi ends unfinished: the fresh one and its continuations
+            pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
+            out["stable"] = False
+            pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
+        return out
+
+    monkeypatch.setattr(pk, "_staged_trial", staged_trial)
+    p = jammed_packing(128, np.random.default_rng(3), method="staged", observer=checkpointer(tmp_path, 128, 3))
+    counts = [t.get("continued", 0) for t in p.trials]
+    assert pk.STAGED_CONTINUATIONS in counts and p.converged
+    k = counts.index(pk.STAGED_CONTINUATIONS) + 1  # the trial (1-based) that was the last continuation
+    files = sorted(tmp_path.glob("n128_seed3_trial*.npz"))
+    assert int(np.load(files[k - 1])["continued"]) == pk.STAGED_CONTINUATIONS
+    q = jammed_packing(128, np.random.default_rng(999), method="staged", resume=np.load(files[k - 1]))
+    assert [t["phi"] for t in q.trials] == [t["phi"] for t in p.trials[k - 1:]]
+    assert q.minimizations == p.minimizations - k + 1
+    assert np.array_equal(q.pos, p.pos)

@@ -174,3 +174,39 @@ def test_a_table_path_that_is_a_directory_is_refused_first(tmp_path, capsys):
     assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 2
     assert "table.csv exists and is not a file" in capsys.readouterr().err
     assert not list((out / "runs").iterdir())
+
+
+def test_rows_equal_the_analysis_of_the_snapshot_files(tmp_path):
+    """A sweep measures in-memory frames, whose x may lie outside the box (disks drift across
+    the periodic boundary); ``analyze`` measures the snapshot files, which store x wrapped.
+    The rows must be the same bits."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from agf_net.analysis import snapshot_metrics
+    from agf_net.io import load_network, save_network
+    from agf_net.run import initial_network, run_protocol
+    from agf_net.sweep import measure_run
+
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP)
+    scene = load_sweep(p)["runs"][0]["scene"]
+    net0 = initial_network(scene)[0]
+    result = run_protocol(net0, scene, keep_frames=True)
+    rng = np.random.default_rng(0)
+    lx = net0.box.lengths[0]
+
+    def moved(fr):  # disks in other periodic images along x, as a long run leaves them
+        k = rng.integers(-2, 3, fr.network.n)
+        return replace(fr, network=fr.network.with_positions(fr.network.pos + np.outer(k * lx, [1.0, 0.0])))
+
+    shifted = replace(result, frames=[moved(fr) for fr in result.frames])
+    rows = measure_run(shifted, shifted.frames[0].network, [3, 6])
+    for row in rows:
+        fr = next(f for f in shifted.frames if f.n >= row["n_requested"])
+        assert np.any(fr.network.pos[:, 0] >= lx) and np.any(fr.network.pos[:, 0] < 0)
+        save_network(fr.network, tmp_path / "snap.npz")
+        from_file = snapshot_metrics(load_network(tmp_path / "snap.npz"))
+        differ = [k for k, v in from_file.items() if k in row and row[k] != v]
+        assert not differ, differ

@@ -71,7 +71,8 @@ def save_network_of(p, n: int, seed: int) -> Path:
 def checkpointer(directory: Path, n: int, seed: int, first: int = 1):
     """An ``observer`` for :func:`jammed_packing` that writes every trial's state to
     ``directory/n{N}_seed{S}_trial{k:02d}.npz`` (unit positions, positions, phi, L, kind, E/N,
-    max|F|, ftol, seconds, the trial number k and whether it is a resumed trial's record), each file
+    max|F|, ftol, seconds, the trial number k, whether it is a resumed trial's record, and the
+    continuation rounds that led to it), each file
     complete or absent (written aside, then renamed); the checkpoint a run is resumed from is not
     overwritten.  ``first`` is the number of the run's first trial (of a resumed run: the
     resumed trial's), so that a resumed run continues the numbering instead of overwriting."""
@@ -87,7 +88,7 @@ def checkpointer(directory: Path, n: int, seed: int, first: int = 1):
         np.savez(tmp, unit=trial["unit"], pos=trial["pos"], phi=trial["phi"], L=trial["L"],
                  kind=trial["kind"], energy_per_disk=trial["energy_per_disk"],
                  max_force=trial["max_force"], ftol=trial["ftol"], seconds=trial["seconds"], trial=k,
-                 resumed=resumed)
+                 resumed=resumed, continued=int(trial.get("continued", 0)))
         os.replace(tmp, path)
     return observe
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numbers
 
+from ..blas import single_threaded
 from ..errors import ConvergenceError, InputError
 from .fire import FIRESolver
 from .lbfgs import LBFGSSolver
@@ -31,6 +32,7 @@ def make_solver(method: str = "newton", **options):
     return cls(**options)
 
 
+@single_threaded()
 def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bool = False,
           **options) -> MinimizeResult:
     """Mechanical equilibrium of ``net``.
@@ -55,7 +57,10 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
     -----
     A disk with a single bond and an unstressed mechanism are zero modes: the end point
     along them depends on where the minimiser starts (and, for a reused solver object,
-    on its earlier calls); energies and stresses do not.
+    on its earlier calls, which also set the rigid translation through the pinned disk);
+    energies and stresses agree to within the tolerance (not bit for bit).  Runs with
+    one BLAS thread (:func:`agf_net.blas.single_threaded`), so the result does not
+    depend on the thread count.
 
     Examples
     --------

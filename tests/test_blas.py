@@ -1,0 +1,110 @@
+"""One BLAS thread in every solver entry point: results independent of the thread count.
+
+NumPy's bundled OpenBLAS splits dot products of more than 10,000 elements between
+threads (other partial sums, other last bits), which made Newton equilibria at
+N > 5000 depend on ``OPENBLAS_NUM_THREADS``.
+"""
+import numpy as np
+import pytest
+
+from agf_net import blas
+from agf_net.box import Box
+from agf_net.network import Network, build_bonds
+
+
+def _threads():
+    handles = blas._openblas_handles()
+    return [int(get()) for get, _ in handles]
+
+
+@pytest.fixture
+def two_threads():
+    """The bundled OpenBLAS set to 2 threads (skipped where it cannot have 2)."""
+    handles = blas._openblas_handles()
+    if not handles:
+        pytest.skip("no bundled OpenBLAS found (other BLAS build)")
+    old = _threads()
+    for _, set_ in handles:
+        set_(2)
+    if any(k != 2 for k in _threads()):
+        for (_, set_), k in zip(handles, old):
+            set_(k)
+        pytest.skip("OpenBLAS cannot use 2 threads on this machine")
+    yield
+    for (_, set_), k in zip(handles, old):
+        set_(k)
+
+
+def test_single_threaded_sets_and_restores(two_threads):
+    with blas.single_threaded():
+        assert set(_threads()) == {1}
+        with blas.single_threaded():  # nested
+            assert set(_threads()) == {1}
+        assert set(_threads()) == {1}
+    assert set(_threads()) == {2}
+
+
+def test_long_dot_products_are_thread_independent_inside(two_threads):
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal(40001) * 10.0 ** rng.uniform(-8, 8, 40001)  # sums that depend on the order
+    y = rng.standard_normal(40001)
+    with blas.single_threaded():
+        inside = float(x @ y)
+    handles = blas._openblas_handles()
+    for _, set_ in handles:
+        set_(1)
+    one = float(x @ y)
+    for _, set_ in handles:
+        set_(2)
+    assert inside == one
+
+
+def _tiny():
+    pos = np.array([[0.5, 2.0], [1.5, 2.1], [2.5, 2.0]])
+    box = Box([3.0, 6.0])
+    return Network(pos, np.ones(3), build_bonds(pos, np.ones(3), box), box)
+
+
+def test_entry_points_run_single_threaded(two_threads, monkeypatch):
+    from agf_net import check, solvers
+    from agf_net.solvers.newton import NewtonSolver
+
+    seen = []
+    original = NewtonSolver.minimize
+
+    def recording(self, net):
+        seen.append(tuple(_threads()))
+        return original(self, net)
+
+    monkeypatch.setattr(NewtonSolver, "minimize", recording)
+    solvers.relax(_tiny())
+    check.check_equilibrium(solvers.relax(_tiny()).network)
+    assert seen and all(set(s) == {1} for s in seen)
+    assert set(_threads()) == {2}  # restored after each call
+
+
+def test_cli_and_protocol_entry_points_are_wrapped(two_threads, monkeypatch, tmp_path):
+    """``agf-net`` commands, sweep workers and ``run_protocol`` run under the guard."""
+    from agf_net import cli, io, run, sweep
+
+    seen = []
+    monkeypatch.setattr(run, "Equilibrator", lambda *a, **k: (seen.append(tuple(_threads())),
+                                                              (_ for _ in ()).throw(RuntimeError("stop")))[1])
+    net = _tiny()
+    net = Network(net.pos, net.diam, net.bonds, net.box, state=np.array([0, 1, 0]))
+    scene = {"activity": {"constriction_factor": 0.6},
+             "run": {"seed": 0, "solver": "newton", "ftol": 1e-12, "snapshots": [], "n_target": 1}}
+    with pytest.raises(RuntimeError):
+        run.run_protocol(net, scene)
+    assert seen == [(1,) * len(_threads())]
+    assert getattr(sweep.run_group, "__wrapped__", None) is not None  # the Dask task is decorated
+    # the command line: relax a file under two threads outside
+    io.save_network(_tiny(), tmp_path / "in.npz")
+    seen.clear()
+    from agf_net.solvers.newton import NewtonSolver
+
+    original = NewtonSolver.minimize
+    monkeypatch.setattr(NewtonSolver, "minimize",
+                        lambda self, n: (seen.append(tuple(_threads())), original(self, n))[1])
+    assert cli.main(["relax", str(tmp_path / "in.npz"), "--out", str(tmp_path / "out.npz")]) == 0
+    assert seen and all(set(s) == {1} for s in seen)
