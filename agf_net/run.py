@@ -266,11 +266,11 @@ class Equilibrator:
         return res
 
     def _certified(self, solver, res) -> bool:
-        """Is the equilibrium a minimum?  Newton certifies it by its last unshifted Cholesky
-        factorisation; other results (FIRE, MD, fallbacks) get one Cholesky of the pinned Hessian."""
+        """Is the equilibrium a minimum?  Newton certifies it by its last Cholesky factorisation
+        (unshifted, with the end point's contacts) or one at its end point; other results (FIRE, MD, fallbacks) get one Cholesky of the pinned Hessian."""
         stats = res.stats or {}
-        if res.method == "newton" and stats.get("unshifted_last") and "fallback" not in res.message:
-            return True
+        if res.method == "newton" and stats.get("end_covered") and "fallback" not in res.message:
+            return True  # the last factorisation stands for the end point (NewtonSolver, "Certificate")
         if res.method == "newton" and res.iterations == 0 and self.count > 1:
             return True  # unchanged state, certified when it was reached
         if "certified" in stats and "fallback" not in res.message:

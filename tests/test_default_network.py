@@ -87,3 +87,30 @@ def test_default_network_extra_zero_modes_are_local(default_eq):
     carriers = np.flatnonzero(weight > 1e-3 * weight.max())
     assert len(carriers) <= 3 * q.shape[1]
     assert np.all(degree[carriers] <= 3), degree[carriers]
+
+
+def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_eq):
+    """After a constriction Newton certifies its end point by a factorisation there, unless its
+    last factorisation stands for it (unshifted, taken with the end point's contacts).  Both kinds
+    occur on the default network; the uncertified kind is checked here by a dense eigensolve."""
+    from agf_net.network import ACTIVE, constrict
+    from agf_net.solvers.newton import NewtonSolver
+
+    net = default_eq[0]
+    solver = NewtonSolver(certify_start=False)
+    solver.minimize(net)
+    kinds, checked = [], 0
+    for i in np.flatnonzero(net.state == ACTIVE)[:40]:
+        res = solver.minimize(constrict(net, [i], 0.6))
+        assert res.converged
+        covered = res.stats["end_covered"]
+        kinds.append(covered)
+        assert ("certified" in res.stats) == (not covered)
+        if not covered:
+            assert res.stats["certified"]
+        elif checked < 3:
+            w = sla.eigvalsh(mech.hessian(res.network).toarray())
+            assert w[0] > -1e-10 * w[-1]  # no negative eigenvalue beyond round-off
+            checked += 1
+        net = res.network
+    assert checked == 3 and not all(kinds)

@@ -250,3 +250,20 @@ def test_progress_observer_of_the_step_methods(net64):
         assert all(f > 1e-12 for _, f in calls) and len(calls) >= 1, (method, res.iterations)
         if method == "md":
             assert calls[-1][1] == res.history[-1]  # the residual at that step
+
+
+def test_omega_max_at_equal_masses_and_md_out_of_steps():
+    """A uniform Lanczos start vector is a rigid translation at equal masses (the Hessian maps it
+    to zero: ARPACK stopped with "starting vector is zero" and MD out of steps with a traceback)."""
+    import numpy as np
+
+    from agf_net import Box, Network, relax
+    from agf_net import mechanics as mech
+    from agf_net.solvers.md import omega_max
+
+    pos = np.array([[1.0, 1.0], [1.8, 1.0], [2.6, 1.0], [5.0, 5.0]])
+    net = Network(pos, np.ones(4), np.zeros((0, 2), int), Box([10, 10]))
+    dense = np.sqrt(np.linalg.eigvalsh(mech.hessian(net).toarray()).max())
+    assert omega_max(net, np.ones(4)) == pytest.approx(dense, rel=1e-8)
+    res = relax(Network(pos[:2], np.ones(2), np.zeros((0, 2), int), Box([10, 10])), method="md", maxiter=10)
+    assert not res.converged and "no convergence in 10 MD steps" in res.message

@@ -285,3 +285,42 @@ def test_a_stationary_saddle_start_is_not_converged(method):
     ok = relax(relax(net.with_positions(pos + [[0.0, 0.02], [0, -0.03], [0, 0.01], [0, 0]])).network, method,
                ftol=1e-10)
     assert ok.converged and ok.iterations == 0 and ok.message == "already at equilibrium"
+
+
+def test_a_saddle_reached_through_new_contacts_is_not_a_converged_minimum(tmp_path):
+    """Contacts that close after the last factorisation can make the end point a saddle that
+    CG never sees (the steps follow an x-only gradient): here the disks close into a compressed
+    straight ring.  The factorisation at the start was unshifted -- the dangling disks' local shift
+    hid their compressed bonds' negative curvature -- and this used to be reported as converged."""
+    from agf_net import Box, Network, make_solver
+    from agf_net.cli import main
+    from agf_net.io import save_network
+
+    pos = [[1.0, 2.0], [1.5, 2.0], [2.9, 2.0], [3.4, 2.0]]  # two compressed dimers
+    net = Network(np.array(pos), np.ones(4), np.array([[0, 1], [2, 3]]), Box([3.75, 10.0]))
+    solver = make_solver("newton")
+    res = solver.minimize(net)
+    assert res.iterations > 0 and res.stats["unshifted_last"] and not res.stats["end_covered"]
+    assert not res.converged and "not a minimum" in res.message
+    assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -0.1  # a saddle indeed
+    assert not relax(net).converged
+    save_network(net, tmp_path / "in.npz")
+    assert main(["relax", str(tmp_path / "in.npz"), "--out", str(tmp_path / "out.npz")]) == 3
+    assert not (tmp_path / "out.npz").exists()
+
+
+
+def test_a_reused_solver_takes_a_network_of_another_size():
+    """The pinned disk is chosen per pair list; a new network (a new list, epoch 0 again) must not
+    inherit the last network's pin (disk 5 of six pinned, then dofs 10, 11 of three disks)."""
+    from agf_net import Box, Network, make_solver
+
+    s = make_solver("newton")
+    pos = np.array([[3.9, 5], [6, 5], [5, 4], [5, 6.0], [8, 8], [5, 5]])
+    a = s.minimize(Network(pos, np.ones(6), [[0, 5], [1, 5], [2, 5], [3, 5]], Box([10, 10])))
+    assert a.converged and a.stats["pinned_dofs"] == [10, 11]
+    b = s.minimize(Network([[1, 1], [1.8, 1], [2.5, 1.3]], np.ones(3), np.zeros((0, 2), int), Box([10, 10])))
+    assert b.converged and max(b.stats["pinned_dofs"]) < 6
+    ref = make_solver("newton").minimize(Network([[1, 1], [1.8, 1], [2.5, 1.3]], np.ones(3),
+                                                 np.zeros((0, 2), int), Box([10, 10])))
+    assert b.stats["pinned_dofs"] == ref.stats["pinned_dofs"] and np.array_equal(b.network.pos, ref.network.pos)

@@ -186,7 +186,10 @@ def omega_max(net: Network, masses) -> float:
     """Largest normal-mode angular frequency ``sqrt(lambda_max(M^-1 H))`` at ``net``'s positions.
 
     Lanczos (``scipy.sparse.linalg.eigsh``) on the mass-weighted sparse Hessian; a few
-    dozen sparse products.
+    dozen sparse products.  The start vector is seeded random: a uniform one is a rigid
+    translation at equal masses, which the Hessian maps to zero (ARPACK then stops with
+    "starting vector is zero").  Where Lanczos still fails, a dense solve up to 4000
+    unknowns, else Gershgorin's upper bound.
     """
     import scipy.sparse as sp
     import scipy.sparse.linalg as spla
@@ -194,11 +197,18 @@ def omega_max(net: Network, masses) -> float:
     H = mech.hessian(net)
     w = sp.diags(np.repeat(1.0 / np.sqrt(np.asarray(masses, dtype=np.float64)), 2))
     A = (w @ H @ w).tocsr()
-    if A.shape[0] <= 2:
+    n = A.shape[0]
+    lam = None
+    if n > 2:
+        v0 = np.random.default_rng(0).uniform(0.5, 1.5, n)  # deterministic, not a zero mode
+        try:
+            lam = float(spla.eigsh(A, k=1, which="LA", tol=1e-8, v0=v0, return_eigenvectors=False)[0])
+        except (spla.ArpackError, spla.ArpackNoConvergence):
+            lam = None
+    if lam is None and n <= 4000:
         lam = float(np.linalg.eigvalsh(A.toarray()).max())
-    else:
-        lam = float(spla.eigsh(A, k=1, which="LA", tol=1e-8, v0=np.ones(A.shape[0]),
-                               return_eigenvectors=False)[0])
+    elif lam is None:
+        lam = float(np.max(np.asarray(abs(A).sum(axis=1)).ravel()))  # Gershgorin: an upper bound
     return float(np.sqrt(max(lam, 0.0)))
 
 

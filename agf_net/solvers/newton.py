@@ -34,10 +34,22 @@ about 15 CG iterations per equilibrium (``validation/profile_equilibrium.py``,
 100 constrictions of the default network; about 15 % of them leave an
 indefinite Hessian at the second iterate, which costs a shifted
 refactorisation and an end-point certificate).
+Certificate
+-----------
 Because CG started from the gradient may never see a negative-curvature
-direction, an end point whose last
-factorisation needed a shift is certified by one more factorisation
-(:meth:`NewtonSolver.certify`); a saddle is reported as not converged.
+direction, the end point is certified by one more factorisation
+(:meth:`NewtonSolver.certify`; a saddle is reported as not converged) unless the
+last factorisation stands for it: it needed no shift beyond the zero-mode floor
+and was taken with the end point's set of non-bonded contacts.  A contact change
+after it can turn a stable state into a saddle that CG does not see: four disks
+in a periodic box with two compressed bonds, whose dangling disks get the local
+shift of :func:`floppy_diagonal` at the start, close into a compressed straight
+ring whose Hessian has eigenvalues -0.27 and -0.13, and were reported as a
+converged minimum when only the shift was checked (small random networks: about
+one in 250).  On the constriction sequence of ``validation/profile_equilibrium.py``
+the rule certifies 44 % of the end points instead of 13 % and costs 0.13 more
+factorisations per equilibrium (one certificate's factorisation then serves as
+the next equilibrium's preconditioner), about 6 % of the time.
 
 Line search
 -----------
@@ -186,6 +198,7 @@ class NewtonSolver:
         self.certify_start = bool(certify_start)
         self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
+        self._factored_contacts = None  # non-bonded contacts where the last factorisation was taken
         self._assembled_at = None
         self.shift_floor = float(shift_floor)
         self.maxiter = int(maxiter)
@@ -220,7 +233,9 @@ class NewtonSolver:
             self._plist = mech.PairList(net, skin=self.skin)
             self._topology = topo
             self._pattern = None
+            self._pinned = None  # keyed on the list's epoch, which a new list starts again at 0
             self._factor_fixed = None  # a factorisation of another network is no preconditioner
+            self._factored_contacts = None
         else:
             self._plist.update(net.pos, net.diam)
         return self._plist
@@ -287,6 +302,13 @@ class NewtonSolver:
         self._assembled_at = pos
         return H, pat
 
+    @staticmethod
+    def _contact_keys(pos, net, plist) -> np.ndarray:
+        """Sorted ``i * N + j`` of the interacting non-bonded pairs at ``pos``."""
+        on = mech._geometry(pos, net, plist)[3]
+        nb = on & ~plist.bonded
+        return np.sort(plist.i[nb] * net.n + plist.j[nb])
+
     def _pattern_keys(self, net: Network) -> np.ndarray:
         """``i * N + j`` of the pattern's pairs: the bonds, then the non-bonded pairs seen so far."""
         b = net.bonds
@@ -329,6 +351,7 @@ class NewtonSolver:
             self.linear.factorize(H, self._pattern_id, tiny)
             ok = True
             self._factor_fixed = (fixed, pat.nred)
+            self._factored_contacts = self._contact_keys(net.pos, net, plist)
             self._last_shifted = False
         except NotPositiveDefinite:
             ok = False
@@ -482,6 +505,7 @@ class NewtonSolver:
                     message = "could not find a descent direction (Hessian shift escalation exhausted)"
                     break
                 self._factor_fixed = (fixed, pat.nred)
+                self._factored_contacts = self._contact_keys(pos, net, plist)
             else:
                 reused = True
             full = np.zeros(2 * net.n)
@@ -543,10 +567,15 @@ class NewtonSolver:
             message = "converged" if it else "already at equilibrium"
         result = MinimizeResult(net.with_positions(pos), float(E), float(fmax), it, converged,
                                 message, history, self.method, stats)
-        if converged and ((it == 0 and self.certify_start) or (it and self.krylov and not stats["unshifted_last"])):
-            # the last factorisation needed a shift (or there was none): Krylov steps may have
-            # followed a gradient that never saw the negative curvature, so certify the end point;
-            # a start already stationary is certified too (it may be a saddle, e.g. a compressed ring)
+        # the last factorisation stands for the end point only if it needed no shift and was taken
+        # with the end point's contacts (see the module docstring, "Certificate")
+        covered = bool(it and stats["unshifted_last"]
+                       and np.array_equal(self._factored_contacts, self._contact_keys(pos, net, plist)))
+        stats["end_covered"] = covered
+        if converged and ((it == 0 and self.certify_start) or (it and self.krylov and not covered)):
+            # Krylov steps may have followed a gradient that never saw a negative curvature, so
+            # certify the end point; a start already stationary is certified too (it may be a
+            # saddle, e.g. a compressed ring)
             if not self.certify(result):
                 result.converged = False
                 result.message = ("stationary point is not a minimum: the Hessian is not positive "
