@@ -29,11 +29,11 @@ Once the large nonlinear steps of a constriction are done (``max|F|`` below
 preconditioner that predates the minimisation is refreshed by one
 factorisation, so that the remaining tight solves take one or two CG
 iterations each; the pinned disk is kept across pair-list rebuilds so that a
-factorisation stays usable.  At N = 512 this takes 1.65 factorisations and
-about 15 CG iterations per equilibrium (``validation/profile_equilibrium.py``,
+factorisation stays usable.  At N = 512 this takes 1.78 factorisations and
+about 17 CG iterations per equilibrium (``validation/profile_equilibrium.py``,
 100 constrictions of the default network; about 15 % of them leave an
 indefinite Hessian at the second iterate, which costs a shifted
-refactorisation and an end-point certificate).
+refactorisation, and 44 % end with an end-point certificate, see below).
 Certificate
 -----------
 Because CG started from the gradient may never see a negative-curvature
