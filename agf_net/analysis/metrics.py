@@ -211,8 +211,9 @@ def snapshot_metrics(net: Network, include_components: bool = False,
         ``n_disks``, ``n_constricted``, ``n_cc_bonds`` (bonds joining two
         constricted disks), ``n_components``, ``largest`` (size of the largest
         component, 0 if none), ``largest_fraction`` (of the constricted disks),
-        ``percolates`` (some component winds along x), ``percolates_y``,
-        ``n_percolating``, ``percolating_sizes``,
+        ``percolates`` (some component winds along x), ``percolates_y`` (along y,
+        in a ``periodic-xy`` box), ``n_percolating`` and ``percolating_sizes`` (of the
+        components that wind along x, the paper's direction),
         ``mean_constricted_neighbors`` (mean over constricted disks of the number
         of bonded partners that are constricted), ``frac_neighbors_0``,
         ``frac_neighbors_1``, ``frac_neighbors_2``, ``frac_neighbors_3plus``,
