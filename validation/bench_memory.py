@@ -166,12 +166,16 @@ def main(argv=None) -> int:
         rows.append(row)
         print(" ".join(f"{row[c]:>15.4g}" if isinstance(row[c], (int, float)) else f"{str(row[c]):>15s}"
                        for c in COLS), flush=True)
-    tmp = Path(args.out).with_suffix(".csv.part")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
-    tmp.replace(args.out)
+    sys.path.insert(0, str(HERE.parent))
+    from agf_net.io import atomic_write
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+
+    atomic_write(args.out, write, ".csv")
     print(f"wrote {args.out}")
     return 0
 
