@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import threading
 
 __all__ = ["single_threaded"]
 
@@ -60,31 +61,61 @@ def _openblas_handles() -> tuple:
     return tuple(handles)
 
 
+_LOCK = threading.Lock()
+_STATE = {"depth": 0, "undo": None}  # open blocks in the process, and how to restore the counts
+
+
+@functools.lru_cache(maxsize=1)
+def _threadpool_controller():
+    """threadpoolctl's view of the BLAS libraries loaded at the first use (None without it).
+
+    Made once: finding the libraries costs about 0.3 ms, a limit through the kept
+    controller about 14 us.
+    """
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # absent, or older than 3.0
+        return None
+    return ThreadpoolController()
+
+
+def _limit_to_one():
+    """Set one BLAS thread; return a function that restores the counts found."""
+    controller = _threadpool_controller()
+    if controller is not None:
+        return controller.limit(limits=1, user_api="blas").restore_original_limits
+    handles = _openblas_handles()
+    old = [int(get()) for get, _ in handles]
+    for _, set_ in handles:
+        set_(1)
+
+    def undo():
+        for (_, set_), k in zip(handles, old):
+            set_(max(k, 1))
+    return undo
+
+
 @contextlib.contextmanager
 def single_threaded():
     """Run the block with one BLAS thread (the old counts are restored afterwards).
 
-    Uses ``threadpoolctl`` when it is installed (it also reaches other BLAS
-    libraries, e.g. the one CHOLMOD links), else the thread-count functions of
-    the OpenBLAS copies bundled with the NumPy/SciPy wheels; a no-op where
-    neither exists.  The setting is process-wide while the block runs; nested
-    blocks are fine.  Without threadpoolctl it costs a few microseconds.
+    Uses ``threadpoolctl`` (3.0 or later) when it is installed (it also reaches
+    other BLAS libraries that it supports, loaded before the first use), else
+    the thread-count functions of the OpenBLAS copies bundled with the
+    NumPy/SciPy wheels; a no-op where neither exists.  The setting is
+    process-wide: blocks may nest and may overlap in several threads (a depth
+    count under a lock sets one thread at the first entry and restores the old
+    counts at the last exit).  Costs about 10 us (14 us with threadpoolctl).
     """
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        threadpool_limits = None
-    if threadpool_limits is not None:
-        with threadpool_limits(limits=1, user_api="blas"):
-            yield
-        return
-    handles = _openblas_handles()
-    old = []
-    for get, set_ in handles:
-        old.append(int(get()))
-        set_(1)
+    with _LOCK:
+        if _STATE["depth"] == 0:
+            _STATE["undo"] = _limit_to_one()
+        _STATE["depth"] += 1
     try:
         yield
     finally:
-        for (get, set_), k in zip(handles, old):
-            set_(max(k, 1))
+        with _LOCK:
+            _STATE["depth"] -= 1
+            if _STATE["depth"] == 0:
+                undo, _STATE["undo"] = _STATE["undo"], None
+                undo()

@@ -1023,10 +1023,10 @@ STAGED_CONTINUATIONS = 2  # staged path: Newton rounds added at one phi to an un
 def _continued(record) -> int:
     """How many continuation rounds led to a checkpointed trial (0 for a record without the entry,
     as written before it was recorded: such a resume may add up to ``STAGED_CONTINUATIONS`` rounds)."""
-    try:
-        k = int(np.asarray(record.get("continued", 0)))
-    except (TypeError, ValueError):
-        raise InputError("resume: 'continued' must be an integer") from None
+    v = np.asarray(record.get("continued", 0))
+    if v.shape != () or v.dtype.kind not in "iu":  # not a bool, a float or a string
+        raise InputError(f"resume: 'continued' must be an integer, got {v.tolist()!r}")
+    k = int(v)
     if not 0 <= k <= STAGED_CONTINUATIONS:
         raise InputError(f"resume: 'continued' must be in [0, {STAGED_CONTINUATIONS}], got {k}")
     return k

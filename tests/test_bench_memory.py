@@ -19,8 +19,9 @@ def test_n512_row(tmp_path, capsys):
         (row,) = list(csv.DictReader(fh))
     assert row["N"] == "512" and int(row["dofs"]) == 1022
     factor = float(row["factor_mb"])
-    assert 12 * int(row["factor_nnz"]) / 2 ** 20 == pytest.approx(factor)
-    # the solver keeps at least its factorisation resident, and a network of 512 disks is small
+    # the factor of the pinned 1022 x 1022 Hessian: more entries than its lower triangle, fewer
+    # than a dense triangle; the solver keeps at least the factor resident
+    assert 7000 < int(row["factor_nnz"]) < 1022 * 1023 // 2
     assert factor <= float(row["kept_mb"]) < 100 and 0 < float(row["rss_imports_mb"])
     assert "wrote" in capsys.readouterr().out
 

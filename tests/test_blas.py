@@ -50,13 +50,45 @@ def test_long_dot_products_are_thread_independent_inside(two_threads):
     y = rng.standard_normal(40001)
     with blas.single_threaded():
         inside = float(x @ y)
+    two = float(x @ y)
     handles = blas._openblas_handles()
     for _, set_ in handles:
         set_(1)
     one = float(x @ y)
     for _, set_ in handles:
         set_(2)
+    if two == one:
+        pytest.skip("this OpenBLAS gives the same sum with 2 threads: nothing to tell apart")
     assert inside == one
+
+
+def test_blocks_overlapping_in_two_threads(two_threads):
+    """A enters, B enters, A leaves: B must still run on one thread, and the counts come back
+    only when B leaves (each block restoring its own saved counts undid the other's)."""
+    import threading
+
+    a_in, b_in, a_out, b_check = (threading.Event() for _ in range(4))
+    seen = {}
+
+    def a():
+        with blas.single_threaded():
+            a_in.set()
+            b_in.wait(10)
+        a_out.set()
+
+    def b():
+        a_in.wait(10)
+        with blas.single_threaded():
+            b_in.set()
+            a_out.wait(10)
+            seen["b_after_a_left"] = _threads()
+        seen["after_both"] = _threads()
+
+    ta, tb = threading.Thread(target=a), threading.Thread(target=b)
+    ta.start(), tb.start()
+    ta.join(20), tb.join(20)
+    assert set(seen["b_after_a_left"]) == {1}
+    assert set(seen["after_both"]) == {2}
 
 
 def _tiny():
@@ -97,7 +129,18 @@ def test_cli_and_protocol_entry_points_are_wrapped(two_threads, monkeypatch, tmp
     with pytest.raises(RuntimeError):
         run.run_protocol(net, scene)
     assert seen == [(1,) * len(_threads())]
-    assert getattr(sweep.run_group, "__wrapped__", None) is not None  # the Dask task is decorated
+    # the Dask task: stopped at its first step, which must see one thread
+    seen.clear()
+
+    def first_step(scene):
+        seen.append(tuple(_threads()))
+        raise RuntimeError("stop")
+
+    monkeypatch.setattr(run, "initial_network", first_step)
+    monkeypatch.setattr(sweep, "finished_rows", lambda path: None)
+    with pytest.raises(RuntimeError):
+        sweep.run_group([{"id": "x", "scene": scene}], [], str(tmp_path))
+    assert seen == [(1,) * len(_threads())] and set(_threads()) == {2}
     # the command line: relax a file under two threads outside
     io.save_network(_tiny(), tmp_path / "in.npz")
     seen.clear()

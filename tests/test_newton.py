@@ -324,3 +324,17 @@ def test_a_reused_solver_takes_a_network_of_another_size():
     ref = make_solver("newton").minimize(Network([[1, 1], [1.8, 1], [2.5, 1.3]], np.ones(3),
                                                  np.zeros((0, 2), int), Box([10, 10])))
     assert b.stats["pinned_dofs"] == ref.stats["pinned_dofs"] and np.array_equal(b.network.pos, ref.network.pos)
+
+
+@pytest.mark.parametrize("options", [{}, {"krylov": False}, {"krylov": False, "chord": False}])
+def test_every_newton_variant_certifies_its_end_point(options):
+    """Three overlapping disks in a small periodic box: the end point is a saddle (two
+    eigenvalues of -1.09).  The chord path (``krylov=False``) used to skip the certificate and
+    report it converged."""
+    from agf_net import Box, Network
+
+    net = Network(np.array([[0.5, 1.1], [1.2, 1.1], [1.9, 1.1]]), np.ones(3), np.zeros((0, 2), int),
+                  Box([2.2, 2.2]))
+    res = relax(net, **options)
+    assert not res.converged and "not a minimum" in res.message
+    assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -1.0

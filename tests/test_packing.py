@@ -155,6 +155,8 @@ def test_staged_resume_from_checkpoint_continues_bit_for_bit(tmp_path):
     ({"unit": np.zeros((128, 2)), "pos": np.ones((128, 2)), "phi": 0.85, "kind": "jammed"}, "disagree"),
     ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "jammed", "continued": 7}, "continued"),
     ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "jammed", "continued": "x"}, "continued"),
+    ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "jammed", "continued": 1.7}, "continued"),
+    ({"unit": np.zeros((128, 2)), "phi": 0.85, "kind": "jammed", "continued": True}, "continued"),
 ])
 def test_resume_rejects_bad_records(bad, match):
     with pytest.raises(InputError, match=match):

@@ -12,8 +12,9 @@ same cache), then measures with the kernel's resident-set counters (``/proc/self
 * ``step_peak_mb``: the peak during one equilibrium after a 0.6 constriction (as in a run) above
   the state before it;
 * ``kept_mb``: what stays resident after both, above the loaded network (the solver's state);
-* ``factor_nnz`` and ``factor_mb``: entries of CHOLMOD's factor and their 12 bytes each (value and
-  row index), the share of the kept memory that the factorisation takes.
+* ``factor_nnz`` and ``factor_mb``: entries of CHOLMOD's factor (of ``L()``) and their 12 bytes
+  each (value and row index): a lower bound of the factor's memory (a supernodal factor also
+  stores padding), to compare with ``kept_mb``.
 
 Each size runs ``--repeats`` times (fresh processes, after one more that makes the cached network,
 so that no measured process has done other work before); the table gives the medians.  Sizes above

@@ -34,13 +34,18 @@ about 17 CG iterations per equilibrium (``validation/profile_equilibrium.py``,
 100 constrictions of the default network; about 15 % of them leave an
 indefinite Hessian at the second iterate, which costs a shifted
 refactorisation, and 44 % end with an end-point certificate, see below).
+
 Certificate
 -----------
-Because CG started from the gradient may never see a negative-curvature
-direction, the end point is certified by one more factorisation
-(:meth:`NewtonSolver.certify`; a saddle is reported as not converged) unless the
-last factorisation stands for it: it needed no shift beyond the zero-mode floor
-and was taken with the end point's set of non-bonded contacts.  A contact change
+Because CG (or a chord step) started from the gradient may never see a
+negative-curvature direction, the end point is certified by one more
+factorisation (:meth:`NewtonSolver.certify`; a saddle is reported as not
+converged) unless the last factorisation is taken to stand for it: it needed no
+shift beyond the zero-mode floor and was taken with the end point's set of
+non-bonded contacts.  That rule is empirically sufficient, not a proof (bond
+tensions still change between the two points): no saddle passed it in about
+8000 small random networks nor on 120 constrictions of the default network,
+whose uncertified end points all had a lowest eigenvalue above -2e-13.  A contact change
 after it can turn a stable state into a saddle that CG does not see: four disks
 in a periodic box with two compressed bonds, whose dangling disks get the local
 shift of :func:`floppy_diagonal` at the start, close into a compressed straight
@@ -49,7 +54,10 @@ converged minimum when only the shift was checked (small random networks: about
 one in 250).  On the constriction sequence of ``validation/profile_equilibrium.py``
 the rule certifies 44 % of the end points instead of 13 % and costs 0.13 more
 factorisations per equilibrium (one certificate's factorisation then serves as
-the next equilibrium's preconditioner), about 6 % of the time.
+the next equilibrium's preconditioner), about 6 % of the time.  The cost grows
+with N, since some contact changes in almost every large equilibrium: at
+N = 50,000, 2.14 instead of 1.43 factorisations per equilibrium (+60 % time;
+``validation/performance_history.md``, sixteenth session).
 
 Line search
 -----------
@@ -277,8 +285,7 @@ class NewtonSolver:
         if pat is not None and np.any(on[asm.uncovered]):
             pat = None  # a non-bonded contact outside the pattern
         if pat is None:
-            nb = np.flatnonzero(~plist.bonded & on)
-            keys = plist.i[nb] * net.n + plist.j[nb]
+            keys = self._contact_keys(pos, net, plist)
             old = self._extra_keys if self._pattern is not None and self._pattern.fixed == fixed else np.zeros(0, np.int64)
             # also near contacts (gap < contact_margin), so that new contacts rarely change the pattern
             _, r, dij, _ = mech._geometry(pos, net, plist)
@@ -572,10 +579,10 @@ class NewtonSolver:
         covered = bool(it and stats["unshifted_last"]
                        and np.array_equal(self._factored_contacts, self._contact_keys(pos, net, plist)))
         stats["end_covered"] = covered
-        if converged and ((it == 0 and self.certify_start) or (it and self.krylov and not covered)):
-            # Krylov steps may have followed a gradient that never saw a negative curvature, so
-            # certify the end point; a start already stationary is certified too (it may be a
-            # saddle, e.g. a compressed ring)
+        if converged and ((it == 0 and self.certify_start) or (it and not covered)):
+            # Krylov or chord steps may have followed a gradient that never saw a negative
+            # curvature, so certify the end point; a start already stationary is certified too
+            # (it may be a saddle, e.g. a compressed ring)
             if not self.certify(result):
                 result.converged = False
                 result.message = ("stationary point is not a minimum: the Hessian is not positive "
