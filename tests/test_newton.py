@@ -222,7 +222,7 @@ def test_preconditioner_refresh_keeps_the_minimum_and_saves_cg(eq64):
 
 def _floppy_reference(pos, net, plist):
     """floppy_diagonal computed from scratch (no cache): every interacting pair of every disk."""
-    from agf_net.solvers.newton import FLOPPY_SHIFT
+    from agf_net.solvers.newton import FLOPPY_SHIFT, floppy_diagonal
 
     _, r, dij, on = mech._geometry(pos, net, plist)
     ii, jj = plist.i[on], plist.j[on]
@@ -338,3 +338,27 @@ def test_every_newton_variant_certifies_its_end_point(options):
     res = relax(net, **options)
     assert not res.converged and "not a minimum" in res.message
     assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -1.0
+
+
+def test_which_covered_dangling_disks_need_a_certificate():
+    """The local shift of a dangling disk covers a compressed bond's negative curvature.  That
+    hides nothing the end point has if the disk still dangles there (its bond is then unloaded);
+    it does if the disk has gained a partner since.  Disks that start to dangle are no concern
+    (their curvature was factorised unshifted)."""
+    from agf_net import Box, Network
+    from agf_net.solvers.newton import FLOPPY_SHIFT, floppy_diagonal
+
+    pos = np.array([[1.0, 2.0], [1.95, 2.0], [2.9, 2.0], [6.0, 2.0]])  # chain 0-1-2, disk 3 alone
+    net = Network(pos, np.ones(4), np.array([[0, 1], [1, 2]]), Box([8.0, 10.0]))
+    s = NewtonSolver()
+    plist = mech.PairList(net)
+    end = floppy_diagonal(pos, net, plist)
+    assert np.flatnonzero(end > 0).tolist() == [0, 1, 4, 5, 6, 7]  # dangling at the end: 0, 2, 3
+    for factored, ok in [
+        (None, True),  # no local shift at the last factorisation
+        (np.repeat([FLOPPY_SHIFT, 0, 0, FLOPPY_SHIFT], 2), True),  # shifts that cover no compression
+        (np.repeat([0.1, 0, 0.1, 0], 2), True),  # covered compressions of disks that still dangle
+        (np.repeat([0, 0.1, 0, 0], 2), False),  # disk 1 dangled compressed, has two partners now
+    ]:
+        s._factored_floppy = factored
+        assert s._floppy_hid_nothing(pos, net, plist) is ok

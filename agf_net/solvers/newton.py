@@ -29,35 +29,41 @@ Once the large nonlinear steps of a constriction are done (``max|F|`` below
 preconditioner that predates the minimisation is refreshed by one
 factorisation, so that the remaining tight solves take one or two CG
 iterations each; the pinned disk is kept across pair-list rebuilds so that a
-factorisation stays usable.  At N = 512 this takes 1.78 factorisations and
-about 17 CG iterations per equilibrium (``validation/profile_equilibrium.py``,
+factorisation stays usable.  At N = 512 this takes 1.65 factorisations and
+about 15 CG iterations per equilibrium (``validation/profile_equilibrium.py``,
 100 constrictions of the default network; about 15 % of them leave an
 indefinite Hessian at the second iterate, which costs a shifted
-refactorisation, and 44 % end with an end-point certificate, see below).
+refactorisation and an end-point certificate, see below).
 
 Certificate
 -----------
 Because CG (or a chord step) started from the gradient may never see a
 negative-curvature direction, the end point is certified by one more
 factorisation (:meth:`NewtonSolver.certify`; a saddle is reported as not
-converged) unless the last factorisation is taken to stand for it: it needed no
-shift beyond the zero-mode floor and was taken with the end point's set of
-non-bonded contacts.  That rule is empirically sufficient, not a proof (bond
-tensions still change between the two points): no saddle passed it in about
-8000 small random networks nor on 120 constrictions of the default network,
-whose uncertified end points all had a lowest eigenvalue above -2e-13.  A contact change
-after it can turn a stable state into a saddle that CG does not see: four disks
-in a periodic box with two compressed bonds, whose dangling disks get the local
-shift of :func:`floppy_diagonal` at the start, close into a compressed straight
-ring whose Hessian has eigenvalues -0.27 and -0.13, and were reported as a
-converged minimum when only the shift was checked (small random networks: about
-one in 250).  On the constriction sequence of ``validation/profile_equilibrium.py``
-the rule certifies 44 % of the end points instead of 13 % and costs 0.13 more
-factorisations per equilibrium (one certificate's factorisation then serves as
-the next equilibrium's preconditioner), about 6 % of the time.  The cost grows
-with N, since some contact changes in almost every large equilibrium: at
-N = 50,000, 2.14 instead of 1.43 factorisations per equilibrium (+60 % time;
-``validation/performance_history.md``, sixteenth session).
+converged) unless the last factorisation is taken to stand for it: a
+factorisation of the Hessian itself, with no shift beyond the zero-mode floor,
+and with no negative curvature hidden by the local shift of dangling disks
+that the end point may still have: no disk that dangled with a compressed bond
+there has gained a partner since (:meth:`NewtonSolver._floppy_hid_nothing`).
+The second condition was missing:
+four disks in a periodic box, two compressed bonded pairs, are all dangling at
+the start, where the local shift covers their compressed bonds; Newton then
+closes them into a compressed straight ring, a saddle (Hessian eigenvalues
+-0.27 and -0.13) that CG, following an x-only gradient, never sees, and it was
+reported as a converged minimum (small random networks: about one in 250).
+The rule is empirically sufficient, not a proof (bond tensions still change
+between the last factorisation and the end point): no saddle passed it in about
+7000 small random networks, and on 120 constrictions of the default network the
+105 end points it did not re-certify all had a lowest eigenvalue above -1e-14
+(relative); at N = 50,000 every end point it did not re-certify passed an
+independent certificate.  On the constriction sequences it costs nothing (the
+same 13 % of certificates as before).  Stricter rules caught no more saddles in
+the same random networks: certifying every end point whose non-bonded contacts
+differ from the last factorisation's cost 0.13 factorisations per equilibrium
+(6 %) at N = 512 and 50 % more at N = 50,000; requiring the same set of dangling
+disks at both points cost 20 % more factorisations at N = 50,000, where disks
+that start to dangle are common (``validation/performance_history.md``,
+sixteenth session).
 
 Line search
 -----------
@@ -206,7 +212,8 @@ class NewtonSolver:
         self.certify_start = bool(certify_start)
         self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
-        self._factored_contacts = None  # non-bonded contacts where the last factorisation was taken
+        self._assembled_floppy = None  # floppy_diagonal of the last assembled Hessian
+        self._factored_floppy = None  # ... and of the last factorised one
         self._assembled_at = None
         self.shift_floor = float(shift_floor)
         self.maxiter = int(maxiter)
@@ -243,7 +250,6 @@ class NewtonSolver:
             self._pattern = None
             self._pinned = None  # keyed on the list's epoch, which a new list starts again at 0
             self._factor_fixed = None  # a factorisation of another network is no preconditioner
-            self._factored_contacts = None
         else:
             self._plist.update(net.pos, net.diam)
         return self._plist
@@ -301,13 +307,33 @@ class NewtonSolver:
             self._pattern_id += 1
             asm = self._assembler = mech.PatternAssembler(pat, self._pattern_keys(net), plist)
         extra = mech.tether_diagonal(net)
-        if self.floppy_shift:
-            fl = floppy_diagonal(pos, net, plist)
-            if fl is not None:
-                extra = fl if extra is None else extra + fl
+        fl = floppy_diagonal(pos, net, plist) if self.floppy_shift else None
+        if fl is not None:
+            extra = fl if extra is None else extra + fl
         H = asm.assemble(K, extra)
         self._assembled_at = pos
+        self._assembled_floppy = fl
         return H, pat
+
+    def _floppy_hid_nothing(self, pos, net, plist) -> bool:
+        """Did the local shift of dangling disks in the last factorisation hide no negative
+        curvature that the end point may still have?
+
+        :func:`floppy_diagonal` gives a dangling disk ``2 |V'/r|`` of a compressed bond on top
+        of ``FLOPPY_SHIFT``: the factorised matrix is then not the Hessian along that disk's
+        turning.  That is harmless for a disk whose bond was not compressed beyond the
+        zero-mode floor, and for one that still dangles at the end point (an equilibrium: its
+        single bond carries no force, so its turning is a true zero mode).  A covered disk that
+        has gained a partner since has a curvature no factorisation has seen: the end point
+        then needs its own certificate.
+        """
+        fl = self._factored_floppy
+        covered = None if fl is None else fl > FLOPPY_SHIFT + ZERO_MODE_SHIFT
+        if covered is None or not covered.any():
+            return True
+        end = floppy_diagonal(pos, net, plist)
+        still = np.zeros_like(covered) if end is None else end > 0
+        return not np.any(covered & ~still)
 
     @staticmethod
     def _contact_keys(pos, net, plist) -> np.ndarray:
@@ -358,7 +384,7 @@ class NewtonSolver:
             self.linear.factorize(H, self._pattern_id, tiny)
             ok = True
             self._factor_fixed = (fixed, pat.nred)
-            self._factored_contacts = self._contact_keys(net.pos, net, plist)
+            self._factored_floppy = self._assembled_floppy
             self._last_shifted = False
         except NotPositiveDefinite:
             ok = False
@@ -512,7 +538,7 @@ class NewtonSolver:
                     message = "could not find a descent direction (Hessian shift escalation exhausted)"
                     break
                 self._factor_fixed = (fixed, pat.nred)
-                self._factored_contacts = self._contact_keys(pos, net, plist)
+                self._factored_floppy = self._assembled_floppy
             else:
                 reused = True
             full = np.zeros(2 * net.n)
@@ -574,10 +600,9 @@ class NewtonSolver:
             message = "converged" if it else "already at equilibrium"
         result = MinimizeResult(net.with_positions(pos), float(E), float(fmax), it, converged,
                                 message, history, self.method, stats)
-        # the last factorisation stands for the end point only if it needed no shift and was taken
-        # with the end point's contacts (see the module docstring, "Certificate")
-        covered = bool(it and stats["unshifted_last"]
-                       and np.array_equal(self._factored_contacts, self._contact_keys(pos, net, plist)))
+        # the last factorisation stands for the end point only if it was one of the Hessian itself
+        # (see the module docstring, "Certificate")
+        covered = bool(it and stats["unshifted_last"] and self._floppy_hid_nothing(pos, net, plist))
         stats["end_covered"] = covered
         if converged and ((it == 0 and self.certify_start) or (it and not covered)):
             # Krylov or chord steps may have followed a gradient that never saw a negative
