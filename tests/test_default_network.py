@@ -91,8 +91,9 @@ def test_default_network_extra_zero_modes_are_local(default_eq):
 
 def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_eq):
     """After a constriction Newton certifies its end point by a factorisation there, unless its
-    last factorisation stands for it (unshifted, taken with the end point's contacts).  Both kinds
-    occur on the default network; the uncertified kind is checked here by a dense eigensolve."""
+    last factorisation stands for it (unshifted, and its local shift of dangling disks hid nothing
+    the end point has).  Both kinds occur on the default network; the uncertified kind is
+    checked here by a dense eigensolve."""
     from agf_net.network import ACTIVE, constrict
     from agf_net.solvers.newton import NewtonSolver
 
