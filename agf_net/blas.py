@@ -6,7 +6,8 @@ solver's CG and line search (``2N - 2`` unknowns) give other last bits at
 N > 5000 with ``OPENBLAS_NUM_THREADS=2`` than with 1, and so do the constriction
 runs that follow from them.  Every entry point of agf-net that runs a solver
 (the command line, sweep workers, :func:`agf_net.relax`,
-:func:`agf_net.protocol.run_protocol`, the packing) therefore runs under
+:func:`agf_net.run.run_protocol`, :func:`agf_net.check.check_equilibrium`, the
+packing) therefore runs under
 :func:`single_threaded`.  It also is the faster setting on small machines: the
 vectors are short, and threads cost more in wake-ups than they save (SciPy's
 L-BFGS-B on N = 512: 5x slower with OpenBLAS's default threads on a loaded

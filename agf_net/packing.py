@@ -492,8 +492,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         Called after every minimisation as ``observer(count, trial)`` with that trial's
         record, a dict (read only) with at least ``phi``, ``L``, ``unit`` ((N, 2) positions
         in units of the box length), ``pos``, ``kind``, ``energy_per_disk``, ``max_force``,
-        ``ftol``, ``seconds`` and, on the staged path, ``continued``: e.g. to checkpoint the states of a long run
-        (``validation/bench_packing.py --checkpoint DIR``).
+        ``ftol``, ``seconds`` and, on the staged path, ``continued``: e.g. to checkpoint the
+        states of a long run (``validation/bench_packing.py --checkpoint DIR``).
     resume : mapping or None
         Continue a staged run from a checkpointed trial instead of starting from
         random positions: a mapping with ``unit``, ``phi``, ``kind`` and optionally

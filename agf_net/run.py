@@ -266,8 +266,10 @@ class Equilibrator:
         return res
 
     def _certified(self, solver, res) -> bool:
-        """Is the equilibrium a minimum?  Newton certifies it by its last Cholesky factorisation
-        (unshifted, with the end point's contacts) or one at its end point; other results (FIRE, MD, fallbacks) get one Cholesky of the pinned Hessian."""
+        """Is the equilibrium a minimum?  Newton's end point is covered by its last Cholesky
+        factorisation (``stats["end_covered"]``: see NewtonSolver, "Certificate") or has a
+        certificate of its own; other results (FIRE, MD, fallbacks) get one Cholesky of the
+        pinned Hessian."""
         stats = res.stats or {}
         if res.method == "newton" and stats.get("end_covered") and "fallback" not in res.message:
             return True  # the last factorisation stands for the end point (NewtonSolver, "Certificate")

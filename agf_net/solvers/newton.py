@@ -328,12 +328,12 @@ class NewtonSolver:
         then needs its own certificate.
         """
         fl = self._factored_floppy
-        covered = None if fl is None else fl > FLOPPY_SHIFT + ZERO_MODE_SHIFT
-        if covered is None or not covered.any():
+        hid = None if fl is None else fl > FLOPPY_SHIFT + ZERO_MODE_SHIFT  # dofs of covered disks
+        if hid is None or not hid.any():
             return True
         end = floppy_diagonal(pos, net, plist)
-        still = np.zeros_like(covered) if end is None else end > 0
-        return not np.any(covered & ~still)
+        still = np.zeros_like(hid) if end is None else end > 0  # dofs of disks dangling at the end
+        return not np.any(hid & ~still)
 
     @staticmethod
     def _contact_keys(pos, net, plist) -> np.ndarray:
