@@ -194,6 +194,10 @@ class Equilibrator:
             self.solver = make_solver(method, ftol=ftol, **options)
         if hasattr(self.solver, "certify_start"):
             self.solver.certify_start = False  # an unchanged state is certified here (_certified)
+        if hasattr(self.solver, "certify_end"):
+            # random networks: the cheap end-point rule (NewtonSolver, "Certificate"); _certified
+            # certifies what it does not cover
+            self.solver.certify_end = False
         self.approximate = method == "linear-elastic" or getattr(self.solver, "approximate", False)
         self.count = 0
         self.iterations = 0
@@ -307,7 +311,7 @@ class Equilibrator:
         if self.method == "linear-elastic":
             return self.solver
         if not hasattr(self, "_exact_solver"):
-            self._exact_solver = make_solver("newton", ftol=self.ftol, certify_start=False)
+            self._exact_solver = make_solver("newton", ftol=self.ftol, certify_start=False, certify_end=False)
         return self._exact_solver
 
     def stats(self) -> dict:

@@ -90,7 +90,8 @@ def test_default_network_extra_zero_modes_are_local(default_eq):
 
 
 def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_eq):
-    """After a constriction Newton certifies its end point by a factorisation there, unless its
+    """With the run loop's cheap rule (``certify_end=False``) Newton certifies the end point of
+    a constriction by a factorisation there, unless its
     last factorisation stands for it (unshifted, and its local shift of dangling disks hid nothing
     the end point has).  Both kinds occur on the default network; the uncertified kind is
     checked here by a dense eigensolve."""
@@ -98,7 +99,7 @@ def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_
     from agf_net.solvers.newton import NewtonSolver
 
     net = default_eq[0]
-    solver = NewtonSolver(certify_start=False)
+    solver = NewtonSolver(certify_start=False, certify_end=False)  # the run loop's cheap rule
     solver.minimize(net)
     kinds, checked = [], 0
     for i in np.flatnonzero(net.state == ACTIVE)[:40]:

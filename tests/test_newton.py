@@ -362,3 +362,23 @@ def test_which_covered_dangling_disks_need_a_certificate():
     ]:
         s._factored_floppy = factored
         assert s._floppy_hid_nothing(pos, net, plist) is ok
+
+
+def test_a_mirror_symmetric_start_needs_the_default_end_point_certificate():
+    """Four disks mirror-symmetric about y = 5, all six pairs bonded: the start is positive
+    definite, and Newton's steps keep the symmetry while the bond tensions turn compressive; the
+    end point is a saddle along an antisymmetric mode that no CG iterate contains (found by a
+    helper trying to break the cheap rule).  The default certifies every end point and says so;
+    the run loop's cheap rule (``certify_end=False``) takes its last factorisation, from the
+    start, to stand for this end point -- its documented blind spot."""
+    from agf_net import Box, Network, make_solver
+
+    pos = np.array([[0, 5], [1.865, 4.469], [1.042, 5], [1.865, 5.531]], float)
+    bonds = np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]])
+    net = Network(pos, np.ones(4), bonds, Box([2.662, 10.0], [True, False]))
+    assert np.linalg.eigvalsh(mech.hessian(net).toarray())[2] > 0.02  # a stable start
+    res = relax(net)
+    assert not res.converged and "not a minimum" in res.message
+    assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -0.05
+    cheap = make_solver("newton", certify_end=False).minimize(net)
+    assert cheap.stats["end_covered"] and cheap.stats["unshifted_last"]

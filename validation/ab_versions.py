@@ -76,6 +76,8 @@ def main(argv=None) -> int:
         sn = NewtonSolver(ftol=1e-12)
         if hasattr(sn, "certify_start") and not hasattr(so, "certify_start"):
             sn.certify_start = False  # the older revision did not certify a stationary start
+        if hasattr(sn, "certify_end") and not hasattr(so, "certify_end"):
+            sn.certify_end = False  # nor every end point: as in a run
         ro, rn = so.minimize(to_old(net0)), sn.minimize(net0)
         t_old, t_new = [], []
         for i in picks:

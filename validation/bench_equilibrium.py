@@ -165,7 +165,7 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, pa
     net, t_make = relaxed_network(n, tile=tile, packing=packing)
     active = np.flatnonzero(net.state == ACTIVE)
     picks = rng.choice(active, size=repeats, replace=False)
-    solver = NewtonSolver(ftol=1e-12, certify_start=False)  # as in a run (Equilibrator)
+    solver = NewtonSolver(ftol=1e-12, certify_start=False, certify_end=False)  # as in a run (Equilibrator)
     res = solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
     res0 = res
     times, iters, facs, fmax, kry, floor_times = [], [], [], [], [], []

@@ -73,7 +73,8 @@ def child(n: int, tile: bool, packing: str | None) -> dict:
     with single_threaded():
         net, _ = relaxed_network(n, tile=tile, packing=packing)
     rss_net = _status_kb("VmRSS")
-    solver = NewtonSolver(ftol=1e-12)  # certifies the relaxed start: analysis and one factorisation
+    # as in a run (the cheap end-point rule), but certifying the relaxed start: one factorisation
+    solver = NewtonSolver(ftol=1e-12, certify_end=False)
     _reset_peak()
     with single_threaded():
         res = solver.minimize(net)

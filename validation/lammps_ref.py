@@ -526,7 +526,7 @@ def tune(net, picks, style="fire", trials=None, ftol=1e-12):
 
     extra = np.unique(net.diam) * 0.6
     seq = []
-    solver = NewtonSolver(ftol=ftol, certify_start=False)  # as in a run
+    solver = NewtonSolver(ftol=ftol, certify_start=False, certify_end=False)  # as in a run
     res = solver.minimize(net)
     for i in picks:
         c = constrict(res.network, [int(i)], 0.6)
@@ -561,7 +561,7 @@ def bench(repeats: int = 7, ftol: float = 1e-12):
     rng = np.random.default_rng(0)
     picks = rng.choice(active, size=repeats, replace=False)
     extra = np.unique(net.diam) * 0.6
-    solver = NewtonSolver(ftol=ftol, certify_start=False)  # as in a run
+    solver = NewtonSolver(ftol=ftol, certify_start=False, certify_end=False)  # as in a run
     res = solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
     checks = {}
     rows = []

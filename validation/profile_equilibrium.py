@@ -76,7 +76,7 @@ class Timers:
 
 def profile_once(net, picks):
     """One pass over the constriction sequence with a fresh solver; (timers, iterations, factorisations)."""
-    solver = newton.NewtonSolver(ftol=1e-12, certify_start=False)
+    solver = newton.NewtonSolver(ftol=1e-12, certify_start=False, certify_end=False)
     res = solver.minimize(net)  # warm: pair list, pattern, analysis
     timers = Timers()
     saved = [(owner, name, getattr(owner, name)) for _, owner, name in PARTS]
@@ -104,7 +104,7 @@ def step_kinds(net, picks, repeats):
     """Untimed passes (fresh solver each): per equilibrium its wall time and kind."""
     out = []
     for _ in range(repeats):
-        solver = newton.NewtonSolver(ftol=1e-12, certify_start=False)
+        solver = newton.NewtonSolver(ftol=1e-12, certify_start=False, certify_end=False)
         res = solver.minimize(net)
         for i in picks:
             c = constrict(res.network, [int(i)], 0.6)

@@ -38,32 +38,38 @@ refactorisation and an end-point certificate, see below).
 Certificate
 -----------
 Because CG (or a chord step) started from the gradient may never see a
-negative-curvature direction, the end point is certified by one more
-factorisation (:meth:`NewtonSolver.certify`; a saddle is reported as not
-converged) unless the last factorisation is taken to stand for it: a
-factorisation of the Hessian itself, with no shift beyond the zero-mode floor,
-and with no negative curvature hidden by the local shift of dangling disks
-that the end point may still have: no disk that dangled with a compressed bond
-there has gained a partner since (:meth:`NewtonSolver._floppy_hid_nothing`).
-The second condition was missing:
-four disks in a periodic box, two compressed bonded pairs, are all dangling at
-the start, where the local shift covers their compressed bonds; Newton then
-closes them into a compressed straight ring, a saddle (Hessian eigenvalues
--0.27 and -0.13) that CG, following an x-only gradient, never sees, and it was
-reported as a converged minimum (small random networks: about one in 250).
-The rule is empirically sufficient, not a proof (bond tensions still change
-between the last factorisation and the end point): no saddle passed it in about
-7000 small random networks, and on 120 constrictions of the default network the
-105 end points it did not re-certify all had a lowest eigenvalue above -1e-14
-(relative); at N = 50,000 every end point it did not re-certify passed an
-independent certificate.  On the constriction sequences it costs nothing (the
-same 13 % of certificates as before).  Stricter rules caught no more saddles in
-the same random networks: certifying every end point whose non-bonded contacts
-differ from the last factorisation's cost 0.13 factorisations per equilibrium
-(6 %) at N = 512 and 50 % more at N = 50,000; requiring the same set of dangling
-disks at both points cost 20 % more factorisations at N = 50,000, where disks
-that start to dangle are common (``validation/performance_history.md``,
-sixteenth session).
+negative-curvature direction, a converged end point is certified by one more
+factorisation there (:meth:`NewtonSolver.certify`; a saddle is reported as not
+converged).  That is the default (``certify_end=True``), and exact.
+
+With ``certify_end=False`` (the run loop, the packing and the benchmarks) the
+end point is certified only where the last factorisation cannot stand for it:
+when it needed a shift beyond the zero-mode floor, or when the local shift of
+dangling disks covered a compressed bond of a disk that has gained a partner
+since (:meth:`NewtonSolver._floppy_hid_nothing`).  The second condition was
+missing until the sixteenth session: four disks in a periodic box, two
+compressed bonded pairs, are all dangling at the start, where the local shift
+covers their compressed bonds; Newton closes them into a compressed straight
+ring, a saddle (eigenvalues -0.27 and -0.13) that CG, following an x-only
+gradient, never sees, and it was reported as a converged minimum (small random
+networks: about one in 250).  The cheap rule is then empirically sufficient on
+the model's networks: no saddle passed it in about 7000 small random networks,
+the 105 end points of 120 constrictions of the default network that it did not
+re-certify all had a lowest eigenvalue above -1e-14 (relative), and at N =
+50,000 all of them passed an independent certificate; on the constriction
+sequences it certifies the same 13 % of end points as before, while certifying
+every end point costs 0.7 more factorisations per equilibrium (16 % of the time
+at N = 512).  It is not a proof: bond tensions change between the last
+factorisation and the end point with the contacts unchanged, and a start that
+is mirror-symmetric or exactly collinear keeps every CG iterate in its symmetry
+subspace.  A helper found such networks (e.g. four bonded disks mirror-symmetric
+about a line, all six pairs bonded, whose tensions turn compressive: lowest
+eigenvalue -0.062), which the default catches (``tests/test_newton.py``).
+Other cheap rules measured: certifying whenever the non-bonded contacts changed
+since the last factorisation (0.13 more factorisations per equilibrium at
+N = 512, 50 % more at N = 50,000) or whenever the set of dangling disks changed
+(20 % more at N = 50,000) caught no more saddles
+(``validation/performance_history.md``, sixteenth session).
 
 Line search
 -----------
@@ -184,6 +190,14 @@ class NewtonSolver:
         Refresh a preconditioner that predates this minimisation once ``max|F|``
         is below ``refresh_ratio`` times its initial value and the last CG solve
         took at least ``refresh_cg`` iterations (see :meth:`_stale`).
+    certify_end : bool
+        Certify every end point reached by steps: one more Cholesky factorisation there,
+        which then serves as the next call's preconditioner (the default, exact).  False
+        certifies only where the last factorisation cannot stand for the end point (see
+        "Certificate" in the module docstring): cheaper, and sufficient on the random
+        networks of the model, but blind to saddles that a mirror-symmetric or exactly
+        collinear start reaches.  The run loop (:class:`agf_net.run.Equilibrator`), the
+        packing and the benchmarks use False.
     certify_start : bool
         Certify a start that is already stationary (0 iterations) as a minimum: one
         Cholesky factorisation, which then serves as the next call's preconditioner.
@@ -200,7 +214,8 @@ class NewtonSolver:
                  chord: bool = True, chord_ratio: float = 0.05,
                  floppy_shift: bool = True, krylov: bool = True,
                  krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
-                 refresh_ratio: float = 0.03, refresh_cg: int = 3, certify_start: bool = True):
+                 refresh_ratio: float = 0.03, refresh_cg: int = 3, certify_start: bool = True,
+                 certify_end: bool = True):
         self.ftol = float(ftol)
         self.floppy_shift = bool(floppy_shift)
         self.krylov = bool(krylov)
@@ -210,6 +225,7 @@ class NewtonSolver:
         self.refresh_ratio = float(refresh_ratio)
         self.refresh_cg = int(refresh_cg)
         self.certify_start = bool(certify_start)
+        self.certify_end = bool(certify_end)
         self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
         self._assembled_floppy = None  # floppy_diagonal of the last assembled Hessian
@@ -602,7 +618,8 @@ class NewtonSolver:
                                 message, history, self.method, stats)
         # the last factorisation stands for the end point only if it was one of the Hessian itself
         # (see the module docstring, "Certificate")
-        covered = bool(it and stats["unshifted_last"] and self._floppy_hid_nothing(pos, net, plist))
+        covered = bool(not self.certify_end and it and stats["unshifted_last"]
+                       and self._floppy_hid_nothing(pos, net, plist))
         stats["end_covered"] = covered
         if converged and ((it == 0 and self.certify_start) or (it and not covered)):
             # Krylov or chord steps may have followed a gradient that never saw a negative
