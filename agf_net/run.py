@@ -180,9 +180,13 @@ class Equilibrator:
     residual ``max_i |F_i|`` in the full model is recorded instead ("linear":
     every state; "linear-elastic": every ``residual_every``-th state, since a
     full force evaluation costs more than the variant's own step).
+
+    ``exact_end``: Newton certifies every end point by a factorisation there; False (for the
+    networks of random packings) only where its last factorisation cannot stand for it
+    (:class:`~agf_net.solvers.newton.NewtonSolver`, ``certify_end``).
     """
 
-    def __init__(self, method: str, ftol: float, options: dict | None = None):
+    def __init__(self, method: str, ftol: float, options: dict | None = None, exact_end: bool = False):
         self.method = method
         self.ftol = ftol
         self.elastic = None
@@ -195,9 +199,10 @@ class Equilibrator:
         if hasattr(self.solver, "certify_start"):
             self.solver.certify_start = False  # an unchanged state is certified here (_certified)
         if hasattr(self.solver, "certify_end"):
-            # random networks: the cheap end-point rule (NewtonSolver, "Certificate"); _certified
-            # certifies what it does not cover
-            self.solver.certify_end = False
+            # a network from a random packing: the cheap end-point rule (NewtonSolver,
+            # "Certificate"; _certified certifies what it does not cover); a network given as a
+            # file may be a symmetric lattice, where only a certificate at every end point is sure
+            self.solver.certify_end = bool(exact_end)
         self.approximate = method == "linear-elastic" or getattr(self.solver, "approximate", False)
         self.count = 0
         self.iterations = 0
@@ -366,7 +371,10 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
 
         initial_diam = np.where(net.state == CONSTRICTED, net.diam / ac["constriction_factor"], net.diam)
         options["masses"] = default_masses(initial_diam)
-    eq = Equilibrator(rn["solver"], rn["ftol"], options) if equilibrate is None else equilibrate
+    # a network given as a file (packing.source) gets a certificate at every end point: it may be
+    # symmetric (NewtonSolver, "Certificate"); a generated random packing the cheap rule
+    exact_end = bool(scene.get("packing", {}).get("source"))
+    eq = Equilibrator(rn["solver"], rn["ftol"], options, exact_end) if equilibrate is None else equilibrate
     t0 = time.perf_counter()
     pending = [s for s in rn["snapshots"] if s <= rn["n_target"]]
     events, snapshots, extremes, frames = [], {}, [], []

@@ -567,3 +567,35 @@ def test_negative_infinity_after_a_space_is_a_value(tmp_path, capsys):
         code = main(["run", "--beta", v, "--out", str(tmp_path / "o"), *CHEAP])
         err = capsys.readouterr().err
         assert code == 2 and "'activity.beta' must be finite" in err, err
+
+
+def test_a_network_from_a_file_gets_a_certificate_at_every_end_point(monkeypatch):
+    """A generated random packing uses Newton's cheap end-point rule; a network given as a file
+    (``packing.source``) may be a symmetric lattice, where only certifying every end point is
+    sure (NewtonSolver, "Certificate")."""
+    import numpy as np
+
+    from agf_net import run
+    from agf_net.box import Box
+    from agf_net.network import Network
+
+    assert run.Equilibrator("newton", 1e-12).solver.certify_end is False
+    assert run.Equilibrator("newton", 1e-12, None, True).solver.certify_end is True
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def recorder(method, ftol, options=None, exact_end=False):
+        seen.append(exact_end)
+        raise Stop
+
+    monkeypatch.setattr(run, "Equilibrator", recorder)
+    pos = np.array([[0.5, 2.0], [1.5, 2.1], [2.5, 2.0]])
+    net = Network(pos, np.ones(3), np.array([[0, 1], [1, 2]]), Box([3.0, 6.0]), state=np.array([0, 1, 0]))
+    for source, expected in (("", False), ("lattice.npz", True)):
+        scene = {"packing": {"source": source}, "activity": {"constriction_factor": 0.6},
+                 "run": {"seed": 0, "solver": "newton", "ftol": 1e-12, "snapshots": [], "n_target": 1}}
+        with pytest.raises(Stop):
+            run.run_protocol(net, scene)
+        assert seen[-1] is expected
