@@ -181,9 +181,10 @@ class Equilibrator:
     every state; "linear-elastic": every ``residual_every``-th state, since a
     full force evaluation costs more than the variant's own step).
 
-    ``exact_end``: Newton certifies every end point by a factorisation there; False (for the
-    networks of random packings) only where its last factorisation cannot stand for it
-    (:class:`~agf_net.solvers.newton.NewtonSolver`, ``certify_end``).
+    ``exact_end`` (scene key ``run.certify_every_end``): Newton certifies every end point by a
+    factorisation there; False only where its last factorisation cannot stand for it
+    (:class:`~agf_net.solvers.newton.NewtonSolver`, ``certify_end``), enough on the networks of
+    random packings.
     """
 
     def __init__(self, method: str, ftol: float, options: dict | None = None, exact_end: bool = False):
@@ -199,9 +200,8 @@ class Equilibrator:
         if hasattr(self.solver, "certify_start"):
             self.solver.certify_start = False  # an unchanged state is certified here (_certified)
         if hasattr(self.solver, "certify_end"):
-            # a network from a random packing: the cheap end-point rule (NewtonSolver,
-            # "Certificate"; _certified certifies what it does not cover); a network given as a
-            # file may be a symmetric lattice, where only a certificate at every end point is sure
+            # the cheap end-point rule unless asked (NewtonSolver, "Certificate"; _certified
+            # certifies what it does not cover): a symmetric lattice needs every end point certified
             self.solver.certify_end = bool(exact_end)
         self.approximate = method == "linear-elastic" or getattr(self.solver, "approximate", False)
         self.count = 0
@@ -371,9 +371,7 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
 
         initial_diam = np.where(net.state == CONSTRICTED, net.diam / ac["constriction_factor"], net.diam)
         options["masses"] = default_masses(initial_diam)
-    # a network given as a file (packing.source) gets a certificate at every end point: it may be
-    # symmetric (NewtonSolver, "Certificate"); a generated random packing the cheap rule
-    exact_end = bool(scene.get("packing", {}).get("source"))
+    exact_end = bool(rn.get("certify_every_end", False))  # see the scene key
     eq = Equilibrator(rn["solver"], rn["ftol"], options, exact_end) if equilibrate is None else equilibrate
     t0 = time.perf_counter()
     pending = [s for s in rn["snapshots"] if s <= rn["n_target"]]

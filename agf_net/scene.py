@@ -42,7 +42,12 @@ Keys (type, default)
     n_target (int, 100); snapshots (ints, [25, 50, 100]); seed (int, 0)
     constriction randomness; solver (str, "newton"); ftol (float, 1e-12);
     max_steps (int, 10**9; at most 10**15) protocol steps including idle ones;
-    trajectory (bool, true) write ``trajectory.gsd``; figures (bool, true).
+    trajectory (bool, true) write ``trajectory.gsd``; figures (bool, true);
+    certify_every_end (bool, false): Newton certifies every equilibrium by a
+    factorisation at it (about 50 % more time on the authors' 2021 scene), instead of
+    only where its last factorisation cannot stand for it; for networks with exact
+    mirror symmetries, e.g. lattices given as ``packing.source``, where the cheap rule
+    can miss a saddle (``agf_net.solvers.newton``, "Certificate").
 """
 from __future__ import annotations
 
@@ -62,7 +67,8 @@ DEFAULTS = {
                  "beta": 1e4, "probability": "paper", "stress_scale": 0.464676666, "floor": 1.0,
                  "active_half_width": math.nan, "active_by": "initial"},
     "run": {"n_target": 100, "snapshots": [25, 50, 100], "seed": 0, "solver": "newton",
-            "ftol": 1e-12, "max_steps": 10**9, "trajectory": True, "figures": True},
+            "ftol": 1e-12, "max_steps": 10**9, "trajectory": True, "figures": True,
+            "certify_every_end": False},
 }
 MAX_DISKS = 10**7  # packing.n: far beyond what a packing can be made of in hours here
 MAX_WINDOW = 1e-3  # packing.energy_window: above ~1e-3 eps per disk a state is compressed, not "just jammed"

@@ -569,10 +569,9 @@ def test_negative_infinity_after_a_space_is_a_value(tmp_path, capsys):
         assert code == 2 and "'activity.beta' must be finite" in err, err
 
 
-def test_a_network_from_a_file_gets_a_certificate_at_every_end_point(monkeypatch):
-    """A generated random packing uses Newton's cheap end-point rule; a network given as a file
-    (``packing.source``) may be a symmetric lattice, where only certifying every end point is
-    sure (NewtonSolver, "Certificate")."""
+def test_run_certify_every_end_reaches_the_solver(monkeypatch):
+    """Runs use Newton's cheap end-point rule; ``run.certify_every_end`` asks for a certificate
+    at every end point (a symmetric lattice needs it: NewtonSolver, "Certificate")."""
     import numpy as np
 
     from agf_net import run
@@ -593,9 +592,10 @@ def test_a_network_from_a_file_gets_a_certificate_at_every_end_point(monkeypatch
     monkeypatch.setattr(run, "Equilibrator", recorder)
     pos = np.array([[0.5, 2.0], [1.5, 2.1], [2.5, 2.0]])
     net = Network(pos, np.ones(3), np.array([[0, 1], [1, 2]]), Box([3.0, 6.0]), state=np.array([0, 1, 0]))
-    for source, expected in (("", False), ("lattice.npz", True)):
-        scene = {"packing": {"source": source}, "activity": {"constriction_factor": 0.6},
-                 "run": {"seed": 0, "solver": "newton", "ftol": 1e-12, "snapshots": [], "n_target": 1}}
+    for every, expected in ((False, False), (True, True)):
+        scene = {"activity": {"constriction_factor": 0.6},
+                 "run": {"seed": 0, "solver": "newton", "ftol": 1e-12, "snapshots": [], "n_target": 1,
+                         "certify_every_end": every}}
         with pytest.raises(Stop):
             run.run_protocol(net, scene)
         assert seen[-1] is expected

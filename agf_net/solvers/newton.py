@@ -42,10 +42,9 @@ negative-curvature direction, a converged end point is certified by one more
 factorisation there (:meth:`NewtonSolver.certify`; a saddle is reported as not
 converged).  That is the default (``certify_end=True``), and exact.
 
-With ``certify_end=False`` (the run loop on a generated packing, the packing
-itself and the benchmarks; a run on a network given as a file certifies every
-end point) the end point is certified only where the last factorisation cannot
-stand for it:
+With ``certify_end=False`` (the run loop unless ``run.certify_every_end`` is
+set, the packing and the benchmarks) the end point is certified only where the
+last factorisation cannot stand for it:
 when it needed a shift beyond the zero-mode floor, or when the local shift of
 dangling disks covered a compressed bond of a disk that has gained a partner
 since (:meth:`NewtonSolver._floppy_hid_nothing`).  The second condition was
@@ -198,8 +197,8 @@ class NewtonSolver:
         certifies only where the last factorisation cannot stand for the end point (see
         "Certificate" in the module docstring): cheaper, and sufficient on the random
         networks of the model, but blind to saddles that a mirror-symmetric or exactly
-        collinear start reaches.  The run loop (:class:`agf_net.run.Equilibrator`) on a
-        generated packing, the packing and the benchmarks use False.
+        collinear start reaches.  The run loop (:class:`agf_net.run.Equilibrator`, unless
+        the scene sets ``run.certify_every_end``), the packing and the benchmarks use False.
     certify_start : bool
         Certify a start that is already stationary (0 iterations) as a minimum: one
         Cholesky factorisation, which then serves as the next call's preconditioner.
