@@ -44,9 +44,8 @@ converged).  That is the default (``certify_end=True``), and exact.
 
 With ``certify_end=False`` (the run loop unless ``run.certify_every_end`` is
 set, the packing and the benchmarks) the end point is certified only where the
-last factorisation cannot stand for it:
-when it needed a shift beyond the zero-mode floor, or when the local shift of
-dangling disks covered a compressed bond of a disk that has gained a partner
+last factorisation cannot stand for it: when it needed a shift beyond the
+zero-mode floor, or when the local shift of dangling disks covered a compressed bond of a disk that has gained a partner
 since (:meth:`NewtonSolver._floppy_hid_nothing`).  The second condition was
 missing until the sixteenth session: four disks in a periodic box, two
 compressed bonded pairs, are all dangling at the start, where the local shift
@@ -54,7 +53,7 @@ covers their compressed bonds; Newton closes them into a compressed straight
 ring, a saddle (eigenvalues -0.27 and -0.13) that CG, following an x-only
 gradient, never sees, and it was reported as a converged minimum (small random
 networks: about one in 250).  The cheap rule is then empirically sufficient on
-the model's networks: no saddle passed it in about 7000 small random networks,
+the model's networks: no saddle passed it in 8500 small random networks,
 the 105 end points of 120 constrictions of the default network that it did not
 re-certify all had a lowest eigenvalue above -1e-14 (relative), and at N =
 50,000 all of them passed an independent certificate; on the constriction
