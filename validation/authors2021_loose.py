@@ -95,7 +95,7 @@ class LooseMD:
     def __init__(self, ftol: float = 1e-12, **_):
         self.inner = DampedMDSolver(ftol=ftol, dt=0.01, damping=0.5, masses=MASSES, stop_rule="energy_change",
                                     energy_rtol=1e-3, window=1000, maxsteps=500_000)
-        self.exact = NewtonSolver(ftol=1e-12)
+        self.exact = NewtonSolver(ftol=1e-12, certify_end=False)  # as in a run
 
     def minimize(self, net):
         if time.perf_counter() > DEADLINE:

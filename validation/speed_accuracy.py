@@ -268,7 +268,7 @@ class Methods:
         """A fresh solver object (one per run / per same-configuration relaxation)."""
         t = float(tol) if tol not in ("one step", "-", "energy_change") else 1e-12
         if method == "newton":
-            return NewtonSolver(ftol=t)
+            return NewtonSolver(ftol=t, certify_end=False)  # as in a run (Equilibrator)
         if method == "fire":
             return FIRESolver(ftol=t, maxsteps=200000)
         if method == "md":

@@ -300,7 +300,7 @@ def section_newton(net0, netxy, quick):
     for name, start, kw in cases:
         sc = scene_for(kw["beta"], 0, n_target=kw["n_target"], factor=kw["factor"],
                        boundary=kw.get("boundary", "periodic-x"))
-        rec = Recorder(NewtonSolver(ftol=1e-12))
+        rec = Recorder(NewtonSolver(ftol=1e-12, certify_end=False))  # as in a run
         tr = protocol_loop(start, sc, rec, keep_frames=True)
         r = rec.records
         final = tr.snapshots[max(tr.snapshots)][1]
@@ -387,7 +387,7 @@ def section_linear(net0, quick):
     for f in factors:
         sc = scene_for(1e4, 0, n_target=100, factor=f)
         sc["run"]["snapshots"] = names
-        tr = protocol_loop(net0, sc, SolverEq(NewtonSolver(ftol=1e-12)), keep_frames=True)
+        tr = protocol_loop(net0, sc, SolverEq(NewtonSolver(ftol=1e-12, certify_end=False)), keep_frames=True)
         le = LinearElasticNetwork(tr.frames[0][2])
         for nm in names:
             if nm not in tr.snapshots:
@@ -673,7 +673,7 @@ def main(argv=None):
     m0 = default_masses(net0.diam)
     # the MD / FIRE state: one protocol step of the reference run (n = 99 -> 100, beta = 1e4)
     sc = scene_for(1e4, 0, n_target=100)
-    ref = protocol_loop(net0, sc, SolverEq(NewtonSolver(ftol=1e-12)), keep_frames=True)
+    ref = protocol_loop(net0, sc, SolverEq(NewtonSolver(ftol=1e-12, certify_end=False)), keep_frames=True)
     k = ref.snapshots[100][0]
     state = ref.frames[k][2].with_positions(ref.frames[k - 1][2].pos)
     eq_ref, s_ref = ref.frames[k][2], ref.frames[k][3]
