@@ -45,8 +45,9 @@ converged).  That is the default (``certify_end=True``), and exact.
 With ``certify_end=False`` (the run loop unless ``run.certify_every_end`` is
 set, the packing and the benchmarks) the end point is certified only where the
 last factorisation cannot stand for it: when it needed a shift beyond the
-zero-mode floor, or when the local shift of dangling disks covered a compressed bond of a disk that has gained a partner
-since (:meth:`NewtonSolver._floppy_hid_nothing`).  The second condition was
+zero-mode floor, or when the local shift of dangling disks covered a compressed
+bond of a disk that has gained a partner since
+(:meth:`NewtonSolver._floppy_hid_nothing`).  The second condition was
 missing until the sixteenth session: four disks in a periodic box, two
 compressed bonded pairs, are all dangling at the start, where the local shift
 covers their compressed bonds; Newton closes them into a compressed straight
