@@ -328,16 +328,20 @@ def test_a_reused_solver_takes_a_network_of_another_size():
 
 @pytest.mark.parametrize("options", [{}, {"krylov": False}, {"krylov": False, "chord": False}])
 def test_every_newton_variant_certifies_its_end_point(options):
-    """Three overlapping disks in a small periodic box: the end point is a saddle (two
-    eigenvalues of -1.09).  The chord path (``krylov=False``) used to skip the certificate and
-    report it converged."""
+    """Three overlapping disks on a line in a small periodic box: without negative-curvature
+    steps the end point is a saddle (two eigenvalues of -1.09).  The chord path
+    (``krylov=False``) used to skip the certificate and report it converged.  With them (the
+    default) Newton leaves the line and ends where no disks overlap (energy 0), a minimum."""
     from agf_net import Box, Network
 
     net = Network(np.array([[0.5, 1.1], [1.2, 1.1], [1.9, 1.1]]), np.ones(3), np.zeros((0, 2), int),
                   Box([2.2, 2.2]))
-    res = relax(net, **options)
+    res = relax(net, negative_curvature=False, project_overlaps=False, **options)
     assert not res.converged and "not a minimum" in res.message
     assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -1.0
+    if HAVE_CHOLMOD:
+        escaped = relax(net, **options)
+        assert escaped.converged and escaped.energy == 0.0 and escaped.stats["negative_curvature_steps"] >= 1
 
 
 def test_which_covered_dangling_disks_need_a_certificate():
@@ -382,3 +386,86 @@ def test_a_mirror_symmetric_start_needs_the_default_end_point_certificate():
     assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -0.05
     cheap = make_solver("newton", certify_end=False).minimize(net)
     assert cheap.stats["end_covered"] and cheap.stats["unshifted_last"]
+
+
+def _nearly_collinear_network(case):
+    """Random networks of a geometry fuzz (disks on a line, 1e-6 noise across it) on which
+    Newton crept through its 100 iterations before the seventeenth session: nearly coincident
+    disks (pairs overlapping by more than half) and compressed chains that must buckle."""
+    from agf_net import Box, Network
+
+    if case == "coincident":  # 9 disks; disks 1 and 2 are 0.0064 apart, 7 and 8 0.15
+        pos = [[0.172430626967059, 1.9999993182253564], [1.6699270863318505, 2.0000009735815887],
+               [1.6763136653847615, 1.9999990445614224], [2.5017078564804627, 2.0000003339905708],
+               [2.7655856101164003, 1.9999999618698159], [4.176793736485711, 2.000001643576839],
+               [6.512967008728055, 2.0000001394085816], [7.116188409153837, 1.9999981228756794],
+               [7.269763371738488, 1.999999577337311]]
+        diam = [1.1, 1.1, 1.1, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+        bonds = [[1, 2], [1, 3], [2, 3], [3, 4], [6, 7], [6, 8], [7, 8]]
+        box = Box([8.752576667181096, 10.0], [True, False])
+    else:  # 7 disks, periodic x
+        pos = [[0.5925035055152056, 2.000000423880573], [0.7601174566141435, 2.0000003101678083],
+               [1.5492163066384756, 1.9999996398999544], [4.60282598018284, 1.9999974301085632],
+               [5.247439351357479, 1.999999964878665], [5.3173903319096585, 2.000000476835956],
+               [6.567838198726573, 2.000000526167845]]
+        diam = [1.0, 1.0, 1.0, 1.0, 1.1, 1.0, 1.1]
+        bonds = [[0, 1], [0, 2], [1, 2], [3, 4], [3, 5], [4, 5]]
+        box = Box([8.347979608164119, 10.0], [True, False])
+    return Network(np.array(pos), np.array(diam), np.array(bonds), box)
+
+
+@pytest.mark.skipif(not HAVE_CHOLMOD, reason="the negative-curvature direction comes from CHOLMOD's LDL^T")
+@pytest.mark.parametrize("case", ["coincident", "chains"])
+def test_strongly_indefinite_starts_converge_to_a_minimum(case):
+    """Projected pairs and negative-curvature steps: a certified minimum in a few dozen
+    iterations (independently: brute-force forces and a finite-difference Hessian), where the
+    shift ladder alone (both off) crept: to the iteration cap ("coincident") or through 77
+    iterations and 144 factorisations ("chains")."""
+    net = _nearly_collinear_network(case)
+    assert len(mech.deep_overlaps(net.pos, net, mech.PairList(net))) >= 1
+    res = NewtonSolver(ftol=1e-12).minimize(net)
+    assert res.converged and res.stats["certified"], res.message
+    assert res.iterations <= 30
+    assert res.stats["projected_steps"] >= 1 and res.stats["negative_curvature_steps"] >= 1
+    end = res.network
+    assert np.abs(brute_force_mechanics(end)[1]).max() <= 1.01e-12
+    # the Hessian by central differences of the brute-force forces (error ~1e-9): no negative
+    # eigenvalue (the starts' Hessians have -0.2 to -280)
+    h, x = 1e-6, end.pos.ravel()
+    cols = []
+    for k in range(x.size):
+        e = np.zeros_like(x)
+        e[k] = h
+        fp = brute_force_mechanics(end.with_positions((x + e).reshape(-1, 2)))[1].ravel()
+        fm = brute_force_mechanics(end.with_positions((x - e).reshape(-1, 2)))[1].ravel()
+        cols.append(-(fp - fm) / (2 * h))
+    hess = np.array(cols)
+    assert np.linalg.eigvalsh(0.5 * (hess + hess.T))[0] > -1e-6
+    old = NewtonSolver(ftol=1e-12, negative_curvature=False, project_overlaps=False).minimize(net)
+    assert (not old.converged and "no convergence in 100" in old.message) or old.iterations > 60
+    assert old.stats["projected_steps"] == old.stats["negative_curvature_steps"] == 0
+
+
+@pytest.mark.skipif(not HAVE_CHOLMOD, reason="CHOLMOD's simplicial LDL^T")
+def test_negative_curvature_direction_of_a_failed_factorisation():
+    """x = P^T L^-T e_k of the most negative pivot d_k has x^T A x = d_k < 0; there is none
+    after a successful factorisation, nor with the SciPy backend."""
+    import scipy.sparse as sp
+    from agf_net.solvers.linalg import NotPositiveDefinite, SPDSolver
+
+    rng = np.random.default_rng(3)
+    m = rng.normal(size=(12, 12))
+    full = m + m.T  # indefinite
+    A = sp.csc_matrix(np.tril(full))
+    s = SPDSolver("cholmod")
+    with pytest.raises(NotPositiveDefinite):
+        s.factorize(A, key=1)
+    x = s.negative_curvature()
+    assert x is not None and x @ full @ x < 0
+    assert x @ full @ x == pytest.approx(s.last_min_pivot, rel=1e-10)
+    s.factorize(sp.csc_matrix(np.tril(full + 20 * np.eye(12))), key=1)
+    assert s.negative_curvature() is None
+    sc = SPDSolver("scipy")
+    with pytest.raises(NotPositiveDefinite):
+        sc.factorize(sp.csc_matrix(full), key=1)
+    assert sc.last_min_pivot < 0 and sc.negative_curvature() is None

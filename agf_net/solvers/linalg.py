@@ -100,14 +100,33 @@ class SPDSolver:
         except RuntimeError as exc:  # exactly singular
             self._factor = None
             raise NotPositiveDefinite(str(exc)) from None
-        piv = lu.U.diagonal()
+        piv = lu.U.diagonal()  # symmetric mode, diagonal pivots: the signs give the inertia
         if not np.all(np.isfinite(piv)) or np.any(piv <= 0):
             self._factor = None
-            raise NotPositiveDefinite("a pivot is not positive")
+            self.last_min_pivot = float(np.min(piv)) if np.all(np.isfinite(piv)) else -np.inf
+            raise NotPositiveDefinite(f"pivot {float(np.min(piv)):.3e} is not positive")
         self._factor = lu
         self._key = key
         self._valid = True
         self.n_analyze += 1
+
+    def negative_curvature(self) -> np.ndarray | None:
+        """A direction ``x`` with ``x^T A x = d_k < 0``, from the last failed factorisation of ``A``.
+
+        Simplicial CHOLMOD computes ``P A P^T = L D L^T`` also for an indefinite ``A``; for the
+        most negative pivot ``d_k``, ``x = P^T L^-T e_k`` has ``x^T A x = d_k``.  None when
+        there is no such factorisation (the last one succeeded, supernodal, SciPy backend).
+        Valid only until the next :meth:`factorize`.
+        """
+        piv = self.last_min_pivot
+        if not (self.backend == "cholmod" and self._simplicial and self._factor is not None
+                and piv is not None and np.isfinite(piv)):
+            return None
+        d = self._factor.D()
+        e = np.zeros(len(d))
+        e[int(np.argmin(d))] = 1.0
+        x = self._factor.apply_Pt(self._factor.solve_Lt(e, use_LDLt_decomposition=True))
+        return x if np.all(np.isfinite(x)) else None
 
     @property
     def key(self):

@@ -46,6 +46,7 @@ class OneStepSolver(NewtonSolver):
         if kw.get("maxiter", 1) != 1:
             raise InputError(f"method 'linear' takes exactly one step: maxiter = {kw['maxiter']} does not apply")
         kw.pop("maxiter", None)
+        kw.setdefault("negative_curvature", False)  # the linear response is the Newton step itself
         super().__init__(ftol=ftol, maxiter=1, backend=backend, chord=False, **kw)
 
     def minimize(self, net: Network) -> MinimizeResult:

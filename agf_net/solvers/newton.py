@@ -15,6 +15,35 @@ directions, compressed bonds), the solver shifts it, ``H + mu I``, escalating
 shift is recorded in ``stats["shifts"]``.  Tethered networks have no zero
 modes: nothing is pinned.
 
+Strongly indefinite states
+--------------------------
+A global shift large enough for a strongly indefinite Hessian shrinks every step
+to a gradient step of length ``|g| / shift``, and near a saddle the shifted
+steps leave it only slowly.  Two measures take over there (both on by default,
+``negative_curvature`` and ``project_overlaps``; off in the packing, whose
+protocol was measured without them, and in the one-step linear response):
+
+* pairs that overlap by more than half (:func:`agf_net.mechanics.deep_overlaps`,
+  e.g. nearly coincident disks, transverse stiffness ``V'/r`` of -100 and below)
+  enter the shifted factorisations with ``|V'/r|`` (a per-pair projection; all
+  other pairs exact), counted in ``stats["projected_steps"]``;
+* when even the shift guessed from the most negative LDL^T pivot fails (a step
+  that needed three failed factorisations, or two in each of two consecutive
+  shifted steps), the step gets a part along the direction of negative curvature of that
+  pivot, ``P^T L^-T e_k`` (:meth:`SPDSolver.negative_curvature`, CHOLMOD's
+  simplicial LDL^T), refined by two inverse iterations with the shifted
+  factorisation, pointing downhill; counted in ``stats["negative_curvature_steps"]``.
+
+Mild indefiniteness (the first shifted factorisation succeeds), as after a
+constriction in a run, is left to the shift alone, and the model's runs and
+constriction sequences are bit-identical with and without the two measures
+(``validation/ab_versions.py``).  On 3000 random networks of 3-11 disks
+(collinear, nearly collinear, random and lattice-like starts; seeds 0 and 1 of
+the fuzz in ``validation/performance_history.md``, seventeenth session) they
+turn 46 "no convergence in 100 Newton iterations" into 6 and 610 saddles (exactly
+collinear chains that stay collinear) into 98, with 43 % fewer factorisations
+in all; every converged end point passes an independent brute-force check.
+
 Reusing factorisations (inexact Newton)
 ---------------------------------------
 A factorisation is the dominant cost of an iteration.  After the first
@@ -95,6 +124,8 @@ EPS = np.finfo(float).eps
 
 ZERO_MODE_SHIFT = 1e-10  # relative diagonal floor of every factorisation (with floppy_shift)
 FLOPPY_SHIFT = 1e-8  # local shift of dangling disks, relative to the bond stiffness eps/d^2 ~ 1
+NEGATIVE_CURVATURE_AFTER = 3  # failed factorisations in one step before it gets a negative-curvature part
+INVERSE_ITERATIONS = 2  # refinement of that direction with the shifted factorisation
 CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force (1/d, d the small diameter)
 
 
@@ -216,7 +247,8 @@ class NewtonSolver:
                  floppy_shift: bool = True, krylov: bool = True,
                  krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
                  refresh_ratio: float = 0.03, refresh_cg: int = 3, certify_start: bool = True,
-                 certify_end: bool = True):
+                 certify_end: bool = True, negative_curvature: bool = True,
+                 project_overlaps: bool = True):
         self.ftol = float(ftol)
         self.floppy_shift = bool(floppy_shift)
         self.krylov = bool(krylov)
@@ -227,6 +259,8 @@ class NewtonSolver:
         self.refresh_cg = int(refresh_cg)
         self.certify_start = bool(certify_start)
         self.certify_end = bool(certify_end)
+        self.negative_curvature = bool(negative_curvature)
+        self.project_overlaps = bool(project_overlaps)
         self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
         self._assembled_floppy = None  # floppy_diagonal of the last assembled Hessian
@@ -251,6 +285,8 @@ class NewtonSolver:
                                    "contact_margin": self.contact_margin, "shift_floor": self.shift_floor})
         self.warm_start = True
         self._last_shifted = False
+        self._projected = False  # the last factorisation was of the pair-projected matrix
+        self._hard = False  # the last shifted step of this minimisation needed two escalations
         self.chord_ratio = float(chord_ratio)
 
     @property
@@ -289,13 +325,15 @@ class NewtonSolver:
         self._pinned = (plist.epoch, (2 * p, 2 * p + 1))
         return self._pinned[1]
 
-    def _hessian(self, pos, net, plist, fixed):
+    def _hessian(self, pos, net, plist, fixed, project: bool = False):
         """Assemble H on a pattern of bonds + non-bonded contacts seen so far.
 
         The pattern (and CHOLMOD's symbolic analysis) changes only when a new
         non-bonded contact appears, not when the candidate list is rebuilt.
+        ``project`` assembles the pair-projected matrix instead (see
+        :meth:`_newton_step`), on the same pattern.
         """
-        K = mech.pair_stiffness(pos, net, plist)
+        K = mech.pair_stiffness(pos, net, plist, project=project)
         on = mech._geometry(pos, net, plist)[3]
         pat = self._pattern
         asm = self._assembler
@@ -493,8 +531,10 @@ class NewtonSolver:
         history = [fmax]
         stats = {"shifts": [], "line_search_backtracks": 0, "pinned_dofs": list(fixed),
                  "unshifted_last": None, "pair_list_rebuilds": 0, "chord_steps": 0,
-                 "krylov_steps": 0, "krylov_iterations": 0, "krylov_failures": 0, "refreshes": 0}
+                 "krylov_steps": 0, "krylov_iterations": 0, "krylov_failures": 0, "refreshes": 0,
+                 "projected_steps": 0, "negative_curvature_steps": 0}
         nfac0 = self.linear.n_factor
+        self._hard = False
         message = ""
         it = 0
         floor = self.shift_floor
@@ -550,7 +590,12 @@ class NewtonSolver:
                 if H is None or not self.krylov or self._assembled_at is not pos:
                     H, pat = self._hessian(pos, net, plist, fixed)
                 g = -F.ravel()[pat.keep]
-                step, shift = self._newton_step(H, g, pat, shift, stats)
+
+                def projected(pos=pos):
+                    if not self.project_overlaps or not len(mech.deep_overlaps(pos, net, plist)):
+                        return None
+                    return self._hessian(pos, net, plist, fixed, project=True)[0]
+                step, shift = self._newton_step(H, g, pat, shift, stats, projected)
                 if step is None:
                     message = "could not find a descent direction (Hessian shift escalation exhausted)"
                     break
@@ -608,7 +653,7 @@ class NewtonSolver:
                 reuse = self.chord and alpha == 1.0
             else:
                 reuse = self.chord and alpha == 1.0 and contraction < self.chord_ratio and shift <= floor
-            self._last_shifted = shift > 0
+            self._last_shifted = shift > 0 or self._projected
             shift = max(floor, 0.1 * shift)  # relax the shift after success
             if shift < 1e-14:
                 shift = floor
@@ -639,7 +684,25 @@ class NewtonSolver:
     def _initial_shift(H) -> float:
         return 1e-8 * float(np.max(np.abs(H.diagonal()))) + 1e-12
 
-    def _newton_step(self, H, g, pat, shift, stats):
+    def _with_negative_curvature(self, p, g, d, stats):
+        """``p + d``, ``d`` a direction of negative curvature refined by inverse iteration with
+        the current (shifted, positive definite) factorisation, pointing downhill, scaled to
+        a largest disk displacement of ``max(|p|, max_step / 5)`` (``|p|``: the largest of ``p``)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            for _ in range(INVERSE_ITERATIONS):
+                d = self.linear.solve(d)
+                d /= np.max(np.abs(d))
+        if not np.all(np.isfinite(d)):
+            return p
+        gd = float(g @ d)
+        if gd > 0 or (gd == 0 and d[int(np.argmax(np.abs(d)))] < 0):
+            d = -d
+        pm = math.sqrt(mech.max_norm2(p.reshape(-1, 2)))  # pinning removes whole disks: pairs stay aligned
+        dm = math.sqrt(mech.max_norm2(d.reshape(-1, 2)))
+        stats["negative_curvature_steps"] += 1
+        return p + d * (max(pm, 0.2 * self.max_step) / dm)
+
+    def _newton_step(self, H, g, pat, shift, stats, projected=None):
         """Solve ``(H + shift I) p = -g`` with shift escalation; return (p, shift).
 
         With ``floppy_shift`` the factorised matrix always carries at least
@@ -649,22 +712,54 @@ class NewtonSolver:
         ``1e-10 / lambda_min`` in the stiff directions.  ``unshifted_last``
         means that no escalation beyond that floor was needed, i.e. the Hessian
         has no eigenvalue below ``-ZERO_MODE_SHIFT * max|H_ii|``.
+
+        Pairs that overlap by more than half (:func:`agf_net.mechanics.deep_overlaps`, e.g.
+        nearly coincident disks) have a transverse stiffness ``V'/r`` of -100 and below.  A
+        global shift large enough for that would shrink every step to a gradient step of
+        length ``|g| / shift``: Newton then crept for its 100 iterations where FIRE converged
+        (``validation/fuzz_newton.py``).  When the Hessian is
+        not positive definite and such pairs exist, ``projected()`` gives the matrix with
+        their ``V'/r`` replaced by ``|V'/r|`` (all other pairs exact), and the escalation
+        goes on with that matrix.  Such steps are counted in ``stats["projected_steps"]``;
+        the next iteration starts again from the exact Hessian.
         """
         key = self._pattern_id
         base = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal()))) if self.floppy_shift else 0.0
         start = shift
+        self._projected = False
+        stats.setdefault("projected_steps", 0)
+        stats.setdefault("negative_curvature_steps", 0)
+        negdir = None
+        nfail = 0
         for _ in range(30):
             try:
                 used = max(shift, base)
                 self.linear.factorize(H, key, used)
                 p = self.linear.solve(-g)
                 if np.all(np.isfinite(p)) and float(g @ p) < 0:
-                    stats["unshifted_last"] = shift == 0.0 if not self.floppy_shift else shift <= start and start <= base
+                    stats["unshifted_last"] = (not self._projected and (
+                        shift == 0.0 if not self.floppy_shift else shift <= start and start <= base))
                     stats["last_shift"] = used
+                    stats["projected_steps"] += self._projected
+                    hard = nfail >= 2  # even the pivot's guess of the shift failed
+                    if negdir is not None and (nfail >= NEGATIVE_CURVATURE_AFTER or (hard and self._hard)):
+                        p = self._with_negative_curvature(p, g, negdir, stats)
+                    self._hard = hard
                     return p, shift
                 why = "not a descent direction"
             except NotPositiveDefinite:
                 why = "not positive definite"
+                if negdir is None and self.negative_curvature:
+                    negdir = self.linear.negative_curvature()
+            nfail += 1
+            Hp = projected() if projected is not None else None
+            projected = None  # once per call
+            if Hp is not None:
+                H, shift, self._projected = Hp, start, True  # the same ladder, on the projected matrix
+                base = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal()))) if self.floppy_shift else 0.0
+                stats["shifts"].append({"shift": max(shift, base), "why": why + ": pairs overlapping by "
+                                        "more than half projected"})
+                continue
             guess = 0.0
             pivot = self.linear.last_min_pivot
             if self.pivot_shift and pivot is not None and np.isfinite(pivot):
