@@ -37,12 +37,13 @@ protocol was measured without them, and in the one-step linear response):
 Mild indefiniteness (the first shifted factorisation succeeds), as after a
 constriction in a run, is left to the shift alone, and the model's runs and
 constriction sequences are bit-identical with and without the two measures
-(``validation/ab_versions.py``).  On 3000 random networks of 3-11 disks
-(collinear, nearly collinear, random and lattice-like starts; seeds 0 and 1 of
-the fuzz in ``validation/performance_history.md``, seventeenth session) they
-turn 46 "no convergence in 100 Newton iterations" into 6 and 610 saddles (exactly
-collinear chains that stay collinear) into 98, with 43 % fewer factorisations
-in all; every converged end point passes an independent brute-force check.
+(``validation/ab_versions.py``).  On 2987 random networks of 3-11 disks
+(collinear, nearly collinear, random and lattice-like starts;
+``validation/fuzz_newton.md``) they turn 46 "no convergence in 100 Newton
+iterations" into 4 and 610 saddles (exactly collinear chains that stay on their
+line) into 100, with 46 % fewer factorisations in all (also 13-20 % fewer on the
+random and lattice-like starts, whose outcomes do not change); every end point
+reported converged passes an independent brute-force check, with and without.
 
 Reusing factorisations (inexact Newton)
 ---------------------------------------
