@@ -219,19 +219,12 @@ def max_norm2(v: np.ndarray) -> float:
     return float((s[:, 0] + s[:, 1]).max())
 
 
-def pair_stiffness(pos, net: Network, plist: PairList, project: bool = False):
-    """2x2 stiffness blocks ``K_p = V'' n n^T + (V'/r)(I - n n^T)`` (P, 2, 2), zero where off.
-
-    With ``project`` the transverse stiffness of the pairs in :func:`deep_overlaps` is replaced
-    by its absolute value, ``|V'/r|`` (the per-pair projection of modified Newton, applied only
-    where the negative transverse stiffness exceeds the pair's radial stiffness ``V''``).
-    """
+def pair_stiffness(pos, net: Network, plist: PairList):
+    """2x2 stiffness blocks ``K_p = V'' n n^T + (V'/r)(I - n n^T)`` (P, 2, 2), zero where off."""
     dr, r, dij, on = _geometry(pos, net, plist)
     t = _pair_coefficient(pos, net, plist)  # V'/r, zero where off
-    d2e = _curvature(net, plist)
-    if project:
-        t = np.where(t < -d2e, -t, t)
     K = np.empty((len(r), 2, 2))
+    d2e = _curvature(net, plist)
     with np.errstate(divide="ignore", invalid="ignore"):
         a = np.where(on, (d2e - t) / (r * r), 0.0)  # (V'' - V'/r) / r^2, zero where off
     dx, dy = dr[:, 0], dr[:, 1]
@@ -241,17 +234,6 @@ def pair_stiffness(pos, net: Network, plist: PairList, project: bool = False):
     K[:, 1, 0] = kxy
     K[:, 1, 1] = a * dy ** 2 + t
     return K
-
-
-def deep_overlaps(pos, net: Network, plist: PairList) -> np.ndarray:
-    """Indices of the interacting pairs with ``V'/r < -V''``: overlapping by more than half of
-    ``d_ij`` (``r < d_ij / 2`` for the harmonic law), e.g. nearly coincident disks.
-
-    Their transverse stiffness ``V'/r`` (about ``-1/(d_ij r)`` as ``r -> 0``) is a negative
-    curvature larger than any radial stiffness of the network.
-    """
-    t = _pair_coefficient(pos, net, plist)
-    return np.flatnonzero(t < -_curvature(net, plist))
 
 
 class HessianPattern:

@@ -347,7 +347,7 @@ def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int =
 # that behaviour so that a seed still gives the same packing, bit for bit.
 _NEWTON_LEGACY = {"floppy_shift": False, "krylov": False, "contact_margin": 0.15,
                   "certify_end": False,  # the packing certifies its own end state
-                  "negative_curvature": False, "project_overlaps": False}
+                  "negative_curvature": False}
 
 STAGED_FROM = 5000  # method="auto" uses the large-N path (method="staged") from this many disks on
 

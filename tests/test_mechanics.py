@@ -267,22 +267,3 @@ def test_sparse_kernels_match_scipy(monkeypatch, compiled):
     full = low + sp.tril(low, -1).T
     np.testing.assert_allclose(spkernels.lower_symmetric_matvec(low)(x), full @ x, rtol=1e-13, atol=1e-13)
 
-
-@pytest.mark.parametrize("r, deep", [(0.4, True), (0.6, False), (1.05, False)])
-def test_pair_projection_flips_only_pairs_overlapping_by_more_than_half(r, deep):
-    """Two bonded unit disks along x at distance r: the exact block is diag(V'', V'/r) with
-    V'' = 1 and V'/r = (r - 1)/r; below r = 1/2 the transverse stiffness is below -V'' and the
-    projected block has |V'/r| instead (by hand), elsewhere the two are the same bits."""
-    net = Network(np.array([[1.0, 2.0], [1.0 + r, 2.0]]), np.ones(2), np.array([[0, 1]]),
-                  Box([5.0, 10.0], [True, False]))
-    plist = mech.PairList(net)
-    exact = mech.pair_stiffness(net.pos, net, plist)[0]
-    proj = mech.pair_stiffness(net.pos, net, plist, project=True)[0]
-    t = (r - 1.0) / r
-    np.testing.assert_allclose(exact, np.diag([1.0, t]), atol=1e-15)
-    assert list(mech.deep_overlaps(net.pos, net, plist)) == ([0] if deep else [])
-    if deep:
-        np.testing.assert_allclose(proj, np.diag([1.0, -t]), atol=1e-15)
-        assert np.linalg.eigvalsh(proj)[0] > 0
-    else:
-        assert proj.tobytes() == exact.tobytes()

@@ -336,7 +336,7 @@ def test_every_newton_variant_certifies_its_end_point(options):
 
     net = Network(np.array([[0.5, 1.1], [1.2, 1.1], [1.9, 1.1]]), np.ones(3), np.zeros((0, 2), int),
                   Box([2.2, 2.2]))
-    res = relax(net, negative_curvature=False, project_overlaps=False, **options)
+    res = relax(net, negative_curvature=False, **options)
     assert not res.converged and "not a minimum" in res.message
     assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -1.0
     if HAVE_CHOLMOD:
@@ -417,16 +417,14 @@ def _nearly_collinear_network(case):
 @pytest.mark.skipif(not HAVE_CHOLMOD, reason="the negative-curvature direction comes from CHOLMOD's LDL^T")
 @pytest.mark.parametrize("case", ["coincident", "chains"])
 def test_strongly_indefinite_starts_converge_to_a_minimum(case):
-    """Projected pairs and negative-curvature steps: a certified minimum in a few dozen
-    iterations (independently: brute-force forces and a finite-difference Hessian), where the
-    shift ladder alone (both off) crept: to the iteration cap ("coincident") or through 77
-    iterations and 144 factorisations ("chains")."""
+    """Negative-curvature steps: a certified minimum (independently: brute-force forces and a
+    finite-difference Hessian), where the shift ladder alone (``negative_curvature=False``)
+    crept: to the iteration cap ("coincident") or through 77 iterations and 144
+    factorisations ("chains")."""
     net = _nearly_collinear_network(case)
-    assert len(mech.deep_overlaps(net.pos, net, mech.PairList(net))) >= 1
     res = NewtonSolver(ftol=1e-12).minimize(net)
     assert res.converged and res.stats["certified"], res.message
-    assert res.iterations <= 30
-    assert res.stats["projected_steps"] >= 1 and res.stats["negative_curvature_steps"] >= 1
+    assert res.stats["negative_curvature_steps"] >= 1
     end = res.network
     assert np.abs(brute_force_mechanics(end)[1]).max() <= 1.01e-12
     # the Hessian by central differences of the brute-force forces (error ~1e-9): no negative
@@ -441,9 +439,10 @@ def test_strongly_indefinite_starts_converge_to_a_minimum(case):
         cols.append(-(fp - fm) / (2 * h))
     hess = np.array(cols)
     assert np.linalg.eigvalsh(0.5 * (hess + hess.T))[0] > -1e-6
-    old = NewtonSolver(ftol=1e-12, negative_curvature=False, project_overlaps=False).minimize(net)
+    old = NewtonSolver(ftol=1e-12, negative_curvature=False).minimize(net)
+    assert old.stats["negative_curvature_steps"] == 0
     assert (not old.converged and "no convergence in 100" in old.message) or old.iterations > 60
-    assert old.stats["projected_steps"] == old.stats["negative_curvature_steps"] == 0
+    assert res.iterations < old.iterations
 
 
 @pytest.mark.skipif(not HAVE_CHOLMOD, reason="CHOLMOD's simplicial LDL^T")
@@ -468,4 +467,4 @@ def test_negative_curvature_direction_of_a_failed_factorisation():
     sc = SPDSolver("scipy")
     with pytest.raises(NotPositiveDefinite):
         sc.factorize(sp.csc_matrix(full), key=1)
-    assert sc.last_min_pivot < 0 and sc.negative_curvature() is None
+    assert sc.negative_curvature() is None

@@ -1,28 +1,34 @@
-"""Robustness of the Newton solver on small random networks, with and without its measures for
-strongly indefinite states (``negative_curvature``, ``project_overlaps``).
+"""Robustness of the Newton solver on random networks, with and without its negative-curvature
+steps in strongly indefinite states (``NewtonSolver(negative_curvature=...)``).
 
-Each trial draws 3-11 disks (diameters 1 or 1.1) in a periodic-x box, periodic or free in y,
-in one of four geometries, bonds pairs with ``r <= c d_ij`` (``c`` uniform in [1, 1.4]) and
-relaxes the network with ``NewtonSolver(ftol=1e-12)`` twice: with the defaults ("on") and with
-both measures off ("off", the solver as it was before the seventeenth session; on the model's
-runs the two are bit-identical, ``validation/ab_versions.py``).  The geometries:
+Each small trial draws 3-11 disks (diameters 1 or 1.1) in a periodic-x box, periodic or free in
+y, in one of four geometries, bonds pairs with ``r <= c d_ij`` (``c`` uniform in [1, 1.4]) and
+relaxes the network with ``NewtonSolver(ftol=1e-12)`` twice: with the defaults ("on") and
+without negative-curvature steps ("off", the solver as it was before the seventeenth session;
+on the model's runs the two are bit-identical, ``validation/ab_versions.py``).  The geometries:
 
 * ``collinear``: disks on a line along x (exactly; a compressed chain that stays on its line
   ends at a saddle);
 * ``near-collinear``: the same with N(0, 1e-6) noise across the line (nearly coincident disks
   and compressed chains that must buckle: where Newton used to creep);
 * ``random``: uniform in a strip of height 2.5;
-* ``lattice``: a 4-column square lattice of spacing 0.95 with N(0, 0.05) noise.
+* ``lattice``: a 4-column square lattice of spacing 0.95 with N(0, 0.05) noise;
+
+and, ``--large`` trials per seed, ``overlapping-256``: 256 disks (half of diameter 1.1) at
+uniform random positions in a square box of packing fraction uniform in [0.7, 1], periodic in
+x, in y on every other trial, bonded at ``r <= 1.1 d_ij`` (``maxiter=300``): relaxations of
+random, heavily overlapping starts as a user may hand to ``agf-net relax``.
 
 Every end point reported converged is checked independently: forces and the dense Hessian by a
 brute-force loop over all pairs and their periodic images (``check``); a converged end point
 with ``max|F| > 1.01e-12`` or an eigenvalue below ``-1e-8 max|lambda|`` is a wrong answer.
 Starts that ``build_bonds`` or ``Network`` reject (coincident disks) are skipped.
 
-    .venv/bin/python validation/fuzz_newton.py [--seeds 0,1] [--trials 1500]
+    .venv/bin/python validation/fuzz_newton.py [--seeds 0,1] [--trials 1500] [--large 20]
 
 Prints a table and writes ``validation/fuzz_newton.md`` and ``validation/fuzz_newton.csv``
-(one row per seed, geometry and configuration).  About 3 minutes per 1500 trials.
+(one row per seed, geometry and configuration).  About 3 minutes per 1500 small trials and
+30 s per 20 large ones.
 """
 from __future__ import annotations
 
@@ -41,8 +47,8 @@ sys.path.insert(0, str(HERE.parent))
 from agf_net import Box, InputError, Network, build_bonds  # noqa: E402
 from agf_net.solvers.newton import NewtonSolver  # noqa: E402
 
-KINDS = ("collinear", "near-collinear", "random", "lattice")
-CONFIGS = {"on": {}, "off": {"negative_curvature": False, "project_overlaps": False}}
+KINDS = ("collinear", "near-collinear", "random", "lattice", "overlapping-256")
+CONFIGS = {"on": {}, "off": {"negative_curvature": False}}
 
 
 def starts(seed: int, trials: int):
@@ -66,6 +72,18 @@ def starts(seed: int, trials: int):
         diam = rng.choice([1.0, 1.1, 1.0], n) if rng.random() < 0.7 else np.ones(n)
         box = Box([L, 4.0 if per[1] else 10.0], per)
         yield trial, KINDS[kind], np.c_[x, y], diam, box, float(rng.uniform(1.0, 1.4))
+
+
+def large_starts(seed: int, trials: int, n: int = 256):
+    """Yield ``(trial, kind, pos, diam, box, cutoff)`` of random overlapping starts of ``n``
+    disks, from ``default_rng([seed, n])``."""
+    rng = np.random.default_rng([seed, n])
+    diam = np.where(np.arange(n) % 2, 1.0, 1.1)
+    for trial in range(trials):
+        phi = rng.uniform(0.7, 1.0)
+        L = float(np.sqrt(np.pi / 4 * (diam ** 2).sum() / phi))
+        pos = rng.random((n, 2)) * L
+        yield trial, KINDS[4], pos, diam, Box([L, L], [True, bool(trial % 2)]), 1.1
 
 
 def check(net: Network):
@@ -106,13 +124,16 @@ def outcome(res) -> str:
     return "other failure"
 
 
-def run(seeds, trials):
+def run(seeds, trials, large):
+    import itertools
+
     from tqdm import tqdm
 
     rows = defaultdict(lambda: {"trials": 0, "outcomes": Counter(), "iterations": 0,
                                 "factorizations": 0, "wrong": 0})
     for seed in seeds:
-        for trial, kind, pos, diam, box, cut in tqdm(starts(seed, trials), total=trials,
+        every = itertools.chain(starts(seed, trials), large_starts(seed, large))
+        for trial, kind, pos, diam, box, cut in tqdm(every, total=trials + large,
                                                      desc=f"seed {seed}", disable=None):
             try:
                 net = Network(pos, diam, build_bonds(pos, diam, box, cutoff=cut), box)
@@ -121,7 +142,8 @@ def run(seeds, trials):
             for name, options in CONFIGS.items():
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    res = NewtonSolver(ftol=1e-12, **options).minimize(net)
+                    maxiter = 300 if kind == KINDS[4] else 100
+                    res = NewtonSolver(ftol=1e-12, maxiter=maxiter, **options).minimize(net)
                 row = rows[(seed, kind, name)]
                 row["trials"] += 1
                 row["outcomes"][outcome(res)] += 1
@@ -138,6 +160,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="0,1")
     ap.add_argument("--trials", type=int, default=1500)
+    ap.add_argument("--large", type=int, default=20)
     ap.add_argument("--csv", default=str(HERE / "fuzz_newton.csv"))
     ap.add_argument("--md", default=str(HERE / "fuzz_newton.md"))
     args = ap.parse_args(argv)
@@ -146,10 +169,10 @@ def main(argv=None) -> int:
     except ValueError:
         print(f"error: --seeds must be comma-separated integers, got {args.seeds!r}", file=sys.stderr)
         return 2
-    if args.trials < 1:
-        print("error: --trials must be at least 1", file=sys.stderr)
+    if args.trials < 1 or args.large < 0:
+        print("error: --trials must be at least 1 and --large at least 0", file=sys.stderr)
         return 2
-    rows = run(seeds, args.trials)
+    rows = run(seeds, args.trials, args.large)
     cols = ["seed", "geometry", "config", "trials", "converged", "saddle", "iteration cap",
             "other failure", "iterations", "factorizations", "wrong"]
     table = []
@@ -165,11 +188,11 @@ def main(argv=None) -> int:
         w = csv.writer(fh)
         w.writerow(cols)
         w.writerows(table)
-    lines = [f"# Newton on small random networks (`validation/fuzz_newton.py --seeds {args.seeds} "
-             f"--trials {args.trials}`)", "",
-             "Counts of end states; `on` is the default solver, `off` the solver without its measures "
-             "for strongly indefinite states (`negative_curvature=False, project_overlaps=False`). "
-             "`wrong`: end points reported converged that fail the brute-force check.", "",
+    lines = [f"# Newton on random networks (`validation/fuzz_newton.py --seeds {args.seeds} "
+             f"--trials {args.trials} --large {args.large}`)", "",
+             "Counts of end states; `on` is the default solver, `off` the solver without "
+             "negative-curvature steps (`negative_curvature=False`). `wrong`: end points reported "
+             "converged that fail the brute-force check.", "",
              "| " + " | ".join(cols) + " |", "|" + " --- |" * len(cols)]
     lines += ["| " + " | ".join(str(x) for x in t) + " |" for t in table]
     lines += ["", "| config | " + " | ".join(cols[3:]) + " |", "|" + " --- |" * (len(cols) - 2)]

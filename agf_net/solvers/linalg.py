@@ -100,11 +100,10 @@ class SPDSolver:
         except RuntimeError as exc:  # exactly singular
             self._factor = None
             raise NotPositiveDefinite(str(exc)) from None
-        piv = lu.U.diagonal()  # symmetric mode, diagonal pivots: the signs give the inertia
+        piv = lu.U.diagonal()
         if not np.all(np.isfinite(piv)) or np.any(piv <= 0):
             self._factor = None
-            self.last_min_pivot = float(np.min(piv)) if np.all(np.isfinite(piv)) else -np.inf
-            raise NotPositiveDefinite(f"pivot {float(np.min(piv)):.3e} is not positive")
+            raise NotPositiveDefinite("a pivot is not positive")
         self._factor = lu
         self._key = key
         self._valid = True

@@ -19,31 +19,30 @@ Strongly indefinite states
 --------------------------
 A global shift large enough for a strongly indefinite Hessian shrinks every step
 to a gradient step of length ``|g| / shift``, and near a saddle the shifted
-steps leave it only slowly.  Two measures take over there (both on by default,
-``negative_curvature`` and ``project_overlaps``; off in the packing, whose
-protocol was measured without them, and in the one-step linear response):
-
-* pairs that overlap by more than half (:func:`agf_net.mechanics.deep_overlaps`,
-  e.g. nearly coincident disks, transverse stiffness ``V'/r`` of -100 and below)
-  enter the shifted factorisations with ``|V'/r|`` (a per-pair projection; all
-  other pairs exact), counted in ``stats["projected_steps"]``;
-* when even the shift guessed from the most negative LDL^T pivot fails (a step
-  that needed three failed factorisations, or two in each of two consecutive
-  shifted steps), the step gets a part along the direction of negative curvature of that
-  pivot, ``P^T L^-T e_k`` (:meth:`SPDSolver.negative_curvature`, CHOLMOD's
-  simplicial LDL^T), refined by two inverse iterations with the shifted
-  factorisation, pointing downhill; counted in ``stats["negative_curvature_steps"]``.
+steps leave it only slowly (e.g. nearly coincident disks, whose transverse
+stiffness ``V'/r`` is -100 and below, or compressed chains that must buckle).
+There, when even the shift guessed from the most negative LDL^T pivot fails (a
+step that needed three failed factorisations, or two in each of two consecutive
+shifted steps), the step gets a part along the direction of negative curvature
+of that pivot, ``P^T L^-T e_k`` (:meth:`SPDSolver.negative_curvature`, CHOLMOD's
+simplicial LDL^T), refined by two inverse iterations with the shifted
+factorisation and pointing downhill; counted in
+``stats["negative_curvature_steps"]``.  ``negative_curvature=False`` turns it
+off (the packing, whose protocol was measured without it, and the one-step
+linear response).
 
 Mild indefiniteness (the first shifted factorisation succeeds), as after a
-constriction in a run, is left to the shift alone, and the model's runs and
-constriction sequences are bit-identical with and without the two measures
-(``validation/ab_versions.py``).  On 2987 random networks of 3-11 disks
-(collinear, nearly collinear, random and lattice-like starts;
-``validation/fuzz_newton.md``) they turn 46 "no convergence in 100 Newton
-iterations" into 4 and 610 saddles (exactly collinear chains that stay on their
-line) into 100, with 46 % fewer factorisations in all (also 13-20 % fewer on the
-random and lattice-like starts, whose outcomes do not change); every end point
-reported converged passes an independent brute-force check, with and without.
+constriction in a run, is left to the shift alone: the model's runs and
+constriction sequences are bit-identical with and without it
+(``validation/ab_versions.py``).  Measured in ``validation/fuzz_newton.md``:
+on 2987 networks of 3-11 disks (collinear, nearly collinear, random and
+lattice-like starts) it turns 46 "no convergence in 100 Newton iterations" into
+19 and 610 saddles (exactly collinear chains that stay on their line) into 65,
+with 26 % fewer factorisations (10-20 % fewer also on the random and
+lattice-like starts, whose outcomes do not change); on 40 random, heavily
+overlapping starts of 256 disks it changes little (32 instead of 31 converge
+within 300 iterations, 3 % fewer factorisations).  Every end point reported
+converged passes an independent brute-force check, with and without.
 
 Reusing factorisations (inexact Newton)
 ---------------------------------------
@@ -248,8 +247,7 @@ class NewtonSolver:
                  floppy_shift: bool = True, krylov: bool = True,
                  krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
                  refresh_ratio: float = 0.03, refresh_cg: int = 3, certify_start: bool = True,
-                 certify_end: bool = True, negative_curvature: bool = True,
-                 project_overlaps: bool = True):
+                 certify_end: bool = True, negative_curvature: bool = True):
         self.ftol = float(ftol)
         self.floppy_shift = bool(floppy_shift)
         self.krylov = bool(krylov)
@@ -261,7 +259,6 @@ class NewtonSolver:
         self.certify_start = bool(certify_start)
         self.certify_end = bool(certify_end)
         self.negative_curvature = bool(negative_curvature)
-        self.project_overlaps = bool(project_overlaps)
         self.pivot_shift = bool(floppy_shift)  # size the first shift by the LDL^T pivots (not legacy)
         self._factor_fixed = None
         self._assembled_floppy = None  # floppy_diagonal of the last assembled Hessian
@@ -286,7 +283,6 @@ class NewtonSolver:
                                    "contact_margin": self.contact_margin, "shift_floor": self.shift_floor})
         self.warm_start = True
         self._last_shifted = False
-        self._projected = False  # the last factorisation was of the pair-projected matrix
         self._hard = False  # the last shifted step of this minimisation needed two escalations
         self.chord_ratio = float(chord_ratio)
 
@@ -326,15 +322,13 @@ class NewtonSolver:
         self._pinned = (plist.epoch, (2 * p, 2 * p + 1))
         return self._pinned[1]
 
-    def _hessian(self, pos, net, plist, fixed, project: bool = False):
+    def _hessian(self, pos, net, plist, fixed):
         """Assemble H on a pattern of bonds + non-bonded contacts seen so far.
 
         The pattern (and CHOLMOD's symbolic analysis) changes only when a new
         non-bonded contact appears, not when the candidate list is rebuilt.
-        ``project`` assembles the pair-projected matrix instead (see
-        :meth:`_newton_step`), on the same pattern.
         """
-        K = mech.pair_stiffness(pos, net, plist, project=project)
+        K = mech.pair_stiffness(pos, net, plist)
         on = mech._geometry(pos, net, plist)[3]
         pat = self._pattern
         asm = self._assembler
@@ -533,7 +527,7 @@ class NewtonSolver:
         stats = {"shifts": [], "line_search_backtracks": 0, "pinned_dofs": list(fixed),
                  "unshifted_last": None, "pair_list_rebuilds": 0, "chord_steps": 0,
                  "krylov_steps": 0, "krylov_iterations": 0, "krylov_failures": 0, "refreshes": 0,
-                 "projected_steps": 0, "negative_curvature_steps": 0}
+                 "negative_curvature_steps": 0}
         nfac0 = self.linear.n_factor
         self._hard = False
         message = ""
@@ -591,12 +585,7 @@ class NewtonSolver:
                 if H is None or not self.krylov or self._assembled_at is not pos:
                     H, pat = self._hessian(pos, net, plist, fixed)
                 g = -F.ravel()[pat.keep]
-
-                def projected(pos=pos):
-                    if not self.project_overlaps or not len(mech.deep_overlaps(pos, net, plist)):
-                        return None
-                    return self._hessian(pos, net, plist, fixed, project=True)[0]
-                step, shift = self._newton_step(H, g, pat, shift, stats, projected)
+                step, shift = self._newton_step(H, g, pat, shift, stats)
                 if step is None:
                     message = "could not find a descent direction (Hessian shift escalation exhausted)"
                     break
@@ -654,7 +643,7 @@ class NewtonSolver:
                 reuse = self.chord and alpha == 1.0
             else:
                 reuse = self.chord and alpha == 1.0 and contraction < self.chord_ratio and shift <= floor
-            self._last_shifted = shift > 0 or self._projected
+            self._last_shifted = shift > 0
             shift = max(floor, 0.1 * shift)  # relax the shift after success
             if shift < 1e-14:
                 shift = floor
@@ -703,7 +692,7 @@ class NewtonSolver:
         stats["negative_curvature_steps"] += 1
         return p + d * (max(pm, 0.2 * self.max_step) / dm)
 
-    def _newton_step(self, H, g, pat, shift, stats, projected=None):
+    def _newton_step(self, H, g, pat, shift, stats):
         """Solve ``(H + shift I) p = -g`` with shift escalation; return (p, shift).
 
         With ``floppy_shift`` the factorised matrix always carries at least
@@ -714,21 +703,12 @@ class NewtonSolver:
         means that no escalation beyond that floor was needed, i.e. the Hessian
         has no eigenvalue below ``-ZERO_MODE_SHIFT * max|H_ii|``.
 
-        Pairs that overlap by more than half (:func:`agf_net.mechanics.deep_overlaps`, e.g.
-        nearly coincident disks) have a transverse stiffness ``V'/r`` of -100 and below.  A
-        global shift large enough for that would shrink every step to a gradient step of
-        length ``|g| / shift``: Newton then crept for its 100 iterations where FIRE converged
-        (``validation/fuzz_newton.py``).  When the Hessian is
-        not positive definite and such pairs exist, ``projected()`` gives the matrix with
-        their ``V'/r`` replaced by ``|V'/r|`` (all other pairs exact), and the escalation
-        goes on with that matrix.  Such steps are counted in ``stats["projected_steps"]``;
-        the next iteration starts again from the exact Hessian.
+        Strongly indefinite steps also get a part along a direction of negative curvature
+        (:meth:`_with_negative_curvature`; module docstring, "Strongly indefinite states").
         """
         key = self._pattern_id
         base = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal()))) if self.floppy_shift else 0.0
         start = shift
-        self._projected = False
-        stats.setdefault("projected_steps", 0)
         stats.setdefault("negative_curvature_steps", 0)
         negdir = None
         nfail = 0
@@ -738,10 +718,8 @@ class NewtonSolver:
                 self.linear.factorize(H, key, used)
                 p = self.linear.solve(-g)
                 if np.all(np.isfinite(p)) and float(g @ p) < 0:
-                    stats["unshifted_last"] = (not self._projected and (
-                        shift == 0.0 if not self.floppy_shift else shift <= start and start <= base))
+                    stats["unshifted_last"] = shift == 0.0 if not self.floppy_shift else shift <= start and start <= base
                     stats["last_shift"] = used
-                    stats["projected_steps"] += self._projected
                     hard = nfail >= 2  # even the pivot's guess of the shift failed
                     if negdir is not None and (nfail >= NEGATIVE_CURVATURE_AFTER or (hard and self._hard)):
                         p = self._with_negative_curvature(p, g, negdir, stats)
@@ -753,14 +731,6 @@ class NewtonSolver:
                 if negdir is None and self.negative_curvature:
                     negdir = self.linear.negative_curvature()
             nfail += 1
-            Hp = projected() if projected is not None else None
-            projected = None  # once per call
-            if Hp is not None:
-                H, shift, self._projected = Hp, start, True  # the same ladder, on the projected matrix
-                base = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal()))) if self.floppy_shift else 0.0
-                stats["shifts"].append({"shift": max(shift, base), "why": why + ": pairs overlapping by "
-                                        "more than half projected"})
-                continue
             guess = 0.0
             pivot = self.linear.last_min_pivot
             if self.pivot_shift and pivot is not None and np.isfinite(pivot):
