@@ -150,12 +150,13 @@ def test_tethered_network_newton_without_pinning_and_positive_definite(built):
     res2 = relax(c, ftol=1e-12)
     assert res2.converged and res2.max_force <= 1e-12
     assert res2.stats["pinned_dofs"] == [] and res2.stats["shifts"] == []
+    v0 = np.random.default_rng(0).random(2 * net.n)  # ARPACK's own start depends on earlier calls
     for state in (res.network, res2.network):
         H = mech.hessian(state).tocsc()
-        low = spla.eigsh(H, k=2, sigma=-1e-2, which="LM", return_eigenvectors=False)
+        low = spla.eigsh(H, k=2, sigma=-1e-2, which="LM", return_eigenvectors=False, v0=v0)
         assert low.min() > 1e-4  # ~1.3e-3 here; without tethers: 5 zero modes
     bare = Network(res.network.pos, res.network.diam, res.network.bonds, res.network.box)
-    low = spla.eigsh(mech.hessian(bare).tocsc(), k=6, sigma=-1e-2, which="LM", return_eigenvectors=False)
+    low = spla.eigsh(mech.hessian(bare).tocsc(), k=6, sigma=-1e-2, which="LM", return_eigenvectors=False, v0=v0)
     assert np.sum(np.abs(low) < 1e-10) == 5  # 2 translations + 3 dangling disks
 
 

@@ -32,18 +32,19 @@ def test_brute_force_check_agrees_with_the_package():
 
 def test_short_run_writes_both_tables(tmp_path, capsys):
     out_csv, out_md = tmp_path / "f.csv", tmp_path / "f.md"
-    assert fuzz_newton.main(["--seeds", "1", "--trials", "40", "--csv", str(out_csv), "--md", str(out_md)]) == 0
+    assert fuzz_newton.main(["--seeds", "1", "--trials", "40", "--large", "1", "--csv", str(out_csv), "--md", str(out_md)]) == 0
     with open(out_csv) as fh:
         rows = list(csv.DictReader(fh))
     assert {r["config"] for r in rows} == {"on", "off"}
     for r in rows:
         outcomes = sum(int(r[k]) for k in ("converged", "saddle", "iteration cap", "other failure"))
         assert outcomes == int(r["trials"]) and r["wrong"] == "0"
-    assert sum(int(r["trials"]) for r in rows if r["config"] == "on") >= 35
+    assert sum(int(r["trials"]) for r in rows if r["config"] == "on") >= 36
+    assert any(r["geometry"] == "overlapping-256" for r in rows)
     assert "| on |" in out_md.read_text() and "| off |" in capsys.readouterr().out
 
 
-@pytest.mark.parametrize("args", [["--seeds", "a"], ["--trials", "0"]])
+@pytest.mark.parametrize("args", [["--seeds", "a"], ["--trials", "0"], ["--large", "-1"]])
 def test_bad_arguments(args, tmp_path, capsys):
     out = tmp_path / "f.csv"
     assert fuzz_newton.main(args + ["--csv", str(out), "--md", str(tmp_path / "f.md")]) == 2
