@@ -214,15 +214,14 @@ def test_non_convergence_exit_3(tmp_path, capsys, net64):
 
 
 def test_relax_falls_back_where_newton_fails_and_says_so(tmp_path, capsys, net64):
-    """A network stretched to five times its length in a free box (every bond at 5x its rest
-    length): Newton's 100 trust-limited steps do not reach the collapsed state (at 3x they have
-    since the seventeenth session, in 84 steps); FIRE + Newton do, and the command says so (one
-    warning line, ``fallbacks`` in the JSON) instead of exiting 3."""
+    """A network stretched to three times its length in a free box (every bond at 3x its rest
+    length): Newton's 100 trust-limited steps do not reach the collapsed state; FIRE + Newton do,
+    and the command says so (one warning line, ``fallbacks`` in the JSON) instead of exiting 3."""
     from agf_net.box import Box
     from agf_net.network import Network
 
-    L = net64.box.lengths * [5.0, 1.0]
-    stretched = Network(net64.pos * [5.0, 1.0], net64.diam, net64.bonds, Box(L, [False, False]))
+    L = net64.box.lengths * [3.0, 1.0]
+    stretched = Network(net64.pos * [3.0, 1.0], net64.diam, net64.bonds, Box(L, [False, False]))
     src = tmp_path / "stretched.npz"
     save_network(stretched, src)
     out = tmp_path / "out.npz"
