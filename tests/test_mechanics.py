@@ -266,4 +266,3 @@ def test_sparse_kernels_match_scipy(monkeypatch, compiled):
     low.sort_indices()
     full = low + sp.tril(low, -1).T
     np.testing.assert_allclose(spkernels.lower_symmetric_matvec(low)(x), full @ x, rtol=1e-13, atol=1e-13)
-
