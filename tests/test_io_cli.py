@@ -327,3 +327,27 @@ def test_relax_fire_progress_bar_on_a_terminal_only(tmp_path, capsys, monkeypatc
     drawn = term.getvalue()
     assert "fire" in drawn and "max|F| = " in drawn and "step" in drawn
     np.testing.assert_array_equal(load_network(tmp_path / "a.npz").pos, load_network(tmp_path / "b.npz").pos)
+
+
+def test_relax_of_a_random_overlapping_start_continues_newton(tmp_path, capsys):
+    """256 disks at random positions (packing fraction 0.8): Newton's 100 iterations are not
+    enough, the fallback's longer Newton is (57 more iterations), and FIRE is not needed."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
+    import fuzz_newton
+    from agf_net import Network, build_bonds
+
+    start = [s for s in fuzz_newton.large_starts(0, 6)][5]
+    _, _, pos, diam, box, cut = start
+    net = Network(pos, diam, build_bonds(pos, diam, box, cutoff=cut), box)
+    src, out = tmp_path / "random.npz", tmp_path / "out.npz"
+    save_network(net, src)
+    code, stdout, err = run_cli(["relax", src, "--out", out], capsys)
+    assert code == 0, err
+    last = json.loads(stdout.strip().splitlines()[-1])
+    (record,) = last["fallbacks"]
+    assert "no convergence in 100 Newton iterations" in record["failure"]
+    assert record["fallback"] == "newton(1000)" and record["fire_steps"] == 0
+    assert 0 < record["continued_iterations"] < 1000 and last["max_force"] <= 1e-12

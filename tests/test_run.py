@@ -383,7 +383,8 @@ def test_fallback_is_used_recorded_and_exact(net64):
     _, F = mech.net_energy_forces(out)
     assert mech.max_force(F) <= 1e-12
     np.testing.assert_allclose(stress, mech.particle_stress(out), atol=1e-13)
-    assert eq.stats()["fallbacks"][0]["fallback"].startswith("fire")
+    record = eq.stats()["fallbacks"][0]
+    assert record["fallback"] == "newton(1000)" and record["fire_steps"] == 0  # the cheap stage did it
 
 
 def test_failed_fallback_raises(net64):
@@ -395,6 +396,9 @@ def test_failed_fallback_raises(net64):
     with pytest.raises(ConvergenceError):
         eq(replace(net64, state=np.zeros(net64.n, np.int8)))
     assert eq.fallbacks and not eq.fallbacks[0]["converged"]
+    record = eq.fallbacks[0]
+    assert record["fallback"] == "newton(1000), then fire(1e-6) + newton"
+    assert record["continued_iterations"] == 1000 and record["fire_steps"] > 0
 
 
 def test_unconverged_packing_is_said_on_one_line_and_recorded(tmp_path, capsys, monkeypatch, packing64):

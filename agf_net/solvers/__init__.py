@@ -91,14 +91,25 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
     return res
 
 
-def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[MinimizeResult, dict]:
-    """The robust alternative where a method failed: FIRE to ``max(ftol, 1e-6)``, then a fresh
-    Newton (500 iterations, trust radius 0.1) to ``ftol``, from the failed end point if it is finite.
+CONTINUE_ITERATIONS = 1000  # Newton iterations of the fallback's first stage
 
-    Costlier than Newton alone (FIRE's hundreds to thousands of force evaluations), so it is
-    used only after a failure, and said: the returned record (method, failure, residual, steps,
-    converged, seconds) is what callers report.  The result may still be unconverged.
-    ``progress``: FIRE's observer (see :class:`FIRESolver`).
+
+def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[MinimizeResult, dict]:
+    """The robust alternative where a method failed, the cheaper stage first.
+
+    1. Newton from the failed end point (if it is finite, else from ``net``) for up to
+       ``CONTINUE_ITERATIONS`` iterations: enough where Newton only ran out of iterations or
+       another method stopped short.  Random, heavily overlapping starts of 256 disks
+       (``validation/bench_fallback.py``): 16 of 20 need more than Newton's default 100
+       iterations; all 16 converge within 600 more, in 2.4 s altogether, where FIRE + Newton
+       took 79 s (FIRE's 400 to 100,000 steps), to the same energies in 14 of the 16.
+    2. Only if that fails: FIRE to ``max(ftol, 1e-6)``, then a fresh Newton (500 iterations,
+       trust radius 0.1) to ``ftol``, from the failed end point (as in step 1).
+
+    Costlier than the method alone, so used only after a failure, and said: the returned
+    record (method, failure, residual, the stages tried, their steps, converged, seconds) is
+    what callers report.  The result may still be unconverged.  ``progress``: FIRE's
+    observer (see :class:`FIRESolver`).
     """
     import time
 
@@ -106,13 +117,17 @@ def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[M
 
     t0 = time.perf_counter()
     start = failed.network if np.isfinite(failed.max_force) else net
-    fire = FIRESolver(ftol=max(ftol, 1e-6), progress=progress).minimize(start)
-    base = fire.network if np.isfinite(fire.max_force) else net
-    res = NewtonSolver(ftol=ftol, maxiter=500, max_step=0.1).minimize(base)
+    res = NewtonSolver(ftol=ftol, maxiter=CONTINUE_ITERATIONS).minimize(start)
     record = {"method": failed.method, "failure": failed.message, "residual": float(failed.max_force),
-              "fallback": "fire(1e-6) + newton", "fire_steps": fire.iterations,
-              "newton_iterations": res.iterations, "converged": bool(res.converged),
-              "seconds": time.perf_counter() - t0}
+              "fallback": f"newton({CONTINUE_ITERATIONS})", "continued_iterations": res.iterations,
+              "fire_steps": 0, "newton_iterations": 0}
+    if not res.converged:
+        fire = FIRESolver(ftol=max(ftol, 1e-6), progress=progress).minimize(start)
+        base = fire.network if np.isfinite(fire.max_force) else net
+        res = NewtonSolver(ftol=ftol, maxiter=500, max_step=0.1).minimize(base)
+        record.update({"fallback": record["fallback"] + ", then fire(1e-6) + newton",
+                       "fire_steps": fire.iterations, "newton_iterations": res.iterations})
+    record.update({"converged": bool(res.converged), "seconds": time.perf_counter() - t0})
     if res.converged:
         res.message += " (after fallback)"
     return res, record
