@@ -131,12 +131,20 @@ def _step_progress(method: str):
         return
     from tqdm import tqdm
 
-    # mininterval 0: the observer is called only every PROGRESS_EVERY steps, so every call redraws
-    with tqdm(desc=method, unit="step", disable=None, leave=False, mininterval=0.0) as bar:
-        def progress(step, fmax):
-            bar.set_postfix_str(f"max|F| = {fmax:.2e}", refresh=False)
-            bar.update(step - bar.n)
+    bar = None  # made at the first report, so that no idle bar shows while other work runs first
+
+    def progress(step, fmax):
+        nonlocal bar
+        if bar is None:
+            # mininterval 0: the observer is called only every PROGRESS_EVERY steps: every call redraws
+            bar = tqdm(desc=method, unit="step", disable=None, leave=False, mininterval=0.0)
+        bar.set_postfix_str(f"max|F| = {fmax:.2e}", refresh=False)
+        bar.update(step - bar.n)
+    try:
         yield progress
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -161,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="convergence when max_i |F_i| <= FTOL (default 1e-12)")
     r.add_argument("--no-fallback", dest="fallback", action="store_false",
                    help="fail (exit 3) when an exact method does not converge, instead of trying "
-                        "a longer Newton and then FIRE + Newton (said on stderr and recorded in the "
+                        "Newton continued while it progresses and then FIRE + Newton (said on stderr and recorded in the "
                         "JSON's 'fallbacks')")
     r.set_defaults(func=cmd_relax)
     for name, register in _EXTRA_COMMANDS:

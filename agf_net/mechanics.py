@@ -410,7 +410,7 @@ class PatternAssembler:
         order = np.argsort(keys, kind="stable")
         at = np.minimum(np.searchsorted(keys[order], self.pattern_keys), max(len(keys) - 1, 0))
         found = (keys[order][at] == self.pattern_keys) if len(keys) else np.zeros(len(at), bool)
-        src = np.where(found, order[at], 0)  # list pair of each pattern pair
+        src = np.where(found, order[at], 0) if len(keys) else np.zeros(len(at), np.int64)  # list pair of each
         self.covers = np.zeros(len(keys), dtype=bool)
         self.covers[src[found]] = True
         self.uncovered = np.flatnonzero(~self.covers)  # list pairs without a slot (all non-bonded)
@@ -423,6 +423,8 @@ class PatternAssembler:
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """The pattern's matrix (written in place) from the list's blocks ``K`` (P, 2, 2)."""
+        if not len(K):  # an empty pair list (disks moved apart): the matrix's one dummy pair is 0
+            K = np.zeros((1, 2, 2))
         data = csr_matvec(self._M, K.reshape(-1))
         if diag_extra is not None:
             data[self._extra_dst] += np.take(diag_extra, self._extra_src)

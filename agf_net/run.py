@@ -262,7 +262,8 @@ class Equilibrator:
         return res.network, stress
 
     def _fallback(self, net: Network, failed):
-        """A robust alternative when the primary method fails: FIRE to 1e-6, then a fresh Newton.
+        """A robust alternative when the primary method fails (:func:`agf_net.solvers.fallback`:
+        Newton continued while it progresses, else FIRE to 1e-6 and a fresh Newton).
 
         Recorded in ``fallbacks`` (and so in the run's summary).  The caller still
         refuses the state unless it converged to ``ftol``.
@@ -271,7 +272,7 @@ class Equilibrator:
 
         res, record = fallback(net, failed, self.ftol)
         self.fallbacks.append({"equilibrium": self.count, **record})
-        self.iterations += record["fire_steps"] + res.iterations
+        self.iterations += record["continued_iterations"] + record["fire_steps"] + record["newton_iterations"]
         return res
 
     def _certified(self, solver, res) -> bool:

@@ -11,7 +11,7 @@ import bench_fallback  # noqa: E402
 def test_nothing_to_compare_writes_nothing(tmp_path, capsys):
     out = tmp_path / "f.csv"
     # the first large start of seed 0 converges within Newton's 100 iterations
-    assert bench_fallback.main(["--starts", "1", "--out", str(out)]) == 0
+    assert bench_fallback.main(["--starts", "1", "--no-compressed", "--out", str(out)]) == 0
     assert "nothing to compare" in capsys.readouterr().out and not out.exists()
 
 

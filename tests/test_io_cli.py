@@ -331,7 +331,7 @@ def test_relax_fire_progress_bar_on_a_terminal_only(tmp_path, capsys, monkeypatc
 
 def test_relax_of_a_random_overlapping_start_continues_newton(tmp_path, capsys):
     """256 disks at random positions (packing fraction 0.8): Newton's 100 iterations are not
-    enough, the fallback's longer Newton is (57 more iterations), and FIRE is not needed."""
+    enough, the fallback's continued Newton is (57 more iterations), and FIRE is not needed."""
     import sys
     from pathlib import Path
 
@@ -349,5 +349,5 @@ def test_relax_of_a_random_overlapping_start_continues_newton(tmp_path, capsys):
     last = json.loads(stdout.strip().splitlines()[-1])
     (record,) = last["fallbacks"]
     assert "no convergence in 100 Newton iterations" in record["failure"]
-    assert record["fallback"] == "newton(1000)" and record["fire_steps"] == 0
+    assert record["fallback"] == "newton continued" and record["fire_steps"] == 0
     assert 0 < record["continued_iterations"] < 1000 and last["max_force"] <= 1e-12

@@ -468,3 +468,17 @@ def test_negative_curvature_direction_of_a_failed_factorisation():
     with pytest.raises(NotPositiveDefinite):
         sc.factorize(sp.csc_matrix(full), key=1)
     assert sc.negative_curvature() is None
+
+
+def test_a_pair_list_that_empties_during_the_minimisation():
+    """Two overlapping disks, no bonds, one tethered 2.5 away (found by a helper): the tether
+    pulls it beyond the list's skin, the candidate list becomes empty, and the Hessian's
+    assembly used to fail with an IndexError; now an equilibrium at the tether's anchor."""
+    from agf_net import Box, Network
+
+    net = Network([[1.0, 2.0], [1.5, 2.0]], [1.0, 1.0], np.zeros((0, 2), int), Box([10.0, 10.0], [True, False]),
+                  tether_anchor=[[1.0, 2.0], [4.0, 2.0]], tether_k=[0.0, 0.5])
+    for options in ({}, {"negative_curvature": False}):
+        res = relax(net, ftol=1e-12, **options)
+        assert res.converged and res.energy == pytest.approx(0.0, abs=1e-24)
+        assert np.linalg.norm(res.network.pos[1] - [4.0, 2.0]) < 1e-11

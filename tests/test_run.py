@@ -384,7 +384,8 @@ def test_fallback_is_used_recorded_and_exact(net64):
     assert mech.max_force(F) <= 1e-12
     np.testing.assert_allclose(stress, mech.particle_stress(out), atol=1e-13)
     record = eq.stats()["fallbacks"][0]
-    assert record["fallback"] == "newton(1000)" and record["fire_steps"] == 0  # the cheap stage did it
+    assert record["fallback"] == "newton continued" and record["fire_steps"] == 0  # the cheap stage did it
+    assert eq.iterations == 1 + record["continued_iterations"]
 
 
 def test_failed_fallback_raises(net64):
@@ -397,8 +398,10 @@ def test_failed_fallback_raises(net64):
         eq(replace(net64, state=np.zeros(net64.n, np.int8)))
     assert eq.fallbacks and not eq.fallbacks[0]["converged"]
     record = eq.fallbacks[0]
-    assert record["fallback"] == "newton(1000), then fire(1e-6) + newton"
-    assert record["continued_iterations"] == 1000 and record["fire_steps"] > 0
+    # Newton continues while its blocks of 50 iterations halve max|F|: here until round-off
+    assert record["fallback"] == "newton continued, then fire(1e-6) + newton"
+    assert 0 < record["continued_iterations"] < 1000 and record["fire_steps"] > 0
+    assert eq.iterations == 1 + record["continued_iterations"] + record["fire_steps"] + record["newton_iterations"]
 
 
 def test_unconverged_packing_is_said_on_one_line_and_recorded(tmp_path, capsys, monkeypatch, packing64):

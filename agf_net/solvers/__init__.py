@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numbers
 
+import numpy as np
+
 from ..blas import single_threaded
 from ..errors import ConvergenceError, InputError
 from .fire import FIRESolver
@@ -91,41 +93,66 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
     return res
 
 
-CONTINUE_ITERATIONS = 1000  # Newton iterations of the fallback's first stage
+CONTINUE_ITERATIONS = 1000  # Newton iterations of the fallback's first stage, at most
+CONTINUE_BLOCK = 50  # ... in blocks, each of which must halve max|F|
+
+
+def _progressing(history, block: int = CONTINUE_BLOCK) -> bool:
+    """Did the last ``block`` steps of a residual history at least halve it?"""
+    return len(history) <= block or history[-1] <= 0.5 * history[-1 - block]
+
+
+def _continue_newton(start, failed: MinimizeResult, ftol: float):
+    """The fallback's first stage: Newton from ``start`` in blocks of ``CONTINUE_BLOCK``
+    iterations while each block halves max|F| (the failed Newton's own last block too), at most
+    ``CONTINUE_ITERATIONS`` in all.  Returns ``(result or None, iterations)``."""
+    if failed.method == "newton" and not _progressing(failed.history):
+        return None, 0
+    solver = NewtonSolver(ftol=ftol, maxiter=CONTINUE_BLOCK)
+    res, done = None, 0
+    cur = start
+    while done < CONTINUE_ITERATIONS:
+        res = solver.minimize(cur)
+        done += res.iterations
+        if res.converged or not np.isfinite(res.max_force) or not _progressing(res.history):
+            break
+        cur = res.network
+    return res, done
 
 
 def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[MinimizeResult, dict]:
     """The robust alternative where a method failed, the cheaper stage first.
 
-    1. Newton from the failed end point (if it is finite, else from ``net``) for up to
-       ``CONTINUE_ITERATIONS`` iterations: enough where Newton only ran out of iterations or
-       another method stopped short.  Random, heavily overlapping starts of 256 disks
-       (``validation/bench_fallback.py``): 16 of 20 need more than Newton's default 100
-       iterations; all 16 converge within 600 more, in 2.4 s altogether, where FIRE + Newton
-       took 79 s (FIRE's 400 to 100,000 steps), to the same energies in 14 of the 16.
-    2. Only if that fails: FIRE to ``max(ftol, 1e-6)``, then a fresh Newton (500 iterations,
-       trust radius 0.1) to ``ftol``, from the failed end point (as in step 1).
+    1. Newton from the failed end point (if it is finite, else from ``net``), continued while
+       it makes progress: in blocks of ``CONTINUE_BLOCK`` (50) iterations, each of which must
+       halve max|F| (and so must the failed Newton's last 50), at most ``CONTINUE_ITERATIONS``
+       (1000).  Random, heavily overlapping starts of 256 disks (``validation/bench_fallback.py``):
+       16 of 20 need more than Newton's default 100 iterations, and Newton keeps converging
+       there, 33x sooner than FIRE + Newton.  In compressed jammed packings (diameters grown
+       1.3-1.4x) Newton creeps instead (max|F| flat for 300 iterations) and FIRE is quicker:
+       the progress rule leaves those to stage 2 at once.
+    2. Unless stage 1 converged: FIRE to ``max(ftol, 1e-6)``, then a fresh Newton (500
+       iterations, trust radius 0.1) to ``ftol``, from the failed end point (as in step 1).
 
     Costlier than the method alone, so used only after a failure, and said: the returned
-    record (method, failure, residual, the stages tried, their steps, converged, seconds) is
-    what callers report.  The result may still be unconverged.  ``progress``: FIRE's
-    observer (see :class:`FIRESolver`).
+    record (method, failure, residual, the stages, their iterations and steps, converged,
+    seconds) is what callers report.  The result may still be unconverged.  ``progress``:
+    FIRE's observer (see :class:`FIRESolver`).
     """
     import time
 
-    import numpy as np
-
     t0 = time.perf_counter()
     start = failed.network if np.isfinite(failed.max_force) else net
-    res = NewtonSolver(ftol=ftol, maxiter=CONTINUE_ITERATIONS).minimize(start)
+    res, continued = _continue_newton(start, failed, ftol)
     record = {"method": failed.method, "failure": failed.message, "residual": float(failed.max_force),
-              "fallback": f"newton({CONTINUE_ITERATIONS})", "continued_iterations": res.iterations,
+              "fallback": "newton continued", "continued_iterations": continued,
               "fire_steps": 0, "newton_iterations": 0}
-    if not res.converged:
+    if res is None or not res.converged:
         fire = FIRESolver(ftol=max(ftol, 1e-6), progress=progress).minimize(start)
         base = fire.network if np.isfinite(fire.max_force) else net
         res = NewtonSolver(ftol=ftol, maxiter=500, max_step=0.1).minimize(base)
-        record.update({"fallback": record["fallback"] + ", then fire(1e-6) + newton",
+        stages = "fire(1e-6) + newton"
+        record.update({"fallback": f"newton continued, then {stages}" if continued else stages,
                        "fire_steps": fire.iterations, "newton_iterations": res.iterations})
     record.update({"converged": bool(res.converged), "seconds": time.perf_counter() - t0})
     if res.converged:
