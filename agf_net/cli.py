@@ -169,8 +169,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="convergence when max_i |F_i| <= FTOL (default 1e-12)")
     r.add_argument("--no-fallback", dest="fallback", action="store_false",
                    help="fail (exit 3) when an exact method does not converge, instead of trying "
-                        "Newton continued while it progresses and then FIRE + Newton (said on stderr and recorded in the "
-                        "JSON's 'fallbacks')")
+                        "Newton continued while it progresses and then FIRE + Newton (said on "
+                        "stderr and recorded in the JSON's 'fallbacks')")
     r.set_defaults(func=cmd_relax)
     for name, register in _EXTRA_COMMANDS:
         register(sub)

@@ -435,3 +435,18 @@ def test_certificate_allows_the_curvature_of_a_residual_near_a_mechanism(monkeyp
     assert f < 1e-12 and min_eig(straight) < -0.1
     res = MinimizeResult(straight, E, f, 1, True, "converged", [f], "md", {})
     assert not NewtonSolver().certify(res)
+
+
+def test_fallback_from_a_stationary_saddle_does_not_loop():
+    """Newton from a certified saddle takes no step; the fallback's first stage must stop there
+    (it looped for ever when a block that ended early still counted as progress)."""
+    from agf_net.solvers import _continue_newton, fallback
+
+    net = compressed_ring()
+    at_saddle = relax(net, method="fire")
+    assert not at_saddle.converged and "saddle" in at_saddle.message
+    res, done = _continue_newton(at_saddle.network, at_saddle, 1e-12)
+    assert done == 0 and not res.converged and "not a minimum" in res.message
+    out, record = fallback(net, at_saddle, 1e-12)
+    assert record["continued_iterations"] == 0 and record["fallback"] == "fire(1e-6) + newton"
+    assert not out.converged and not record["converged"]

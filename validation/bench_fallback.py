@@ -12,8 +12,8 @@ Two sets of starts, each relaxed first by ``NewtonSolver()`` (the default 100 it
 
 The two ways:
 
-* ``continued``: the fallback's first stage (``_continue_newton``: Newton in blocks of 50
-  iterations while each halves max|F|, at most 1000; it may decline at once);
+* ``continued``: the fallback's first stage (``_continue_newton``: Newton in blocks of 100
+  iterations while each lowers max|F| by 20 %, at most 1000; it may decline at once);
 * ``fire_newton``: its second stage alone, FIRE to 1e-6 and Newton (500 iterations, trust
   radius 0.1), the fallback before the seventeenth session.
 

@@ -94,18 +94,19 @@ def relax(net, method: str = "newton", ftol: float = 1e-12, raise_on_failure: bo
 
 
 CONTINUE_ITERATIONS = 1000  # Newton iterations of the fallback's first stage, at most
-CONTINUE_BLOCK = 50  # ... in blocks, each of which must halve max|F|
+CONTINUE_BLOCK = 100  # ... in blocks, each of which must lower max|F| by CONTINUE_GAIN
+CONTINUE_GAIN = 0.8
 
 
 def _progressing(history, block: int = CONTINUE_BLOCK) -> bool:
-    """Did the last ``block`` steps of a residual history at least halve it?"""
-    return len(history) <= block or history[-1] <= 0.5 * history[-1 - block]
+    """Did the last ``block`` steps of a residual history lower it to ``CONTINUE_GAIN`` or less?"""
+    return len(history) <= block or history[-1] <= CONTINUE_GAIN * history[-1 - block]
 
 
 def _continue_newton(start, failed: MinimizeResult, ftol: float):
     """The fallback's first stage: Newton from ``start`` in blocks of ``CONTINUE_BLOCK``
-    iterations while each block halves max|F| (the failed Newton's own last block too), at most
-    ``CONTINUE_ITERATIONS`` in all.  Returns ``(result or None, iterations)``."""
+    iterations while each block lowers max|F| by 20 % or more (the failed Newton's own last
+    block too), at most ``CONTINUE_ITERATIONS`` in all.  Returns ``(result or None, iterations)``."""
     if failed.method == "newton" and not _progressing(failed.history):
         return None, 0
     solver = NewtonSolver(ftol=ftol, maxiter=CONTINUE_BLOCK)
@@ -114,7 +115,9 @@ def _continue_newton(start, failed: MinimizeResult, ftol: float):
     while done < CONTINUE_ITERATIONS:
         res = solver.minimize(cur)
         done += res.iterations
-        if res.converged or not np.isfinite(res.max_force) or not _progressing(res.history):
+        # go on only from a block that ran out of iterations while progressing (not from a
+        # saddle, a failed line search or a stationary start, which end a block early)
+        if res.converged or res.iterations < CONTINUE_BLOCK or not _progressing(res.history):
             break
         cur = res.network
     return res, done
@@ -124,13 +127,16 @@ def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[M
     """The robust alternative where a method failed, the cheaper stage first.
 
     1. Newton from the failed end point (if it is finite, else from ``net``), continued while
-       it makes progress: in blocks of ``CONTINUE_BLOCK`` (50) iterations, each of which must
-       halve max|F| (and so must the failed Newton's last 50), at most ``CONTINUE_ITERATIONS``
-       (1000).  Random, heavily overlapping starts of 256 disks (``validation/bench_fallback.py``):
-       16 of 20 need more than Newton's default 100 iterations, and Newton keeps converging
-       there, 33x sooner than FIRE + Newton.  In compressed jammed packings (diameters grown
-       1.3-1.4x) Newton creeps instead (max|F| flat for 300 iterations) and FIRE is quicker:
-       the progress rule leaves those to stage 2 at once.
+       it makes progress: in blocks of ``CONTINUE_BLOCK`` (100) iterations, each of which must
+       lower max|F| by 20 % or more (and so must the failed Newton's last 100), at most
+       ``CONTINUE_ITERATIONS`` (1000).  Measured (``validation/bench_fallback.py``): of 20
+       random, heavily overlapping starts of 256 disks, 16 need more than Newton's default
+       100 iterations, and continuing Newton converges all 16, 35x quicker than FIRE + Newton
+       (2.2 s against 75 s); in jammed packings of 2048 disks with diameters grown 1.3-1.4x
+       Newton creeps (max|F| flat for 300 iterations) and FIRE is quicker: the rule hands over
+       to stage 2 at once where the failed run made no progress, and after one block where it
+       was slow (2.9x FIRE's time there).  Blocks of 50 that must halve max|F| never cost more
+       than FIRE but gave up on 5 of the 16 random starts (1.4x quicker than FIRE, not 35x).
     2. Unless stage 1 converged: FIRE to ``max(ftol, 1e-6)``, then a fresh Newton (500
        iterations, trust radius 0.1) to ``ftol``, from the failed end point (as in step 1).
 
