@@ -410,7 +410,8 @@ class PatternAssembler:
         order = np.argsort(keys, kind="stable")
         at = np.minimum(np.searchsorted(keys[order], self.pattern_keys), max(len(keys) - 1, 0))
         found = (keys[order][at] == self.pattern_keys) if len(keys) else np.zeros(len(at), bool)
-        src = np.where(found, order[at], 0) if len(keys) else np.zeros(len(at), np.int64)  # list pair of each
+        # list pair of each pattern pair (none at all when the list is empty)
+        src = np.where(found, order[at], 0) if len(keys) else np.zeros(len(at), np.int64)
         self.covers = np.zeros(len(keys), dtype=bool)
         self.covers[src[found]] = True
         self.uncovered = np.flatnonzero(~self.covers)  # list pairs without a slot (all non-bonded)

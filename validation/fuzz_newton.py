@@ -27,7 +27,7 @@ Starts that ``build_bonds`` or ``Network`` reject (coincident disks) are skipped
     .venv/bin/python validation/fuzz_newton.py [--seeds 0,1] [--trials 1500] [--large 20]
 
 Prints a table and writes ``validation/fuzz_newton.md`` and ``validation/fuzz_newton.csv``
-(one row per seed, geometry and configuration).  About 3 minutes per 1500 small trials and
+(one row per seed, geometry and configuration).  Under a minute per 1500 small trials and
 30 s per 20 large ones.
 """
 from __future__ import annotations

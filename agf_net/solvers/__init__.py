@@ -132,7 +132,7 @@ def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[M
        ``CONTINUE_ITERATIONS`` (1000).  Measured (``validation/bench_fallback.py``): of 20
        random, heavily overlapping starts of 256 disks, 16 need more than Newton's default
        100 iterations, and continuing Newton converges all 16, 35x quicker than FIRE + Newton
-       (2.2 s against 75 s); in jammed packings of 2048 disks with diameters grown 1.3-1.4x
+       (2.3 s against 81 s); in jammed packings of 2048 disks with diameters grown 1.3-1.4x
        Newton creeps (max|F| flat for 300 iterations) and FIRE is quicker: the rule hands over
        to stage 2 at once where the failed run made no progress, and after one block where it
        was slow (2.9x FIRE's time there).  Blocks of 50 that must halve max|F| never cost more

@@ -32,17 +32,23 @@ off (the packing, whose protocol was measured without it, and the one-step
 linear response).
 
 Mild indefiniteness (the first shifted factorisation succeeds), as after a
-constriction in a run, is left to the shift alone: the model's runs and
-constriction sequences are bit-identical with and without it
-(``validation/ab_versions.py``).  Measured in ``validation/fuzz_newton.md``:
-on 2987 networks of 3-11 disks (collinear, nearly collinear, random and
-lattice-like starts) it turns 46 "no convergence in 100 Newton iterations" into
-19 and 610 saddles (exactly collinear chains that stay on their line) into 65,
-with 26 % fewer factorisations (10-20 % fewer also on the random and
-lattice-like starts, whose outcomes do not change); on 40 random, heavily
-overlapping starts of 256 disks it changes little (32 instead of 31 converge
-within 300 iterations, 3 % fewer factorisations).  Every end point reported
-converged passes an independent brute-force check, with and without.
+constriction in a run, is left to the shift alone: the default run and the
+benchmarks' constriction sequence (factor 0.6) are bit-identical with and
+without it (``validation/ab_versions.py``).  Stronger constrictions can reach
+it: in a run with factor 0.3 (N = 256) a helper saw one such step, which changed
+the last bits of the positions (3.6e-15) and stresses, not the events.
+
+Measured in ``validation/fuzz_newton.md``: on 2987 networks of 3-11 disks
+(collinear, nearly collinear, random and lattice-like starts) it turns 46 "no
+convergence in 100 Newton iterations" into 19 and 610 saddles (exactly
+collinear chains that stay on their line) into 65, with 26 % fewer
+factorisations (10-20 % fewer also on the random and lattice-like starts, whose
+outcomes do not change); on 40 random, heavily overlapping starts of 256 disks
+it changes little (32 instead of 31 converge within 300 iterations, 3 % fewer
+factorisations).  Every end point reported converged passes an independent
+brute-force check, with and without.  It is a heuristic, not a guarantee: a
+helper's fuzz of 6300 more small networks found about 20 where it converges and
+the shift alone does not for each one where the reverse holds.
 
 Reusing factorisations (inexact Newton)
 ---------------------------------------
@@ -676,8 +682,9 @@ class NewtonSolver:
 
     def _with_negative_curvature(self, p, g, d, stats):
         """``p + d``, ``d`` a direction of negative curvature refined by inverse iteration with
-        the current (shifted, positive definite) factorisation, pointing downhill, scaled to
-        a largest disk displacement of ``max(|p|, max_step / 5)`` (``|p|``: the largest of ``p``)."""
+        the current (shifted, positive definite) factorisation, pointing downhill, scaled so
+        that its largest disk displacement is ``max(|p|, max_step / 5)``, ``|p|`` the largest
+        disk displacement of ``p``."""
         with np.errstate(divide="ignore", invalid="ignore"):
             for _ in range(INVERSE_ITERATIONS):
                 d = self.linear.solve(d)
