@@ -33,6 +33,8 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
@@ -51,8 +53,6 @@ def timed(fn):
 
 def starts(args):
     """Yield ``(label, network)`` of both sets of starts."""
-    import numpy as np
-
     from agf_net.packing import jammed_packing
 
     for trial, _, pos, diam, box, cut in fuzz_newton.large_starts(args.seed, args.starts):

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import sys
 import warnings
 from collections import Counter, defaultdict
@@ -125,8 +126,6 @@ def outcome(res) -> str:
 
 
 def run(seeds, trials, large):
-    import itertools
-
     from tqdm import tqdm
 
     rows = defaultdict(lambda: {"trials": 0, "outcomes": Counter(), "iterations": 0,
