@@ -56,7 +56,8 @@ class OneStepSolver(NewtonSolver):
         fixed = self._fixed_dofs(net, pos, plist)
         _, F = mech.energy_forces(pos, net, plist)
         f0 = mech.max_force(F)
-        stats = {"shifts": [], "pinned_dofs": list(fixed), "residual_before": f0, "step_taken": f0 > self.ftol}
+        stats = {"shifts": [], "pinned_dofs": list(fixed), "residual_before": f0, "step_taken": f0 > self.ftol,
+                 "negative_curvature_steps": 0}
         if f0 > self.ftol:
             H, pat = self._hessian(pos, net, plist, fixed)
             g = -F.ravel()[pat.keep]

@@ -716,7 +716,6 @@ class NewtonSolver:
         key = self._pattern_id
         base = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal()))) if self.floppy_shift else 0.0
         start = shift
-        stats.setdefault("negative_curvature_steps", 0)
         negdir = None
         nfail = 0
         for _ in range(30):
