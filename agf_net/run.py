@@ -109,6 +109,7 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
 
         net, info = network_from_source(scene, first_relaxation=pk["first_relaxation"])
     else:
+        advise_large_packing(pk)
         packing = jammed_packing(pk["n"], np.random.default_rng(pk["seed"]), ratio=pk["size_ratio"],
                                  fraction_small=pk["fraction_small"], e_low=pk["energy_window"][0],
                                  e_high=pk["energy_window"][1], progress=progress)
@@ -143,6 +144,29 @@ def check_target(scene: dict, net: Network) -> None:
         also = f" (+{done} already constricted)" if done else ""
         raise TargetError(f"'run.n_target' = {nt} exceeds the {active} active disks{also}", active,
                           "active disks" + also)
+
+
+CERTIFIED_DEFAULT_WINDOW_UP_TO = 5000  # the largest N certified in tests at E/N ~ 1e-14 (about 80 s)
+LARGE_N_WINDOW = (5e-6, 1e-5)  # certified at N = 50,000 in 6-8 min (validation/packing_window.md)
+
+
+def advise_large_packing(pk: dict) -> None:
+    """Say (``UserWarning``), before it starts, that a packing is beyond what was certified.
+
+    At the default window (``E/N ~ 1e-14``) the staged path was certified up to N = 5000; at
+    N = 50,000 it reached the window after about 80 minutes and was never certified there
+    (``validation/packing_large_n.md``), and the run then goes on with the uncertified
+    packing.  Windows from ``5e-7`` up were certified at N = 50,000 in 6-12 minutes, so
+    nothing is said for them.
+    """
+    n, (low, high) = pk["n"], pk["energy_window"]
+    if n > CERTIFIED_DEFAULT_WINDOW_UP_TO and low < 5e-7:
+        warnings.warn(f"a packing of {n} disks in the energy window [{low:g}, {high:g}]: certified in tests "
+                      f"up to {CERTIFIED_DEFAULT_WINDOW_UP_TO} disks (about 80 s); at 50,000 the window was "
+                      f"reached after 80 min and never certified (validation/packing_large_n.md). A higher "
+                      f"window, e.g. "
+                      f"--packing-window {LARGE_N_WINDOW[0]:g},{LARGE_N_WINDOW[1]:g}, is certified at 50,000 "
+                      f"disks in 6-8 min", UserWarning, stacklevel=3)
 
 
 def warn_unconverged_packing(packing) -> None:

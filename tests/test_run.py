@@ -1,5 +1,6 @@
 """The AGF run: scenes, protocol loop, run directory, reproducibility, refused scenes."""
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -606,3 +607,26 @@ def test_run_certify_every_end_reaches_the_solver(monkeypatch):
         with pytest.raises(Stop):
             run.run_protocol(net, scene)
         assert seen[-1] is expected
+
+
+def test_a_packing_beyond_the_certified_sizes_is_said_before_it_starts(monkeypatch):
+    """Above 5000 disks at the default window the packing was never certified (N = 50,000: 80 min,
+    not certified): said once before the packing starts, with the window that is certified."""
+    import agf_net.run as run_mod
+
+    scene = load_scene(None, {"packing": {"n": 6000}})
+    started = []
+
+    def stop(*args, **kwargs):
+        started.append(True)
+        raise KeyboardInterrupt  # the packing itself is not the point here
+
+    monkeypatch.setattr("agf_net.packing.jammed_packing", stop)
+    with pytest.warns(UserWarning, match=r"6000 disks.*--packing-window 5e-06,1e-05") as record:
+        with pytest.raises(KeyboardInterrupt):
+            run_mod.initial_network(scene)
+    assert started and len(record) == 1
+    for quiet in ({"n": 5000}, {"n": 50000, "energy_window": [5e-6, 1e-5]}):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            run_mod.advise_large_packing(load_scene(None, {"packing": quiet})["packing"])
