@@ -343,6 +343,10 @@ def snapshot_name(n: int) -> str:
 class GSDTrajectory:
     """Append one frame per equilibrium to a GSD (HOOMD schema) file.
 
+    In a run: the n = 0 state, then one frame per protocol step that constricted at
+    least one disk (several disks constricted in one step share its frame; ``agf/step``
+    and ``agf/n`` link the frames to the rows of ``events.csv``).
+
     Types are the states (``inactive``, ``active``, ``constricted``); the particle
     stress is logged as ``particles/stress``; the step and n as ``agf/step`` and
     ``agf/n``.  GSD boxes are periodic in every direction: along a free y the box

@@ -78,7 +78,8 @@ def constriction_probability(sigma_active: np.ndarray, beta: float, alpha: float
         return _clipped(P, "activity.stress_scale"), float(stress_scale)
     if probability != "paper":
         raise ValueError(f"unknown probability {probability!r}")
-    smax = float(np.max(np.sign(beta) * sigma_active))
+    # Eq. (8); with beta = 0 (sign 0) exactly 0.0, not the -0.0 a max over -0.0 entries gives
+    smax = float(np.max(np.sign(beta) * sigma_active)) if beta != 0 else 0.0
     if beta == 0:
         return np.full(n_active, min(1.0, alpha / n_active)), smax
     if not smax > 0:

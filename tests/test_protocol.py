@@ -26,8 +26,12 @@ def test_probability_negative_beta_by_hand_and_clamping():
 
 
 def test_probability_beta_zero_is_uniform():
-    P, _ = constriction_probability(np.array([0.3, -0.2, 0.0]), beta=0.0, alpha=1.0)
+    P, smax = constriction_probability(np.array([0.3, -0.2, 0.0]), beta=0.0, alpha=1.0)
     np.testing.assert_allclose(P, 1 / 3)
+    # Eq. (8) with sign(0) = 0: exactly 0.0, written as such in events.csv (a max over the
+    # -0.0 entries of 0 * sigma gave -0.0: a helper's find)
+    _, smax = constriction_probability(np.array([-0.3, -0.2]), beta=0.0)
+    assert smax == 0.0 and math.copysign(1.0, smax) == 1.0
 
 
 def test_probability_stop_when_normalisation_not_positive():
