@@ -89,8 +89,9 @@ def cmd_relax(args) -> int:
         # such; a fallback would replace it by the exact answer, which is another method
         if not (args.accept_approximate and res.stats.get("step_taken", True)):
             hint = "" if args.accept_approximate else "; --accept-approximate writes it anyway"
-            raise ConvergenceError(f"{res.method} is approximate: {res.message}, max|F| = {res.max_force:.3e} "
-                                   f"> ftol {args.ftol:g}{hint}", res)
+            why = ("" if _at_saddle(res) else  # the message says why (a saddle, at any max|F|)
+                   f", max|F| = {res.max_force:.3e} > ftol {args.ftol:g}")
+            raise ConvergenceError(f"{res.method} is approximate: {res.message}{why}{hint}", res)
         warnings.warn(f"{res.method} is approximate ({res.message}): the result is not an equilibrium "
                       f"(max|F| = {res.max_force:.3e} > ftol {args.ftol:g})", RuntimeWarning, stacklevel=1)
     elif not res.converged and args.fallback and not _at_saddle(res):

@@ -28,7 +28,8 @@ def load_network(path) -> Network:
     numbers (complex values are not silently cast, strings not parsed;
     :func:`~agf_net.network.real_array`), or when two disks coincide (minimum-image distance at
     most ``COINCIDENT``: their pair direction, and so the forces, are undefined).  Keys that
-    INTERFACES.md does not define are ignored.  x is wrapped into ``[0, Lx)`` when x is periodic.
+    INTERFACES.md does not define are ignored.  x is wrapped into ``[0, Lx)`` when x is periodic,
+    and y into ``[0, Ly)`` when y is.
     """
     arrays = read_arrays(path)
     try:
@@ -94,8 +95,9 @@ def network_from_arrays(arrays: dict) -> Network:
     if pos.ndim == 2 and pos.shape[1] == 2 and np.all(np.isfinite(pos)):
         # any finite x is accepted (INTERFACES.md): wrapped here, so that a solver's steps keep
         # full precision (at x ~ 100 Lx a double resolves only ~1e-13, and forces could not reach
-        # 1e-12); y is left as given (a source's active stripe is placed by the y range)
-        pos = box.wrap(pos, axes=(0,))
+        # 1e-12); so is y where it is periodic (as written: at y ~ 1e10 a periodic-xy triangle
+        # could not be relaxed, a helper's find); a free y is left as given
+        pos = box.wrap(pos)
     state = arrays.get("state")
     anchor, k = arrays.get("tether_anchor"), arrays.get("tether_k")
     net = Network(pos, diam, bonds, box, state=state, tether_anchor=anchor, tether_k=k)
@@ -154,12 +156,16 @@ def network_arrays(net: Network, stress=None) -> dict:
 
 def check_out_file(path) -> Path:
     """Validate an output file argument before any work: :class:`InputError` for an empty
-    path, an existing directory, or a parent that is a file or not writable."""
+    path, an existing directory or other non-regular file (a FIFO, a device, a socket: the
+    atomic rename would replace it), or a parent that is a file or not writable."""
     if str(path).strip() == "":
         raise InputError("--out must name a file, got an empty path")
     path = Path(path)
     if path.is_dir():
         raise InputError(f"--out {path} is a directory: name the .npz file to write")
+    if path.exists() and not path.is_file():
+        raise InputError(f"--out {path} exists and is not a regular file (a FIFO, device or socket): "
+                         "it is not replaced")
     check_parents(path)
     return path
 
@@ -207,6 +213,8 @@ def atomic_write_all(items) -> None:
     for path, _, _ in items:
         if Path(path).is_dir():  # os.replace would fail only after the others were replaced
             raise IsADirectoryError(errno.EISDIR, "is a directory, not a file", str(path))
+        if Path(path).exists() and not Path(path).is_file():  # a FIFO or device: never replaced
+            raise OSError(errno.EEXIST, "exists and is not a regular file (not replaced)", str(path))
     made, temps = [], []
     try:
         for path, write_fn, suffix in items:

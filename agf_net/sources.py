@@ -211,9 +211,13 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
         except (InputError, ValueError) as exc:
             raise InputError(f"packing.source {path}: {exc}") from None
         pos, diam, box = src.pos, src.diam, src.box
+        # the file's own y: a periodic y is wrapped on reading, but the strip check and the
+        # stripe's centre (below) are placed in the coordinates the file gives
+        y_given = np.asarray(arrays["pos"], dtype=np.float64)[:, 1]
     else:
         pos, diam, box = _read_configuration(arrays, path)
         src = None
+        y_given = pos[:, 1]
     n_source = pos.shape[0]
     t_load = time.perf_counter()
 
@@ -230,7 +234,7 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
         if box.periodic[1] and h >= 0.5 * box.lengths[1]:
             raise InputError(f"'packing.strip_half_width' = {h:g} is not below half the source box "
                              f"height {0.5 * box.lengths[1]:g}")
-        y = pos[:, 1]
+        y = y_given
         span = max(float(box.lengths[1]), float(y.max() - y.min()))
         if abs(y0 - float(y.mean())) > 10.0 * span:  # far beyond, y - y0 (minimum image) loses its digits
             raise InputError(f"'packing.strip_center' = {y0:g} lies far outside the source's disks "
@@ -301,7 +305,7 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
     if strip:
         yc = y0
     else:
-        yc = 0.5 * (float(pos[:, 1].min()) + float(pos[:, 1].max()))
+        yc = 0.5 * (float(y_given.min()) + float(y_given.max()))
 
     info = {"source": str(path), "source_kind": "network" if is_network else "initial configuration",
             "n_source": int(n_source), "strip": bool(strip), "n_disks": int(net.n),

@@ -4,10 +4,12 @@ import json
 import numpy as np
 import pytest
 
+from agf_net.box import Box
 from agf_net.cli import main
 from agf_net.io import load_network, save_network
 from agf_net.errors import InputError
 from agf_net.mechanics import particle_stress
+from agf_net.scene import load_scene
 
 
 def write(tmp_path, name="in.npz", **arrays):
@@ -146,14 +148,56 @@ def test_positions_far_outside_the_box_are_wrapped(tmp_path, capsys, net64):
     assert code == 0 and last["converged"] and last["max_force"] <= 1e-12 and last["iterations"] <= 1, err
 
 
-def test_only_x_is_wrapped_on_load(tmp_path, net64):
-    """INTERFACES.md wraps x; y is read as given, also where it is periodic (a source's active
-    stripe is placed by the y range of its disks)."""
+def test_periodic_directions_are_wrapped_on_load_a_free_y_is_not(tmp_path, net64):
+    """x, and y where it is periodic, are wrapped on reading (as on writing); a free y is read
+    as given."""
     box = net64.box.lengths
     pos = net64.pos + [0.0, -0.5 * box[1]]
-    path = write(tmp_path, **{**good_arrays(net64), "pos": pos, "periodic": np.array([True, True])})
-    back = load_network(path)
-    assert np.array_equal(back.pos[:, 1], pos[:, 1]) and back.pos[:, 1].min() < 0
+    for periodic in ([True, True], [True, False]):
+        path = write(tmp_path, **{**good_arrays(net64), "pos": pos, "periodic": np.array(periodic)})
+        back = load_network(path)
+        if periodic[1]:
+            assert np.all((back.pos[:, 1] >= 0) & (back.pos[:, 1] < box[1]))
+            np.testing.assert_allclose(back.pos, Box(box, (True, True)).wrap(pos), atol=1e-12)
+        else:
+            assert np.array_equal(back.pos[:, 1], pos[:, 1]) and back.pos[:, 1].min() < 0
+
+
+def test_a_periodic_y_far_outside_the_box_relaxes_as_the_wrapped_network(tmp_path, capsys):
+    """A periodic-xy triangle given at y + 1e10: before, y was read as given, a double there
+    resolves only ~2e-6, and relax stopped with 'line search failed' (exit 3; a helper's find)."""
+    arrays = dict(diam=np.ones(3), bonds=np.array([[0, 1], [1, 2], [0, 2]]), box=np.array([10.0, 10.0]),
+                  periodic=np.array([True, True]))
+    p = np.array([[1.0, 1.0], [2.3, 1.7], [1.5, 2.5]])
+    energies = []
+    for name, shift in (("near", 0.0), ("far", 1e10)):
+        src = write(tmp_path, f"{name}.npz", pos=p + [0.0, shift], **arrays)
+        code, stdout, err = run_cli(["relax", src, "--out", tmp_path / f"{name}.out.npz"], capsys)
+        last = json.loads(stdout.strip().splitlines()[-1])
+        assert code == 0 and last["converged"] and last["max_force"] <= 1e-12, err
+        energies.append(last["energy"])
+    assert max(energies) < 1e-26  # both reach the unstrained triangle
+
+
+def test_a_periodic_y_sources_stripe_is_placed_in_the_files_coordinates(tmp_path, net64):
+    """The stripe of a source network without ``state`` is centred on the y range the file gives,
+    also where a periodic y is wrapped on reading: the same active disks as the file shifted
+    into the box."""
+    from agf_net.network import ACTIVE
+    from agf_net.sources import network_from_source
+
+    box = net64.box.lengths
+    states = []
+    for name, shift in (("inbox", 0.0), ("shifted", -0.37 * box[1])):
+        path = write(tmp_path, f"{name}.npz", **{**good_arrays(net64), "pos": net64.pos + [0.0, shift],
+                                                "periodic": np.array([True, True])})
+        scene = load_scene(None, {"packing": {"source": str(path)}, "network": {"boundary": "periodic-xy"}})
+        net, _ = network_from_source(scene)
+        assert np.all((net.pos[:, 1] >= 0) & (net.pos[:, 1] < box[1]))
+        states.append(np.flatnonzero(net.state == ACTIVE))
+    # the stripe follows the disks: shifted by -0.37 L, the disks in the middle of the file's range
+    # are those of the middle of the unshifted file's range
+    np.testing.assert_array_equal(states[0], states[1])
 
 
 def test_save_network_refuses_a_stress_it_could_not_read_back(tmp_path, net64):
@@ -189,6 +233,25 @@ def test_relax_out_paths(tmp_path, capsys, net64):
         assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (out, err)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["adir", "afile", "in.npz"]
     assert not any((tmp_path / "adir").iterdir())
+
+
+def test_relax_does_not_replace_a_fifo_named_as_out(tmp_path, capsys, net64):
+    """An existing --out that is not a regular file (a FIFO here; a device such as /dev/null as
+    root) was replaced by the rename of the result (a helper's find): now exit 2, left alone."""
+    import os
+    import stat
+
+    src = write(tmp_path, **good_arrays(net64))
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    code, _, err = run_cli(["relax", src, "--out", fifo], capsys)
+    assert code == 2 and "not a regular file" in err and len(err.strip().splitlines()) == 1
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)
+    from agf_net.io import atomic_write
+
+    with pytest.raises(OSError, match="not a regular file"):  # every writer, not only relax's check
+        atomic_write(fifo, lambda tmp: open(tmp, "w").close())
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode) and sorted(p.name for p in tmp_path.iterdir()) == ["fifo", "in.npz"]
 
 
 @pytest.mark.parametrize("top", ["0", "-5"])
@@ -236,7 +299,7 @@ def test_relax_falls_back_where_newton_fails_and_says_so(tmp_path, capsys, net64
     assert load_network(out).n == net64.n
 
 
-@pytest.mark.parametrize("method", ["newton", "fire", "lbfgs"])
+@pytest.mark.parametrize("method", ["newton", "fire", "lbfgs", "linear"])
 def test_relax_of_a_saddle_is_exit_3_for_every_method(tmp_path, capsys, method):
     """A compressed periodic ring is stationary but a saddle. Before, relax wrote it as 'already
     at equilibrium' (exit 0); now every method certifies it as a saddle, exit 3, nothing written,
@@ -252,6 +315,7 @@ def test_relax_of_a_saddle_is_exit_3_for_every_method(tmp_path, capsys, method):
     code, _, err = run_cli(["relax", src, "--out", out, "--method", method], capsys)
     assert code == 3 and "saddle" in err and "fallback" not in err and not out.exists()
     assert len(err.strip().splitlines()) == 1
+    assert "> ftol" not in err  # the reason is the saddle (linear said 'max|F| = 9e-16 > ftol 1e-12')
 
 
 def test_relax_linear_is_exit_3_unless_its_approximation_is_accepted(tmp_path, capsys, net64):
