@@ -49,3 +49,17 @@ def test_bad_arguments(args, tmp_path, capsys):
     out = tmp_path / "f.csv"
     assert fuzz_newton.main(args + ["--csv", str(out), "--md", str(tmp_path / "f.md")]) == 2
     assert "error" in capsys.readouterr().err and not out.exists()
+
+
+def test_short_run_without_cholmod_leaves_the_collinear_saddles(tmp_path):
+    """``--backend scipy``: SuperLU's pivots give the negative-curvature steps too, so on the
+    collinear starts "on" ends at fewer saddles than "off" (before, the two were the same)."""
+    out_csv, out_md = tmp_path / "f.csv", tmp_path / "f.md"
+    assert fuzz_newton.main(["--seeds", "0", "--trials", "60", "--large", "0", "--backend", "scipy",
+                             "--csv", str(out_csv), "--md", str(out_md)]) == 0
+    with open(out_csv) as fh:
+        rows = {(r["geometry"], r["config"]): r for r in csv.DictReader(fh)}
+    assert all(r["wrong"] == "0" for r in rows.values())
+    on, off = rows[("collinear", "on")], rows[("collinear", "off")]
+    assert int(off["saddle"]) >= 3 and int(on["saddle"]) < int(off["saddle"])
+    assert "--backend scipy" in out_md.read_text().splitlines()[0]

@@ -448,7 +448,9 @@ def test_strongly_indefinite_starts_converge_to_a_minimum(case):
 @pytest.mark.skipif(not HAVE_CHOLMOD, reason="CHOLMOD's simplicial LDL^T")
 def test_negative_curvature_direction_of_a_failed_factorisation():
     """x = P^T L^-T e_k of the most negative pivot d_k has x^T A x = d_k < 0; there is none
-    after a successful factorisation, nor with the SciPy backend."""
+    after a successful factorisation.  The same from SciPy's SuperLU (diagonal pivots in a
+    symmetric order), which until the eighteenth session gave none: Newton without CHOLMOD then
+    stayed on collinear saddles that CHOLMOD leaves (a helper's find)."""
     import scipy.sparse as sp
     from agf_net.solvers.linalg import NotPositiveDefinite, SPDSolver
 
@@ -465,9 +467,33 @@ def test_negative_curvature_direction_of_a_failed_factorisation():
     s.factorize(sp.csc_matrix(np.tril(full + 20 * np.eye(12))), key=1)
     assert s.negative_curvature() is None
     sc = SPDSolver("scipy")
-    with pytest.raises(NotPositiveDefinite):
-        sc.factorize(sp.csc_matrix(full), key=1)
-    assert sc.negative_curvature() is None
+    for k in range(5):
+        m = rng.normal(size=(12, 12))
+        full = m + m.T
+        with pytest.raises(NotPositiveDefinite):
+            sc.factorize(sp.csc_matrix(full), key=1)
+        x = sc.negative_curvature()
+        assert sc.last_min_pivot < 0 and x @ full @ x == pytest.approx(sc.last_min_pivot, rel=1e-10)
+        assert np.linalg.eigvalsh(full)[0] <= (x @ full @ x) / (x @ x) < 0  # a Rayleigh quotient
+    sc.factorize(sp.csc_matrix(full + 40 * np.eye(12)), key=1)
+    assert sc.negative_curvature() is None and sc.last_min_pivot is None
+
+
+def test_scipy_backend_leaves_a_collinear_saddle_as_cholmod_does():
+    """Four collinear disks whose bonds are compressed (a helper's network): Newton without
+    CHOLMOD ended at the straight saddle (exit 3) until SuperLU's pivots gave the shift guess
+    and the negative-curvature direction; now both backends reach a zero-energy minimum."""
+    from agf_net import Box, Network
+
+    pos = [[1.4553508336712568, 1.0], [3.6561459929317968, 1.0], [1.0826104772279486, 1.0],
+           [0.5599940192683514, 1.0]]
+    net = Network(pos, [1.0, 1.0, 1.0, 0.6], [[0, 2], [0, 3], [2, 3]], Box([4.313777621388554] * 2, [False, False]))
+    for backend in ("cholmod", "scipy") if HAVE_CHOLMOD else ("scipy",):
+        res = NewtonSolver(ftol=1e-12, backend=backend).minimize(net)
+        assert res.converged and res.energy < 1e-25, (backend, res.message)
+        assert res.stats["negative_curvature_steps"] >= 1
+    off = NewtonSolver(ftol=1e-12, backend="scipy", negative_curvature=False).minimize(net)
+    assert not off.converged and "saddle" in off.message
 
 
 def test_a_pair_list_that_empties_during_the_minimisation():

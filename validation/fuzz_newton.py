@@ -24,7 +24,14 @@ brute-force loop over all pairs and their periodic images (``check``); a converg
 with ``max|F| > 1.01e-12`` or an eigenvalue below ``-1e-8 max|lambda|`` is a wrong answer.
 Starts that ``build_bonds`` or ``Network`` reject (coincident disks) are skipped.
 
-    .venv/bin/python validation/fuzz_newton.py [--seeds 0,1] [--trials 1500] [--large 20]
+    .venv/bin/python validation/fuzz_newton.py [--seeds 0,1] [--trials 1500] [--large 20] [--backend scipy]
+
+``--backend scipy`` runs the solver without CHOLMOD (SciPy's SuperLU; the default is CHOLMOD
+where scikit-sparse is installed): ``--seeds 0,1 --trials 1500 --large 0 --backend scipy --md
+validation/fuzz_newton_scipy.md --csv validation/fuzz_newton_scipy.csv`` (committed; 3 min).
+Before SuperLU's pivots gave the pivot's shift and the direction (eighteenth session), the
+same command gave "on" = "off": 2330 converged, 613 saddles, 44 at the iteration cap, 107,850
+factorisations; now 2903, 64, 20 and 66,357 ("off": 2328, 611, 48, 90,746), as with CHOLMOD.
 
 Prints a table and writes ``validation/fuzz_newton.md`` and ``validation/fuzz_newton.csv``
 (one row per seed, geometry and configuration).  Under a minute per 1500 small trials and
@@ -125,7 +132,7 @@ def outcome(res) -> str:
     return "other failure"
 
 
-def run(seeds, trials, large):
+def run(seeds, trials, large, backend="auto"):
     from tqdm import tqdm
 
     rows = defaultdict(lambda: {"trials": 0, "outcomes": Counter(), "iterations": 0,
@@ -142,7 +149,7 @@ def run(seeds, trials, large):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     maxiter = 300 if kind == KINDS[4] else 100
-                    res = NewtonSolver(ftol=1e-12, maxiter=maxiter, **options).minimize(net)
+                    res = NewtonSolver(ftol=1e-12, maxiter=maxiter, backend=backend, **options).minimize(net)
                 row = rows[(seed, kind, name)]
                 row["trials"] += 1
                 row["outcomes"][outcome(res)] += 1
@@ -162,6 +169,7 @@ def main(argv=None) -> int:
     ap.add_argument("--large", type=int, default=20)
     ap.add_argument("--csv", default=str(HERE / "fuzz_newton.csv"))
     ap.add_argument("--md", default=str(HERE / "fuzz_newton.md"))
+    ap.add_argument("--backend", choices=["auto", "cholmod", "scipy"], default="auto")
     args = ap.parse_args(argv)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
@@ -171,7 +179,7 @@ def main(argv=None) -> int:
     if args.trials < 1 or args.large < 0:
         print("error: --trials must be at least 1 and --large at least 0", file=sys.stderr)
         return 2
-    rows = run(seeds, args.trials, args.large)
+    rows = run(seeds, args.trials, args.large, args.backend)
     cols = ["seed", "geometry", "config", "trials", "converged", "saddle", "iteration cap",
             "other failure", "iterations", "factorizations", "wrong"]
     table = []
@@ -188,7 +196,8 @@ def main(argv=None) -> int:
         w.writerow(cols)
         w.writerows(table)
     lines = [f"# Newton on random networks (`validation/fuzz_newton.py --seeds {args.seeds} "
-             f"--trials {args.trials} --large {args.large}`)", "",
+             f"--trials {args.trials} --large {args.large}"
+             + ("" if args.backend == "auto" else f" --backend {args.backend}") + "`)", "",
              "Counts of end states; `on` is the default solver, `off` the solver without "
              "negative-curvature steps (`negative_curvature=False`). `wrong`: end points reported "
              "converged that fail the brute-force check.", "",

@@ -2,8 +2,11 @@
 
 :class:`SPDSolver` keeps CHOLMOD's symbolic analysis while the matrix pattern
 (identified by a key the caller provides) stays the same, and refactorises in
-place.  Without scikit-sparse it falls back to SuperLU in symmetric mode, whose
-pivots then give the inertia, and says so once with a warning.
+place.  Without scikit-sparse it falls back to SuperLU in symmetric mode with
+diagonal pivots, ``P A P^T = L U`` with ``U = D L^T``, whose pivots then give the
+inertia, the most negative pivot and its direction of negative curvature as
+CHOLMOD's LDL^T does (until the eighteenth session only the first: Newton without
+CHOLMOD stayed on saddles that it leaves with CHOLMOD), and says so once with a warning.
 """
 from __future__ import annotations
 
@@ -62,6 +65,7 @@ class SPDSolver:
         self._simplicial = False
         self.n_analyze = 0
         self.last_min_pivot = None  # most negative LDL^T pivot of the last failed factorisation
+        self._failed_lu = None  # SciPy: that factorisation, for negative_curvature
         self.n_factor = 0
         self.n_solve = 0
 
@@ -94,6 +98,7 @@ class SPDSolver:
             self._valid = True
             return
         A = H if shift == 0.0 else H + shift * sp.identity(H.shape[0], format="csc")
+        self._failed_lu = None
         try:
             lu = spla.splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                            options={"SymmetricMode": True})
@@ -103,7 +108,12 @@ class SPDSolver:
         piv = lu.U.diagonal()
         if not np.all(np.isfinite(piv)) or np.any(piv <= 0):
             self._factor = None
-            raise NotPositiveDefinite("a pivot is not positive")
+            if np.all(np.isfinite(piv)) and np.array_equal(lu.perm_r, lu.perm_c):
+                # diagonal pivots in a symmetric order: P A P^T = L D L^T with D = diag(U), so the
+                # pivots are the inertia, as with CHOLMOD (the shift guess and negative_curvature)
+                self.last_min_pivot = float(np.min(piv))
+                self._failed_lu = lu
+            raise NotPositiveDefinite(f"pivot {float(np.min(piv)):.3e} is not positive")
         self._factor = lu
         self._key = key
         self._valid = True
@@ -118,13 +128,29 @@ class SPDSolver:
         Valid only until the next :meth:`factorize`.
         """
         piv = self.last_min_pivot
-        if not (self.backend == "cholmod" and self._simplicial and self._factor is not None
-                and piv is not None and np.isfinite(piv)):
+        if piv is None or not np.isfinite(piv):
+            return None
+        if self.backend == "scipy":
+            return self._superlu_negative_curvature()
+        if not (self._simplicial and self._factor is not None):
             return None
         d = self._factor.D()
         e = np.zeros(len(d))
         e[int(np.argmin(d))] = 1.0
         x = self._factor.apply_Pt(self._factor.solve_Lt(e, use_LDLt_decomposition=True))
+        return x if np.all(np.isfinite(x)) else None
+
+    def _superlu_negative_curvature(self) -> np.ndarray | None:
+        """The same direction from SuperLU's failed ``P A P^T = L U`` (diagonal pivots, a
+        symmetric order: ``U = D L^T``): ``x = P^T L^-T e_k``, ``k`` the most negative pivot."""
+        lu = self._failed_lu
+        if lu is None:
+            return None
+        d = lu.U.diagonal()
+        e = np.zeros(len(d))
+        e[int(np.argmin(d))] = 1.0
+        y = spla.spsolve_triangular(lu.L.T.tocsr(), e, lower=False, unit_diagonal=True)
+        x = y[lu.perm_c]  # P A P^T has A[i, j] at (perm_c[i], perm_c[j]): x = P^T y
         return x if np.all(np.isfinite(x)) else None
 
     @property

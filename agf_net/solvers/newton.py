@@ -25,7 +25,9 @@ There, when even the shift guessed from the most negative LDL^T pivot fails (a
 step that needed three failed factorisations, or two in each of two consecutive
 shifted steps), the step gets a part along the direction of negative curvature
 of that pivot, ``P^T L^-T e_k`` (:meth:`SPDSolver.negative_curvature`, CHOLMOD's
-simplicial LDL^T), refined by two inverse iterations with the shifted
+simplicial LDL^T, or SciPy's SuperLU with diagonal pivots in a symmetric order, whose
+``U = D L^T``: without CHOLMOD the same fuzz ends the same way,
+``validation/fuzz_newton_scipy.md``), refined by two inverse iterations with the shifted
 factorisation and pointing downhill; counted in
 ``stats["negative_curvature_steps"]``.  ``negative_curvature=False`` turns it
 off (the packing, whose protocol was measured without it, and the one-step
