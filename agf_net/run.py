@@ -69,6 +69,7 @@ class RunResult:
             "equilibria": int(self.solver_stats.get("equilibria", 0)),
             "seconds": float(self.seconds.get("total", math.nan)),
             "timing": {k: float(v) for k, v in self.seconds.items()},
+            "approximate": bool(self.solver_stats.get("approximate", False)),  # states not exact
             "solver": self.solver_stats,
             "snapshots": sorted(int(k) for k in self.snapshots),
             **self.info,
@@ -345,8 +346,8 @@ class Equilibrator:
         return self._exact_solver
 
     def stats(self) -> dict:
-        out = {"method": self.method, "ftol": self.ftol, "equilibria": self.count,
-               "iterations": self.iterations, "seconds": self.seconds,
+        out = {"method": self.method, "approximate": bool(self.approximate), "ftol": self.ftol,
+               "equilibria": self.count, "iterations": self.iterations, "seconds": self.seconds,
                "mean_iterations": self.iterations / max(self.count, 1), "fallbacks": self.fallbacks}
         if self.call_seconds:
             out["seconds_first"] = self.call_seconds[0]
@@ -354,8 +355,12 @@ class Equilibrator:
                 out["seconds_per_state_median"] = float(np.median(self.call_seconds[1:]))
                 out["seconds_per_state_mean"] = float(np.mean(self.call_seconds[1:]))
         if self.approximate and self.residuals:
+            # max|F| of the full model at the approximate states: every state after the first (the
+            # exact reference) for "linear", every residual_every-th for "linear-elastic"
             out["residual_max_force_max"] = float(np.max(self.residuals))
             out["residual_max_force_median"] = float(np.median(self.residuals))
+            out["residual_states"] = len(self.residuals)
+            out["residual_every"] = self.residual_every if self.elastic is not None else 1
         lin = getattr(self.solver, "linear", None)
         if lin is not None:
             out.update(lin.stats())

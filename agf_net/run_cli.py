@@ -112,12 +112,18 @@ def cmd_run(args) -> int:
         warnings.warn(f"--snapshots {', '.join(map(str, beyond))} lie beyond n_target = "
                       f"{scene['run']['n_target']} and are not taken", UserWarning, stacklevel=1)
     result, summary = execute(scene, args.out, overwrite=args.overwrite, progress=not args.quiet)
+    if summary.get("approximate"):  # said, as relax says it (exit 0: the method was asked for)
+        sv = summary["solver"]
+        worst = (f"; full-model max|F| up to {sv['residual_max_force_max']:.2e} over {sv['residual_states']} "
+                 f"of its states" if "residual_max_force_max" in sv else "")
+        warnings.warn(f"--solver {sv['method']} is approximate: the run's states are not relaxed to ftol "
+                      f"{sv['ftol']:g}{worst}", RuntimeWarning, stacklevel=1)
     print(f"{summary['stop_reason']}: n = {summary['n']} after {summary['steps']} steps "
           f"({summary['idle_steps']} idle), {summary['equilibria']} equilibria in "
           f"{summary['timing']['protocol']:.2f} s ({summary['ms_per_equilibrium_step']:.2f} ms each); "
           f"total {summary['seconds']:.2f} s -> {args.out}")
     last = {k: summary[k] for k in ("stop_reason", "n", "steps", "idle_steps", "equilibria", "seconds",
-                                    "ms_per_equilibrium_step")}
+                                    "ms_per_equilibrium_step", "approximate")}
     last["out"] = str(args.out)
     print_json(last)
     return EXIT_OK

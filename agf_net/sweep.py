@@ -109,10 +109,15 @@ def run_id(scene: dict) -> str:
 
 
 def packing_key(scene: dict) -> str:
+    """What the group's shared network depends on: the packing, bonds, tethers and active band,
+    and for a ``packing.source`` also ``run.ftol``, the tolerance of its first relaxation (which
+    places tethers and, with ``active_by = "relaxed"``, the band; without it a sweep over ftol
+    shared the network of whichever scene ran first: a helper's find)."""
     pk, nw = scene["packing"], scene["network"]
+    first_ftol = scene["run"]["ftol"] if pk["source"] else None
     return json.dumps([pk, nw["bond_cutoff"], nw["boundary"], nw["tether_width"], nw["tether_k"],
                        scene["activity"]["stripe"], scene["activity"]["active_half_width"],
-                       scene["activity"]["active_by"]], sort_keys=True, default=str)
+                       scene["activity"]["active_by"], first_ftol], sort_keys=True, default=str)
 
 
 def measure_run(result, net0, metrics_n) -> list:

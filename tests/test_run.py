@@ -630,3 +630,24 @@ def test_a_packing_beyond_the_certified_sizes_is_said_before_it_starts(monkeypat
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             run_mod.advise_large_packing(load_scene(None, {"packing": quiet})["packing"])
+
+
+def test_an_approximate_run_is_labelled_approximate(tmp_path, capsys):
+    """--solver linear-elastic (and linear): summary.json and the last-line JSON say
+    ``approximate``, stderr says it, and the residual says over how many states it was taken
+    (a helper found the run unlabelled, its sampled residual 2.8x below the worst snapshot)."""
+    out = tmp_path / "r"
+    code = main(["run", "--out", str(out), "--particles", "64", "--packing-seed", "7", "--n-target", "6",
+                 "--solver", "linear-elastic", "--quiet", "--no-figures", "--no-trajectory"])
+    stdout, err = capsys.readouterr()
+    assert code == 0 and "is approximate" in err
+    last = json.loads(stdout.strip().splitlines()[-1])
+    summary = json.loads((out / "summary.json").read_text())
+    assert last["approximate"] is True and summary["approximate"] is True
+    sv = summary["solver"]
+    assert sv["approximate"] is True and sv["residual_every"] == 10 and sv["residual_states"] >= 1
+
+
+def test_an_exact_run_is_labelled_exact(small_run):
+    summary = json.loads((small_run / "summary.json").read_text())
+    assert summary["approximate"] is False and summary["solver"]["approximate"] is False

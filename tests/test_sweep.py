@@ -2,6 +2,7 @@
 import csv
 import json
 
+import numpy as np
 import pytest
 
 from agf_net.cli import main
@@ -210,3 +211,22 @@ def test_rows_equal_the_analysis_of_the_snapshot_files(tmp_path):
         from_file = snapshot_metrics(load_network(tmp_path / "snap.npz"))
         differ = [k for k, v in from_file.items() if k in row and row[k] != v]
         assert not differ, differ
+
+
+def test_source_networks_are_shared_only_at_the_same_first_relaxation_ftol(tmp_path):
+    """A ``packing.source`` network is relaxed at ``run.ftol`` before the run (tethers and a
+    relaxed active band are placed there), so scenes that differ in ftol must not share it: a
+    sweep over ftol gave rows that depended on which ran first (a helper's find).  Generated
+    packings do not depend on ftol and are still shared."""
+    from agf_net.scene import load_scene
+    from agf_net.sweep import packing_key
+
+    src = tmp_path / "ic.npz"
+    np.savez(src, pos=np.array([[0.0, 0.0], [1.0, 0.0]]), diam=np.ones(2), box=np.array([5.0, 5.0]))
+    keys = {}
+    for source in ("", str(src)):
+        for ftol in (1e-3, 1e-12):
+            over = {"run": {"ftol": ftol, "n_target": 1}, "packing": {"source": source} if source else {"n": 64}}
+            keys[(bool(source), ftol)] = packing_key(load_scene(None, over))
+    assert keys[(False, 1e-3)] == keys[(False, 1e-12)]
+    assert keys[(True, 1e-3)] != keys[(True, 1e-12)]
