@@ -274,6 +274,10 @@ class Equilibrator:
         if not res.converged and exact_needed:
             raise ConvergenceError(f"{res.method}: {res.message} (equilibrium {self.count}, "
                                    f"max|F| = {res.max_force:.3e} after {res.iterations} iterations)", res)
+        if exact_needed:
+            wrapped = self._as_written(solver, res)
+            if wrapped is not res:
+                res, plist = wrapped, None
         stress = mech.particle_stress(res.network, plist=plist)
         if self.method == "linear-elastic":
             from .solvers.linear import LinearElasticNetwork
@@ -286,7 +290,33 @@ class Equilibrator:
             self.residuals.append(res.max_force)
         return res.network, stress
 
-    def _fallback(self, net: Network, failed):
+    def _as_written(self, solver, res):
+        """``res``, or the equilibrium re-reached from its wrapped positions where the files
+        would not meet ftol.
+
+        Files hold positions wrapped into the box (INTERFACES.md); the wrap rounds a coordinate
+        by up to an ulp of its value, which a stiff bond turns into a force: at constriction
+        factor 0.05 (bond stiffness 400) a helper found a snapshot at max|F| = 1.02e-12 whose
+        equilibrium in memory had 9.2e-13.  A bound of that change, ``4 eps max|x| / d_min^2``,
+        decides whether the wrapped state is evaluated at all (at factor 0.6 only end points
+        within ~1e-13 of ftol are); where it exceeds ftol, the solver goes on from the wrapped
+        positions, so that the state passed on is the one written.
+        """
+        net = res.network
+        wrapped = net.box.wrap(net.pos)
+        if np.array_equal(wrapped, net.pos):
+            return res
+        bound = 4.0 * np.finfo(float).eps * float(np.max(np.abs(net.pos))) / float(np.min(net.diam)) ** 2
+        if res.max_force + bound <= self.ftol:
+            return res
+        moved = net.with_positions(wrapped)
+        if mech.max_force(mech.net_energy_forces(moved)[1]) <= self.ftol:
+            return res  # the file meets ftol as it is
+        again = solver.minimize(moved)
+        self.iterations += again.iterations
+        if not (again.converged and self._certified(solver, again)):
+            return res  # (not seen) keep the certified equilibrium; its file is within rounding of ftol
+        return again
         """A robust alternative when the primary method fails (:func:`agf_net.solvers.fallback`:
         Newton continued while it progresses, else FIRE to 1e-6 and a fresh Newton).
 

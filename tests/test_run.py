@@ -651,3 +651,20 @@ def test_an_approximate_run_is_labelled_approximate(tmp_path, capsys):
 def test_an_exact_run_is_labelled_exact(small_run):
     summary = json.loads((small_run / "summary.json").read_text())
     assert summary["approximate"] is False and summary["solver"]["approximate"] is False
+
+
+def test_every_state_meets_ftol_as_it_is_written():
+    """Files hold wrapped positions; the wrap's rounding, times the stiffness 400 of bonds
+    between disks constricted by 0.05, took a snapshot to max|F| = 1.02e-12 while its
+    equilibrium in memory had 9.2e-13 (a helper's scene).  Now the wrapped state of every
+    frame meets ftol."""
+    scene = load_scene(None, {"packing": {"n": 128}, "network": {"boundary": "periodic-xy"},
+                              "activity": {"constriction_factor": 0.05, "beta": -1e4},
+                              "run": {"n_target": 60}})
+    net, _ = initial_network(scene)
+    res = run_protocol(net, scene, keep_frames=True)
+    worst = 0.0
+    for f in res.frames:
+        w = f.network.with_positions(f.network.box.wrap(f.network.pos))
+        worst = max(worst, mech.max_force(mech.net_energy_forces(w)[1]))
+    assert len(res.frames) > 30 and worst <= 1e-12
