@@ -474,3 +474,20 @@ def particle_stress(net: Network, pos=None, plist: PairList | None = None) -> np
 def net_energy_forces(net: Network):
     """Convenience: energy and forces of a network at its own positions."""
     return energy_forces(net.pos, net, PairList(net))
+
+
+def force_roundoff(net: Network, patterns: int = 3) -> float:
+    """How much ``max_i |F_i|`` changes when every coordinate moves by one ulp: the force that
+    double precision resolves at these positions (the largest change over ``patterns`` fixed
+    random sign patterns, ``default_rng(0)``).
+
+    Stiff bonds far from the origin make it large: at constriction factor 0.01-0.03 (bonds
+    between constricted disks of stiffness up to 1e4) at ``|x| ~ 10`` it is ``1e-12``-``1e-11``,
+    and no minimiser can reach an ``ftol`` below it.  Costs ``patterns + 1`` force evaluations,
+    each with a new pair list.
+    """
+    rng = np.random.default_rng(0)
+    ulp = np.spacing(np.abs(net.pos))
+    F0 = net_energy_forces(net)[1]
+    return max(max_force(net_energy_forces(net.with_positions(net.pos + rng.choice([-1.0, 1.0], net.pos.shape)
+                                                              * ulp))[1] - F0) for _ in range(patterns))

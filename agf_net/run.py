@@ -317,6 +317,8 @@ class Equilibrator:
         if not (again.converged and self._certified(solver, again)):
             return res  # (not seen) keep the certified equilibrium; its file is within rounding of ftol
         return again
+
+    def _fallback(self, net: Network, failed):
         """A robust alternative when the primary method fails (:func:`agf_net.solvers.fallback`:
         Newton continued while it progresses, else FIRE to 1e-6 and a fresh Newton).
 

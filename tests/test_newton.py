@@ -508,3 +508,28 @@ def test_a_pair_list_that_empties_during_the_minimisation():
         res = relax(net, ftol=1e-12, **options)
         assert res.converged and res.energy == pytest.approx(0.0, abs=1e-24)
         assert np.linalg.norm(res.network.pos[1] - [4.0, 2.0]) < 1e-11
+
+
+def test_a_failure_at_the_forces_round_off_says_so(eq64):
+    """An ftol below what double precision resolves (a helper met it at constriction factors
+    0.01-0.03, bond stiffness up to 1e4): the message says the failure is at the round-off of the
+    forces, with its size; a failure far above it does not."""
+    eq64 = eq64.network
+    res = NewtonSolver(ftol=1e-17, maxiter=20).minimize(eq64)
+    assert not res.converged and "round-off of the forces" in res.message
+    floor = res.stats["force_roundoff"]
+    assert 1e-17 < floor < 1e-13 and res.max_force <= 10 * floor
+    far = eq64.with_positions(eq64.pos + np.random.default_rng(1).normal(0, 0.2, eq64.pos.shape))
+    res = NewtonSolver(ftol=1e-12, maxiter=2).minimize(far)
+    assert not res.converged and "round-off" not in res.message and res.max_force > 1e-6
+
+
+def test_force_roundoff_grows_with_stiffness_and_distance_from_the_origin():
+    from agf_net import Box, Network
+
+    values = {}
+    for d, x0 in ((1.0, 1.0), (1.0, 1000.0), (0.01, 1000.0)):
+        net = Network([[x0, 5.0], [x0 + 1.05 * d, 5.0]], [d, d], [[0, 1]], Box([1e4, 10.0], [True, False]))
+        values[(d, x0)] = mech.force_roundoff(net)
+    assert values[(1.0, 1.0)] < values[(1.0, 1000.0)] < values[(0.01, 1000.0)]
+    assert values[(0.01, 1000.0)] == pytest.approx(np.spacing(1000.0) / 0.01 ** 2, rel=3)

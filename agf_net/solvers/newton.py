@@ -135,6 +135,7 @@ FLOPPY_SHIFT = 1e-8  # local shift of dangling disks, relative to the bond stiff
 NEGATIVE_CURVATURE_AFTER = 3  # failed factorisations in one step before it gets a negative-curvature part
 INVERSE_ITERATIONS = 2  # refinement of that direction with the shifted factorisation
 CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force (1/d, d the small diameter)
+ROUNDOFF_REACH = 10.0  # a failure within this factor of the forces' round-off is said to be at it
 
 
 def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
@@ -658,6 +659,8 @@ class NewtonSolver:
         converged = bool(fmax <= self.ftol)
         if converged:
             message = "converged" if it else "already at equilibrium"
+        elif np.isfinite(fmax) and message.startswith(("no convergence", "line search failed")):
+            message += self._roundoff_note(net.with_positions(pos), fmax, stats)
         result = MinimizeResult(net.with_positions(pos), float(E), float(fmax), it, converged,
                                 message, history, self.method, stats)
         # the last factorisation stands for the end point only if it was one of the Hessian itself
@@ -677,6 +680,18 @@ class NewtonSolver:
         stats["seconds"] = time.perf_counter() - t0
         stats["backend"] = self.linear.backend
         return result
+
+    def _roundoff_note(self, net: Network, fmax: float, stats: dict) -> str:
+        """Said when Newton stops within ``ROUNDOFF_REACH`` x the force that a one-ulp change of
+        the coordinates makes (:func:`~agf_net.mechanics.force_roundoff`): ``ftol`` is then
+        below what double precision resolves there (e.g. constriction factors of 0.01-0.03,
+        whose bonds between constricted disks have stiffness up to 1e4: a helper's find)."""
+        floor = mech.force_roundoff(net)
+        stats["force_roundoff"] = floor
+        if fmax > ROUNDOFF_REACH * floor:
+            return ""
+        return (f"; that is at the round-off of the forces here (one ulp of the coordinates changes "
+                f"max|F| by {floor:.1e}): ftol {self.ftol:g} is below what double precision resolves")
 
     @staticmethod
     def _initial_shift(H) -> float:
