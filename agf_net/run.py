@@ -303,11 +303,11 @@ class Equilibrator:
         positions, so that the state passed on is the one written.
         """
         net = res.network
-        wrapped = net.box.wrap(net.pos)
-        if np.array_equal(wrapped, net.pos):
-            return res
         bound = 4.0 * np.finfo(float).eps * float(np.max(np.abs(net.pos))) / float(np.min(net.diam)) ** 2
         if res.max_force + bound <= self.ftol:
+            return res  # the usual case: nothing to look at
+        wrapped = net.box.wrap(net.pos)
+        if np.array_equal(wrapped, net.pos):
             return res
         moved = net.with_positions(wrapped)
         if mech.max_force(mech.net_energy_forces(moved)[1]) <= self.ftol:
