@@ -104,6 +104,8 @@ def cmd_relax(args) -> int:
         warnings.warn(f"{record['method']} did not converge ({record['failure']}); "
                       f"{record['fallback']}: {'converged' if res.converged else 'did not converge'}",
                       RuntimeWarning, stacklevel=1)
+    if res.converged and not approximate:
+        res = _as_written(res, args)
     seconds = time.perf_counter() - t0
     if not res.converged and not approximate:
         raise ConvergenceError(f"{res.method} did not converge: {res.message}; residual max|F| = "
@@ -119,6 +121,20 @@ def cmd_relax(args) -> int:
           f"{res.iterations} iterations, max|F| = {res.max_force:.3e}, E = {res.energy:.12g}")
     print_json(out)
     return EXIT_OK
+
+
+def _as_written(res, args):
+    """``res``, or its method's equilibrium from the wrapped positions where the written file
+    would not meet ``--ftol`` (:func:`~agf_net.mechanics.wrapped_max_force`)."""
+    from . import mechanics as mech
+    from .solvers import relax
+
+    fw = mech.wrapped_max_force(res.network, res.max_force, args.ftol)
+    if fw is None or fw <= args.ftol:
+        return res
+    net = res.network
+    again = relax(net.with_positions(net.box.wrap(net.pos)), method=args.method, ftol=args.ftol)
+    return again if again.converged else res
 
 
 @contextlib.contextmanager

@@ -19,6 +19,8 @@ from .errors import InputError
 from .network import Network, checked_positions, pairs_within
 from .spkernels import RawCSR, csr_matvec, csr_matvecs
 
+EPS = np.finfo(float).eps
+
 
 class PairList:
     """Bonds plus non-bonded candidate pairs within ``max(d) + skin`` (a Verlet list).
@@ -491,3 +493,24 @@ def force_roundoff(net: Network, patterns: int = 3) -> float:
     F0 = net_energy_forces(net)[1]
     return max(max_force(net_energy_forces(net.with_positions(net.pos + rng.choice([-1.0, 1.0], net.pos.shape)
                                                               * ulp))[1] - F0) for _ in range(patterns))
+
+
+def wrapped_max_force(net: Network, max_force_now: float, ftol: float) -> float | None:
+    """``max_i |F_i|`` of ``net`` with its positions wrapped into the box (as files hold them),
+    or None where that cannot exceed ``ftol`` or the wrap changes nothing.
+
+    The wrap rounds a coordinate by up to an ulp of its value, which a bond of stiffness
+    ``1/d^2`` turns into a force of about ``eps |x| / d^2`` per end: at constriction factor
+    0.05 (stiffness 400) a helper found a run's snapshot at max|F| = 1.02e-12 whose
+    equilibrium in memory had 9.2e-13.  Only where ``max_force_now`` plus the bound
+    ``4 eps max|x| / d_min^2`` exceeds ``ftol`` are the wrapped forces evaluated (at factor
+    0.6: end points within ~1e-13 of ftol).
+    """
+    bound = 4.0 * EPS * float(np.max(np.abs(net.pos))) / float(np.min(net.diam)) ** 2
+    if max_force_now + bound <= ftol:
+        return None
+    wrapped = net.box.wrap(net.pos)
+    if np.array_equal(wrapped, net.pos):
+        return None
+    return max_force(net_energy_forces(net.with_positions(wrapped))[1])
+

@@ -291,28 +291,14 @@ class Equilibrator:
         return res.network, stress
 
     def _as_written(self, solver, res):
-        """``res``, or the equilibrium re-reached from its wrapped positions where the files
-        would not meet ftol.
-
-        Files hold positions wrapped into the box (INTERFACES.md); the wrap rounds a coordinate
-        by up to an ulp of its value, which a stiff bond turns into a force: at constriction
-        factor 0.05 (bond stiffness 400) a helper found a snapshot at max|F| = 1.02e-12 whose
-        equilibrium in memory had 9.2e-13.  A bound of that change, ``4 eps max|x| / d_min^2``,
-        decides whether the wrapped state is evaluated at all (at factor 0.6 only end points
-        within ~1e-13 of ftol are); where it exceeds ftol, the solver goes on from the wrapped
-        positions, so that the state passed on is the one written.
-        """
-        net = res.network
-        bound = 4.0 * np.finfo(float).eps * float(np.max(np.abs(net.pos))) / float(np.min(net.diam)) ** 2
-        if res.max_force + bound <= self.ftol:
-            return res  # the usual case: nothing to look at
-        wrapped = net.box.wrap(net.pos)
-        if np.array_equal(wrapped, net.pos):
+        """``res``, or the equilibrium re-reached from its wrapped positions where the files,
+        which hold wrapped positions, would not meet ftol (:func:`mechanics.wrapped_max_force`):
+        the state passed on is then the one written."""
+        fw = mech.wrapped_max_force(res.network, res.max_force, self.ftol)
+        if fw is None or fw <= self.ftol:
             return res
-        moved = net.with_positions(wrapped)
-        if mech.max_force(mech.net_energy_forces(moved)[1]) <= self.ftol:
-            return res  # the file meets ftol as it is
-        again = solver.minimize(moved)
+        net = res.network
+        again = solver.minimize(net.with_positions(net.box.wrap(net.pos)))
         self.iterations += again.iterations
         if not (again.converged and self._certified(solver, again)):
             return res  # (not seen) keep the certified equilibrium; its file is within rounding of ftol

@@ -266,3 +266,19 @@ def test_sparse_kernels_match_scipy(monkeypatch, compiled):
     low.sort_indices()
     full = low + sp.tril(low, -1).T
     np.testing.assert_allclose(spkernels.lower_symmetric_matvec(low)(x), full @ x, rtol=1e-13, atol=1e-13)
+
+
+def test_wrapped_max_force_is_evaluated_only_where_the_wrap_could_matter():
+    """Files hold wrapped positions; mechanics.wrapped_max_force gives max|F| of the wrapped state
+    where the wrap's rounding could lift it above ftol (stiff bonds far from the box), else None."""
+    from agf_net import Box, Network
+
+    box = Box([10.0, 10.0], [True, False])
+    far = Network([[1e4 + 0.3, 5.0], [1e4 + 0.3105, 5.0]], [0.01, 0.01], [[0, 1]], box)
+    f_far = mech.max_force(mech.net_energy_forces(far)[1])
+    wrapped = far.with_positions(box.wrap(far.pos))
+    direct = mech.max_force(mech.net_energy_forces(wrapped)[1])
+    assert mech.wrapped_max_force(far, f_far, ftol=1e-12) == direct
+    assert mech.wrapped_max_force(far, f_far, ftol=f_far + 1e-3) is None  # no rounding reaches 1e-3
+    inside = Network([[0.3, 5.0], [1.35, 5.0]], [1.0, 1.0], [[0, 1]], box)
+    assert mech.wrapped_max_force(inside, 0.0, ftol=1e-12) is None  # nothing to wrap
