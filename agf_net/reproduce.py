@@ -274,7 +274,32 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
         lines += ["", "Fig. 6(c): no straight chain of four bonded active disks along x was found."]
     lines += ["", f"Set-up (packing + bonds): {t_setup:.1f} s; runs: {t_runs:.1f} s; figures and movies: "
               f"{t_fig:.1f} s; total {total:.1f} s.", "",
-              "Figures: " + ", ".join(sorted(p.name for p in figdir.iterdir())), ""]
+              "Figures (`figures/`):", ""]
+    captions = {
+        "fig3_configurations.png": "Fig. 3: the configurations of the five betas at n = 25, 50, 100.",
+        "fig4_configurations_n141.png": "Fig. 4: the same at n = 141.",
+        "fig5_stress_maps.png": "Fig. 5: particle stress of beta = 1e4 and -1e4 at n = 100; the colour "
+                                "scales are relative to the largest tensile and compressive stress of "
+                                "the active band (the paper's sigma_max^A), not of the whole system.",
+        "fig6c_chain_stress.png": "Fig. 6(c): the stress around a straight chain of four constricted "
+                                  "disks in the relaxed packing.",
+        "fig7_sorted_stress.png": "Fig. 7: beta = 1e4, particle stress sorted within each population, "
+                                  "n = 0-100.",
+        "fig8_sorted_pressure.png": "Fig. 8: beta = -1e4, the same for the pressure p = -sigma.",
+        "fig9_stress_extremes.png": "Fig. 9: the largest and smallest stress of each population against "
+                                    "n; (a) beta = 1e4 in stress, (b) beta = -1e4 in pressure p = -sigma.",
+    }
+    for path in sorted(figdir.iterdir()):
+        if path.name in captions:
+            lines.append(f"- `{path.name}`: {captions[path.name]}")
+        elif path.name.startswith("movie1"):
+            lines.append(f"- `{path.name}`: Movie 1, the configurations of one beta ({MOVIE_FRAMES} frames "
+                         "evenly spread over its equilibria to n = 141).")
+        elif path.name.startswith("movie2"):
+            lines.append(f"- `{path.name}`: Movie 2, the particle stress of one beta ({MOVIE_FRAMES} frames).")
+        else:
+            lines.append(f"- `{path.name}`")
+    lines.append("")
     write_text(out / "report.md", "\n".join(lines))
     return {"seconds": total, "seconds_setup": t_setup, "seconds_runs": t_runs, "seconds_figures": t_fig,
             "runs": {f"{b:g}": {"n": timings[b][1]["n"], "stop_reason": timings[b][1]["stop_reason"]}

@@ -1,4 +1,4 @@
-"""Python API in a few lines: make the paper's network, constrict, relax, analyse.
+"""Python API in a few lines: make a 256-disk version of the paper's network, constrict, relax, analyse.
 
 Run: .venv/bin/python examples/python_api.py
 """
