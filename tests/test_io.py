@@ -49,3 +49,15 @@ def test_directory_target_refused_first(tmp_path):
     with pytest.raises(IsADirectoryError):
         io.atomic_write_all([(tmp_path / "f.txt", _write("F"), ""), (tmp_path / "t", _write("T"), "")])
     assert not (tmp_path / "f.txt").exists()
+
+
+def test_the_shipped_interfaces_copy_is_the_contract():
+    """docs/INTERFACES.md is a copy of the project's contract for users of a clone; where the
+    original is present (the development checkout's ../shared/) the two must be the same."""
+    root = Path(__file__).resolve().parents[1]
+    original = root.parent / "shared" / "INTERFACES.md"
+    copy = root / "docs" / "INTERFACES.md"
+    assert copy.is_file()
+    if not original.is_file():
+        pytest.skip("../shared/INTERFACES.md is not beside this checkout")
+    assert copy.read_text() == original.read_text()
