@@ -238,6 +238,7 @@ def analysis_figure(result: dict):
     if result["n_star"] is not None:
         a.axvline(result["n_star"], color="k", ls="--", lw=1, label=f"n* = {result['n_star']}")
     a.set_ylabel("disks / count")
+    a.set_xlabel("n (constricted)")
     a.legend(fontsize=8)
     a.set_title("components and percolation")
     a = ax[0, 1]
@@ -245,6 +246,7 @@ def analysis_figure(result: dict):
                      ("frac_neighbors_2", "2"), ("frac_neighbors_3plus", "3+")):
         a.plot(n, col(key), "o-", label=f"{lab} constricted nbrs")
     a.set_ylabel("fraction of constricted disks")
+    a.set_xlabel("n (constricted)")
     a.set_ylim(0, 1)
     a.legend(fontsize=8)
     a.set_title("constricted neighbours")
@@ -252,6 +254,7 @@ def analysis_figure(result: dict):
     a.plot(n, col("mean_constricted_neighbors"), "o-", label="<z_c> constricted nbrs")
     a.plot(n, col("mean_linearity"), "^-", color="C2", label="<diam / (V - 1)> (V >= 3)")
     a.set_xlabel("n (constricted)")
+    a.set_ylabel("neighbours per disk; linearity per component")
     b = a.twinx()
     b.plot(n, col("mean_cyclomatic"), "s--", color="C1", label="<E - V + 1> (right)")
     b.set_ylabel("cyclomatic number per component")
