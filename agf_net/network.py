@@ -8,6 +8,7 @@ it afterwards.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -256,6 +257,8 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
     diam = np.asarray(real_array(diam, "diam"), dtype=np.float64)
     if pos.ndim != 2 or pos.shape[1] != 2 or diam.shape != (pos.shape[0],):
         raise InputError(f"need pos (N, 2) and diam (N,), got {pos.shape} and {diam.shape}")
+    if not (isinstance(cutoff, (int, float, np.floating, np.integer)) and 0 < cutoff < math.inf):
+        raise InputError(f"the bond cutoff must be a positive finite number, got {cutoff!r}")
     cand = pairs_within(pos, box, cutoff * float(diam.max()) * (1 + 1e-12))
     if cand.size == 0:
         return cand

@@ -30,7 +30,16 @@ typically needs 3-5 minimisations.  A trial that unjams (``E/N < e_zero =
 1e-4 e_low``) is followed by one half way between it and the last jammed
 trial (from that trial's positions); if the first state is not jammed, ``phi``
 is raised by ``dphi`` until it is.  A trial whose end state is not certified
-stable is minimised again from where it stopped.
+stable is minimised again from where it stopped.  That ``phi`` is known to
+unjam holds for that trial's positions only: a jammed state reached from others
+can stay jammed down to just above it, with ``E/N`` far above the window, and
+then unjam abruptly (at N = 512, seed 40: jammed at ``E/N = 6.3e-7`` at
+``phi = 0.84801``, unjammed at 0.84800), so that the midpoint rule approached
+that ``phi`` for ever (a helper found 2 of 59 seeds at N = 512, and 1-3 % at
+N = 16-256, using all 40 trials).  When a trial chosen by the midpoint rule
+lowers ``E/N`` by less than half, the run starts again from the positions of
+the last trial that unjammed, compressed by ``dphi``, as from the first state:
+another basin.  Runs that never meet this are unchanged bit for bit.
 
 Each minimisation.  (1) L-BFGS (:class:`~agf_net.solvers.lbfgs.LBFGSSolver`)
 to ``max|F| <= lbfgs_rel * sqrt(2 e)``, ``e`` the energy per disk expected at
@@ -552,10 +561,15 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
     n = int(n)
     if not isinstance(rng, np.random.Generator):
         raise InputError("jammed_packing needs an explicit numpy.random.Generator (rng=np.random.default_rng(seed))")
-    if not (0 < e_low < e_high):
-        raise InputError(f"need 0 < e_low < e_high, got [{e_low}, {e_high}]")
-    if not (0 < phi_start < 0.9069 and dphi > 0 and ratio > 0 and 0 <= fraction_small <= 1):
-        raise InputError("need 0 < phi_start < 0.907, dphi > 0, ratio > 0, 0 <= fraction_small <= 1")
+    if not (0 < e_low < e_high < math.inf):
+        raise InputError(f"need 0 < e_low < e_high < inf, got [{e_low}, {e_high}]")
+    if not (0 < phi_start < 0.9069 and dphi > 0 and 1 <= ratio < math.inf and 0 <= fraction_small <= 1):
+        raise InputError("need 0 < phi_start < 0.907, dphi > 0, 1 <= ratio < inf (large over small "
+                         "diameter), 0 <= fraction_small <= 1")
+    if not (1 <= max_ratio < math.inf) or not (ftol is None or 0 < ftol < math.inf):
+        raise InputError(f"need 1 <= max_ratio < inf and ftol None or positive, got {max_ratio}, {ftol}")
+    if isinstance(max_minimizations, bool) or int(max_minimizations) != max_minimizations or max_minimizations < 1:
+        raise InputError(f"max_minimizations must be a positive integer, got {max_minimizations!r}")
     if method == "auto":
         method = "staged" if n >= STAGED_FROM else "legacy"
     if method not in ("legacy", "staged"):
@@ -578,7 +592,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
     e_aim = math.sqrt(e_low * e_high)
     phi, e_hint, compress = float(phi_start), None, False
     base = None  # last stable jammed trial
-    lo = 0.0  # largest phi known to unjam
+    lo = 0.0  # largest phi known to unjam (from the positions of that trial)
+    mid_from = None  # E/N of the jammed trial whose successor the midpoint rule chose
     trials = []
     result = None
     with single_threaded():
@@ -590,6 +605,8 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
             if progress is not None:
                 progress(len(trials), res)
             compress = False
+            if res["kind"] in ("unjammed", "unstable"):
+                mid_from = None  # the stall rule looks at consecutive stable trials only
             if res["kind"] == "unjammed":
                 lo = max(lo, phi)
                 if base is None:
@@ -616,7 +633,16 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
             if e_low <= e <= e_high and res["max_force"] <= tol:
                 result = res
                 break
+            if mid_from is not None and e > 0.5 * mid_from:
+                # a basin that unjams abruptly above the window: start again from the positions of
+                # the last trial that unjammed, compressed by dphi, as from the first state (docstring)
+                last = next(t for t in reversed(trials) if t["kind"] == "unjammed")
+                base, lo, mid_from = None, 0.0, None
+                phi, unit, e_hint = last["phi"] + dphi, last["unit"], None
+                continue
             new, e_next = _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, lo)
+            midpoint = new != _next_trial(phi, e, n, res["virial"], e_aim, max_ratio, 0.0)[0]  # lo moved it
+            mid_from = e if midpoint else None
             compress = new > phi and res["kind"] == "jammed"
             phi, unit, e_hint = new, res["unit"], e_next
     summary = [{k: t[k] for k in _TRIAL_KEYS} for t in trials]

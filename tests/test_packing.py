@@ -291,3 +291,35 @@ def test_staged_resume_from_a_continuation_keeps_its_count(tmp_path, monkeypatch
     assert [t["phi"] for t in q.trials] == [t["phi"] for t in p.trials[k - 1:]]
     assert q.minimizations == p.minimizations - k + 1
     assert np.array_equal(q.pos, p.pos)
+
+
+@pytest.mark.parametrize("n, seed", [(16, 14), (128, 10)])
+def test_a_basin_that_unjams_abruptly_does_not_stall_the_trials(n, seed):
+    """Seeds whose jammed state stays far above the window down to where it unjams abruptly (a
+    helper found 1-3 % of seeds at N = 16-512): the midpoint rule used to approach that phi
+    for all 40 trials (E/N ~ 1e-7-1e-6, not converged); now the run starts again from the
+    unjammed positions and reaches the window, certified."""
+    p = jammed_packing(n, np.random.default_rng(seed))
+    assert p.converged and 1e-14 <= p.energy_per_disk <= 2e-14 and p.minimizations < 25
+    phis = [t["phi"] for t in p.trials]
+    kinds = [t["kind"] for t in p.trials]
+    # the restart: a trial dphi above an unjammed one, after two stable trials
+    assert any(kinds[k] == "unjammed" and abs(phis[j] - (phis[k] + 0.005)) < 1e-12
+               for j in range(len(phis)) for k in range(j))
+
+
+@pytest.mark.parametrize("kw", [{"ratio": 0.9}, {"e_high": np.inf}, {"max_ratio": 0}, {"max_ratio": np.nan},
+                                {"ftol": 0.0}, {"ftol": -1.0}, {"max_minimizations": 0}])
+def test_impossible_packing_parameters_are_refused_at_once(kw):
+    """A helper's list: ratio < 1 (the 'small' disks larger), an infinite window, max_ratio 0
+    (a ZeroDivisionError) or NaN, ftol <= 0 (all trials run, then a misleading message), no trial."""
+    with pytest.raises(InputError):
+        jammed_packing(16, np.random.default_rng(1), **kw)
+
+
+@pytest.mark.parametrize("cutoff", [np.nan, -1.0, 0.0, np.inf])
+def test_build_bonds_refuses_a_meaningless_cutoff(cutoff):
+    from agf_net.network import build_bonds
+
+    with pytest.raises(InputError, match="cutoff"):
+        build_bonds(np.array([[0.0, 0.0], [1.0, 0.0]]), np.ones(2), Box([5.0, 5.0]), cutoff=cutoff)
