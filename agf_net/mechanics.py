@@ -485,14 +485,15 @@ def force_roundoff(net: Network, patterns: int = 3) -> float:
 
     Stiff bonds far from the origin make it large: at constriction factor 0.01-0.03 (bonds
     between constricted disks of stiffness up to 1e4) at ``|x| ~ 10`` it is ``1e-12``-``1e-11``,
-    and no minimiser can reach an ``ftol`` below it.  Costs ``patterns + 1`` force evaluations,
-    each with a new pair list.
+    and no minimiser can reach an ``ftol`` below it.  Costs ``patterns + 1`` force evaluations
+    on one pair list (one-ulp moves stay far inside its skin).
     """
     rng = np.random.default_rng(0)
+    plist = PairList(net)
     ulp = np.spacing(np.abs(net.pos))
-    F0 = net_energy_forces(net)[1]
-    return max(max_force(net_energy_forces(net.with_positions(net.pos + rng.choice([-1.0, 1.0], net.pos.shape)
-                                                              * ulp))[1] - F0) for _ in range(patterns))
+    F0 = energy_forces(net.pos, net, plist)[1]
+    nudged = (net.pos + rng.choice([-1.0, 1.0], net.pos.shape) * ulp for _ in range(patterns))
+    return max(max_force(energy_forces(pos, net, plist)[1] - F0) for pos in nudged)
 
 
 def wrapped_max_force(net: Network, max_force_now: float, ftol: float) -> float | None:
