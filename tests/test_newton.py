@@ -533,3 +533,39 @@ def test_force_roundoff_grows_with_stiffness_and_distance_from_the_origin():
         values[(d, x0)] = mech.force_roundoff(net)
     assert values[(1.0, 1.0)] < values[(1.0, 1000.0)] < values[(0.01, 1000.0)]
     assert values[(0.01, 1000.0)] == pytest.approx(np.spacing(1000.0) / 0.01 ** 2, rel=3)
+
+
+def _tiled(net, k):
+    """``net``'s disks repeated k x k in a k-times larger box (periodic x, free y), bonds rebuilt."""
+    from agf_net.box import Box
+    from agf_net.network import Network, build_bonds
+
+    L = net.box.lengths
+    shifts = np.array([(a, b) for a in range(k) for b in range(k)], dtype=float) * L
+    pos = (net.pos[None, :, :] + shifts[:, None, :]).reshape(-1, 2)
+    diam = np.tile(net.diam, k * k)
+    box = Box(k * L, (True, False))
+    return Network(pos, diam, build_bonds(pos, diam, box), box)
+
+
+@pytest.mark.parametrize("k, margin", [(1, 0.3), (4, 0.1)])
+def test_hessian_pattern_pads_near_pairs_by_the_margin_of_the_size(net64, k, margin):
+    """The pattern holds the non-bonded pairs within the size's contact margin, no farther ones:
+    0.3 below 1000 disks, 0.1 from 1000 on (the 4 x 4 tiling has 1024), where the padding's
+    fill costs more than the new patterns it saves (nineteenth session)."""
+    from agf_net.network import pairs_within
+
+    c = constrict(_tiled(net64, k), [0], 0.6)
+    s = NewtonSolver()
+    assert s.margin_for(c.n) == margin
+    assert NewtonSolver(contact_margin=0.2).margin_for(c.n) == 0.2
+    plist = s._pair_list(c)
+    s._hessian(c.pos, c, plist, s._fixed_dofs(c, c.pos, plist))  # the pattern at these positions
+    pairs = pairs_within(c.pos, c.box, 2.0)
+    bonded = set(map(tuple, c.bonds))
+    nb = np.array([p for p in map(tuple, pairs) if p not in bonded])
+    dr = c.box.minimum_image(c.pos[nb[:, 1]] - c.pos[nb[:, 0]])
+    gap = np.hypot(dr[:, 0], dr[:, 1]) - 0.5 * (c.diam[nb[:, 0]] + c.diam[nb[:, 1]])
+    padded = np.isin(nb[:, 0] * c.n + nb[:, 1], s._extra_keys)
+    assert np.array_equal(padded, gap < margin)  # exactly the non-bonded pairs within the margin
+    assert np.any((gap > 0.1) & (gap < 0.3))  # pairs that only the 0.3 margin takes

@@ -7,6 +7,13 @@ next to the cost floor measured in the same run on the same Hessian: one
 CHOLMOD numeric factorisation (symbolic analysis reused), one symbolic
 analysis, one Hessian assembly, and one energy+forces evaluation.
 
+Two floors are timed after every equilibrium: the factorisation of the matrix the solver
+factorises (``factor_interleaved_ms``, ``factorization_equivalents``: its pattern is padded
+with explicit zeros for near non-bonded pairs and past contacts, so that CHOLMOD's analysis
+survives new contacts) and that of the Hessian's nonzero entries alone
+(``factor_nonzeros_ms``, ``factorization_equivalents_nonzeros``: the floor of any Cholesky
+method on this Hessian).  The first was the only one until the nineteenth session.
+
 Usage::
 
     .venv/bin/python validation/bench_equilibrium.py [--sizes 512,5000,50000] [--repeats 7]
@@ -137,9 +144,16 @@ def timed(fn, repeats):
     return statistics.median(out)
 
 
-def _factor_time(solver, net) -> float:
+def _factor_time(solver, net, nonzeros: bool = False) -> float:
     """Wall time of one CHOLMOD numeric factorisation of ``net``'s pinned Hessian (analysis reused),
-    in the solver's mode and with its zero-mode floor: the cost floor of an equilibrium."""
+    in the solver's mode and with its zero-mode floor: the cost floor of an equilibrium.
+
+    ``nonzeros=False`` factorises the matrix the solver factorises: its pattern also holds the
+    near non-bonded pairs (``contact_margin``) and the contacts seen before, as explicit zeros,
+    so that its symbolic analysis survives new contacts.  ``nonzeros=True`` factorises the
+    Hessian's nonzero entries alone, in CHOLMOD's order for them: the floor of any Cholesky
+    method on this Hessian (at N = 512 about 0.6 ms against the padded pattern's 0.8 ms).
+    """
     from sksparse import cholmod
 
     from agf_net.solvers.linalg import SIMPLICIAL_BELOW
@@ -148,7 +162,10 @@ def _factor_time(solver, net) -> float:
     plist = solver.pair_list
     fixed = solver._fixed_dofs(net, net.pos, plist)
     H, _ = solver._hessian(net.pos, net, plist, fixed)
-    key = (H.shape, H.nnz, H.indptr.tobytes())
+    if nonzeros:
+        H = H.copy()
+        H.eliminate_zeros()
+    key = (H.shape, H.nnz, H.indptr.tobytes(), H.indices.tobytes())
     cache = getattr(_factor_time, "cache", {})
     if key not in cache:
         mode = "simplicial" if H.shape[0] < SIMPLICIAL_BELOW else "supernodal"
@@ -168,7 +185,7 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, pa
     solver = NewtonSolver(ftol=1e-12, certify_start=False, certify_end=False)  # as in a run (Equilibrator)
     res = solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
     res0 = res
-    times, iters, facs, fmax, kry, floor_times = [], [], [], [], [], []
+    times, iters, facs, fmax, kry, floor_times, nz_times = [], [], [], [], [], [], []
     for i in picks:
         # as in a run: constrict one more disk of the current equilibrium, then re-equilibrate
         c = constrict(res.network, [int(i)], 0.6)
@@ -182,6 +199,7 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, pa
         fmax.append(res.max_force)
         if HAVE_CHOLMOD:  # the cost floor, interleaved: one factorisation of this equilibrium's Hessian
             floor_times.append(_factor_time(solver, res.network))
+            nz_times.append(_factor_time(solver, res.network, nonzeros=True))
     # the linear-elastic variant on the same constriction sequence: one solve per constricted disk
     # plus the O(N) linearised stress (LinearElasticNetwork.respond + stress), from the same start
     from agf_net.solvers.linear import LinearElasticNetwork
@@ -231,6 +249,9 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, pa
         # median of these same-moment ratios is robust to the machine's load drifting
         row["factor_interleaved_ms"] = 1e3 * statistics.median(floor_times)
         row["factorization_equivalents"] = statistics.median(t / f for t, f in zip(times, floor_times))
+        # the same against the Hessian's own nonzeros (no padding of the pattern)
+        row["factor_nonzeros_ms"] = 1e3 * statistics.median(nz_times)
+        row["factorization_equivalents_nonzeros"] = statistics.median(t / f for t, f in zip(times, nz_times))
     row["packing_and_relax_s"] = t_make
     return row
 
@@ -255,6 +276,7 @@ def main(argv=None):
     cols = ["N", "dofs", "equilibrium_ms", "iterations", "factorizations", "factorizations_mean",
             "max_force", "factor_ms",
             "analyze_ms", "solve_ms", "assembly_ms", "forces_ms", "factorization_equivalents",
+            "factor_nonzeros_ms", "factorization_equivalents_nonzeros",
             "linear_elastic_step_ms", "newton_over_linear_elastic"]
     print(" ".join(f"{c:>14s}" for c in cols))
     tiled = {int(s) for s in args.tile.split(",") if s}

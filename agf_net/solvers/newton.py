@@ -136,6 +136,13 @@ NEGATIVE_CURVATURE_AFTER = 3  # failed factorisations in one step before it gets
 INVERSE_ITERATIONS = 2  # refinement of that direction with the shifted factorisation
 CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force (1/d, d the small diameter)
 ROUNDOFF_REACH = 10.0  # a failure within this factor of the forces' round-off is said to be at it
+# Hessian-pattern padding (``contact_margin=None``): near non-bonded pairs enter the pattern with
+# a gap below 0.3 for networks under 1000 disks, below 0.1 from there on.  Mean equilibrium of
+# one 0.6 constriction (nineteenth session, one BLAS thread): N = 512 5.41 / 5.70 ms (0.3 / 0.1),
+# 1024 8.16 / 8.15, 1400 17.2 / 16.3, 2048 26.0 / 23.7, 5000 66.5 / 60.4, 50,000 3.35 / 2.51 s.
+CONTACT_MARGIN_SMALL = 0.3
+CONTACT_MARGIN_LARGE = 0.1
+CONTACT_MARGIN_FROM = 1000
 
 
 def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
@@ -204,9 +211,15 @@ class NewtonSolver:
         Verlet skin of the candidate pair list.
     shift_floor : float
         Smallest diagonal shift of every factorisation (absolute).
-    contact_margin : float
+    contact_margin : float or None
         Non-bonded pairs with a gap below this enter the Hessian pattern before
-        they touch, so that new contacts rarely force a new symbolic analysis.
+        they touch, so that new contacts rarely force a new symbolic analysis.  The
+        padding is paid in every factorisation (the pattern's explicit zeros fill L),
+        a new pattern once (structure, assembly maps, analysis), and the factorisation's
+        share of an equilibrium grows with N; None (the default) takes
+        :data:`CONTACT_MARGIN_SMALL` (0.3) below :data:`CONTACT_MARGIN_FROM` (1000)
+        disks and :data:`CONTACT_MARGIN_LARGE` (0.1) from there on (measured
+        trade in ``validation/performance_history.md``, nineteenth session).
     chord : bool
         Reuse factorisations (Krylov or chord steps); False gives plain Newton
         with one factorisation per iteration.
@@ -251,7 +264,7 @@ class NewtonSolver:
 
     def __init__(self, ftol: float = 1e-12, maxiter: int = 100, backend: str = "auto",
                  max_step: float = 0.5, skin: float = 0.6, shift_floor: float = 0.0,
-                 contact_margin: float = 0.3,
+                 contact_margin: float | None = None,
                  chord: bool = True, chord_ratio: float = 0.05,
                  floppy_shift: bool = True, krylov: bool = True,
                  krylov_eta: float = 0.05, krylov_maxiter: int = 8, krylov_power: float = 0.5,
@@ -285,11 +298,12 @@ class NewtonSolver:
         self._pinned = None
         self._pattern_id = 0
         self._extra_keys = np.zeros(0, np.int64)
-        self.contact_margin = float(contact_margin)
+        self.contact_margin = None if contact_margin is None else float(contact_margin)
         self.chord = bool(chord)
         check_options(positive={"ftol": self.ftol, "max_step": self.max_step},
                       nonnegative={"maxiter": self.maxiter, "skin": self.skin,
-                                   "contact_margin": self.contact_margin, "shift_floor": self.shift_floor})
+                                   "contact_margin": 0.0 if contact_margin is None else self.contact_margin,
+                                   "shift_floor": self.shift_floor})
         self.warm_start = True
         self._last_shifted = False
         self._hard = False  # the last shifted step of this minimisation needed two escalations
@@ -354,7 +368,7 @@ class NewtonSolver:
             old = self._extra_keys if self._pattern is not None and self._pattern.fixed == fixed else np.zeros(0, np.int64)
             # also near contacts (gap < contact_margin), so that new contacts rarely change the pattern
             _, r, dij, _ = mech._geometry(pos, net, plist)
-            near = np.flatnonzero(~plist.bonded & (r < dij + self.contact_margin))
+            near = np.flatnonzero(~plist.bonded & (r < dij + self.margin_for(net.n)))
             near_keys = plist.i[near] * net.n + plist.j[near]
             self._extra_keys = np.union1d(old, np.union1d(keys, near_keys)).astype(np.int64)
             ei, ej = np.divmod(self._extra_keys, net.n)
@@ -373,6 +387,12 @@ class NewtonSolver:
         self._assembled_at = pos
         self._assembled_floppy = fl
         return H, pat
+
+    def margin_for(self, n: int) -> float:
+        """The contact margin of the Hessian pattern for a network of ``n`` disks."""
+        if self.contact_margin is not None:
+            return self.contact_margin
+        return CONTACT_MARGIN_SMALL if n < CONTACT_MARGIN_FROM else CONTACT_MARGIN_LARGE
 
     def _floppy_hid_nothing(self, pos, net, plist) -> bool:
         """Did the local shift of dangling disks in the last factorisation hide no negative
