@@ -11,7 +11,8 @@ e1009173) step by step:
    or ``active_by = "relaxed"`` with a file ``state`` and ``network.tether_width``
    with file tethers, are refused rather than silently ignored) or an *initial configuration* with only ``pos``, ``diam`` and
    ``box`` (fully periodic unless it carries ``periodic``; positions anywhere,
-   e.g. in ``[-L/2, L/2)``).
+   e.g. in ``[-L/2, L/2)``: kept as given within one box length of the box, wrapped
+   along the network's periodic directions beyond, :func:`wrap_far`).
 2. **Cut the strip** (``packing.strip_center`` y0 and ``strip_half_width`` h,
    both set): keep the disks with ``|y - y0| <= h`` (minimum image along a
    periodic y; the program keeps ``bottom - 2 R_small <= y <= top + 2 R_small``,
@@ -110,6 +111,21 @@ def y_offsets(pos: np.ndarray, box: Box, y0: float) -> np.ndarray:
         L = box.lengths[1]
         dy = dy - L * np.rint(dy / L)
     return dy
+
+
+def wrap_far(pos: np.ndarray, box: Box) -> np.ndarray:
+    """``pos`` with its coordinates along each periodic direction of ``box`` wrapped into
+    ``[0, L)`` where any of them lies outside ``[-L, 2 L)``; otherwise as given.
+
+    An initial configuration's positions are kept as the file gives them (e.g. the authors'
+    ``[-L/2, L/2)``), but coordinates far outside the box leave the minimum-image differences
+    without their last digits: at ``x ~ 1e9 L`` Newton stalls at max|F| ~ 1e-5.  The wrap
+    itself is exact (``x - L floor(x / L)`` up to one rounding of the result).
+    """
+    pos = np.asarray(pos, dtype=np.float64)
+    axes = [a for a in (0, 1) if box.periodic[a]
+            and np.any((pos[:, a] < -box.lengths[a]) | (pos[:, a] >= 2.0 * box.lengths[a]))]
+    return box.wrap(pos, axes=tuple(axes)) if axes else pos
 
 
 def strip_mask(dy: np.ndarray, half_width: float) -> np.ndarray:
@@ -217,7 +233,7 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
     else:
         pos, diam, box = _read_configuration(arrays, path)
         src = None
-        y_given = pos[:, 1]
+        y_given = pos[:, 1].copy()
     n_source = pos.shape[0]
     t_load = time.perf_counter()
 
@@ -254,6 +270,9 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
             new_box = box
         else:
             new_box = Box(box.lengths, (True, True) if nw["boundary"] == "periodic-xy" else (True, False))
+
+    if not is_network:  # (a network file was wrapped on reading)
+        pos = wrap_far(pos, new_box)
 
     # ---- bonds
     ties = 0

@@ -200,6 +200,29 @@ def test_a_periodic_y_sources_stripe_is_placed_in_the_files_coordinates(tmp_path
     np.testing.assert_array_equal(states[0], states[1])
 
 
+def test_an_initial_configuration_far_outside_the_box_is_wrapped_one_near_it_is_not(tmp_path, net64):
+    """An initial configuration (no bonds) read as ``packing.source``: coordinates within one box
+    length of the box are kept as given (the authors' ``[-L/2, L/2)``); at x + 1e9 L the run's
+    first equilibrium stalled at max|F| = 7.5e-6 (exit 3) before they were wrapped."""
+    from agf_net.solvers import relax
+    from agf_net.sources import network_from_source
+
+    L = net64.box.lengths
+    arrays = dict(diam=net64.diam, box=L, periodic=np.array([True, True]))
+    got = {}
+    for name, shift in (("centred", -0.5 * L), ("far", [1e9 * L[0], 0.0])):
+        path = tmp_path / f"{name}.npz"
+        np.savez(path, pos=net64.pos + shift, **arrays)
+        scene = load_scene(None, {"packing": {"source": str(path)}, "network": {"boundary": "periodic-xy"}})
+        got[name], _ = network_from_source(scene)
+    assert np.array_equal(got["centred"].pos, net64.pos - 0.5 * L)  # as given
+    far = got["far"].pos
+    assert np.all((far >= 0) & (far < L))  # wrapped along both periodic directions
+    np.testing.assert_allclose(far[:, 1], net64.pos[:, 1], atol=0)  # y was inside: unchanged
+    res = relax(got["far"], ftol=1e-12)
+    assert res.converged and res.max_force <= 1e-12, res.message
+
+
 def test_save_network_refuses_a_stress_it_could_not_read_back(tmp_path, net64):
     for bad in (np.zeros(5), np.full(net64.n, np.nan), np.zeros(net64.n) + 1j):
         with pytest.raises(InputError, match="stress"):
