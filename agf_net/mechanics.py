@@ -238,6 +238,71 @@ def pair_stiffness(pos, net: Network, plist: PairList):
     return K
 
 
+def _incidence(i: np.ndarray, j: np.ndarray, n: int, degree: np.ndarray) -> sp.csr_matrix:
+    """Disk-pair incidence ``(N, P)`` CSR: row ``q`` holds a 1 in the column of each pair of
+    disk ``q``, in pair order.
+
+    The arrays of ``sp.csr_matrix((ones, (ends, pairs)))`` with ``ends = [i0, j0, i1, j1, ...]``,
+    built without its conversion from COO: a stable sort of the ends by disk gives the same
+    rows, sorted and without duplicates (distinct pairs, ``i != j``).  Up to 2**16 disks the
+    ends are sorted as 16-bit keys, which NumPy sorts by radix (about 10x faster than its
+    merge sort of int64 keys, same result).
+
+    Parameters
+    ----------
+    i, j : (P,) int64
+    n : int
+        Number of disks.
+    degree : (N,) int
+        Number of pairs of each disk.
+    """
+    npair = len(i)
+    ends = np.empty(2 * npair, dtype=np.uint16 if n <= 2 ** 16 else np.int64)
+    ends[0::2], ends[1::2] = i, j
+    order = np.argsort(ends, kind="stable")
+    idx = np.int32 if max(n, 2 * npair) < 2 ** 31 else np.int64  # SciPy's (int32 while it fits)
+    indptr = np.zeros(n + 1, dtype=idx)
+    np.cumsum(degree, out=indptr[1:])
+    return sp.csr_matrix((np.ones(2 * npair), (order >> 1).astype(idx), indptr), shape=(n, npair))
+
+
+def _block_positions(R: np.ndarray, C: np.ndarray, n: int):
+    """Where the entries of 2x2 blocks go in a CSC layout of the ``(2N, 2N)`` matrix.
+
+    Block ``k`` couples the dofs of disk ``R[k]`` (rows) with those of disk ``C[k]`` (columns).
+    In CSC order (columns, then rows, ascending) the entries of the blocks of column disk ``C``
+    come as: column ``2C``: per block in ascending ``R`` its rows ``2R, 2R + 1``; then column
+    ``2C + 1`` likewise.  With the blocks sorted by ``(C, R)`` (one sort of the blocks instead
+    of one of all entries), entry ``(a, b)`` of block ``k`` sits at ``base[k] + b * width[k] + a``
+    of a layout with four places per block.
+
+    Returns
+    -------
+    base, width : (K,) int64
+    start : (2N,) int64
+        Layout position where the column of each dof begins.
+
+    Raises
+    ------
+    InputError
+        If two blocks coincide (a pair given twice, or a pair of a disk with itself).
+    """
+    key = C * n + R
+    order = np.argsort(key, kind="stable")  # nearly sorted input (bonds, contacts): a few runs
+    sorted_key = key[order]
+    if np.any(sorted_key[1:] == sorted_key[:-1]):
+        raise InputError("the pairs of a Hessian pattern must be distinct, with i != j")
+    rank = np.empty(len(key), dtype=np.int64)
+    rank[order] = np.arange(len(key))
+    count = np.bincount(C, minlength=n)  # blocks per column disk
+    first = np.cumsum(count) - count  # rank of the first block of each column disk
+    base = 2 * (rank + first[C])
+    width = 2 * count[C]
+    start = np.repeat(4 * first, 2)
+    start[1::2] += 2 * count
+    return base, width, start
+
+
 class HessianPattern:
     """Fixed CSC pattern of the Hessian for a set of pairs, with pinned dofs removed.
 
@@ -251,7 +316,8 @@ class HessianPattern:
     Parameters
     ----------
     i, j : (P,) int
-        The pairs whose 2x2 blocks enter the matrix (each unordered pair at most once).
+        The pairs whose 2x2 blocks enter the matrix (each unordered pair at most once,
+        ``i != j``; :class:`InputError` otherwise).
     n : int
         Number of disks.
     fixed : (k,) int
@@ -259,7 +325,8 @@ class HessianPattern:
     lower : bool
         Store only the lower triangle (what CHOLMOD reads).
 
-    Complexity: O(N + P) memory, O((N + P) log(N + P)) to build, O(N + P) to assemble.
+    Complexity: O(N + P) memory, O((N + P) log(N + P)) to build (one sort of the N + P
+    blocks, a few merges for pairs in key order), O(N + P) to assemble.
     """
 
     def __init__(self, i, j, n: int, fixed=(), lower: bool = True):
@@ -267,75 +334,71 @@ class HessianPattern:
         self.lower = lower
         i = np.asarray(i, dtype=np.int64)
         j = np.asarray(j, dtype=np.int64)
-        self.n_pairs = npair = len(i)
-        self.ndof = ndof = 2 * n
-        keep = np.ones(ndof, dtype=bool)
+        self.n_pairs = len(i)
+        self.ndof = 2 * n
+        self.n = n
+        keep = np.ones(2 * n, dtype=bool)
         keep[list(self.fixed)] = False
-        newidx = np.full(ndof, -1, dtype=np.int64)
-        newidx[keep] = np.arange(int(keep.sum()))
         self.keep = keep
-        self.nred = nred = int(keep.sum())
+        self.nred = int(np.count_nonzero(keep))
+        degree = np.bincount(np.concatenate([i, j]), minlength=n)
         disks = np.arange(n, dtype=np.int64)
-        paired = np.unique(np.concatenate([i, j]))  # disks with a pair have full 2x2 blocks
+        paired = np.flatnonzero(degree)  # disks with a pair have full 2x2 blocks
         # diagonal blocks: (a, b) entries of each disk's block; the (a, a) ones for every disk
         d_ab = [(0, 0), (1, 0), (1, 1)] if lower else [(0, 0), (0, 1), (1, 0), (1, 1)]
-        # off-diagonal blocks: lower: (rows of max(i, j), cols of min(i, j)); full: both blocks
-        hi, lo = np.maximum(i, j), np.minimum(i, j)
-        blocks = [(hi, lo)] if lower else [(i, j), (j, i)]
-        rows, cols, kinds = [], [], []  # kind: ("d", a, b) or ("o", a, b, block)
-        self._diag_disks = []
-        for a, b in d_ab:
-            q = disks if a == b else paired
-            rows.append(2 * q + a)
-            cols.append(2 * q + b)
-            kinds.append(("d", a, b))
-            self._diag_disks.append(q)
-        for k, (r_d, c_d) in enumerate(blocks):
-            for a in (0, 1):
-                for b in (0, 1):
-                    rows.append(2 * r_d + a)
-                    cols.append(2 * c_d + b)
-                    kinds.append(("o", a, b))
-        sizes = [len(r) for r in rows]
-        rr = newidx[np.concatenate(rows)]
-        cc = newidx[np.concatenate(cols)]
-        ok = (rr >= 0) & (cc >= 0)
-        key = np.where(ok, cc * nred + rr, -1)
-        order = np.argsort(key[ok], kind="stable")
-        self.nnz = int(ok.sum())
-        slot = np.full(len(key), -1, dtype=np.int64)  # position in data of every candidate entry
-        slot[np.flatnonzero(ok)[order]] = np.arange(self.nnz)
-        kept_keys = key[ok][order]
-        self.indices = (kept_keys % nred).astype(np.int32)
-        colcount = np.bincount(kept_keys // nred, minlength=nred)
-        self.indptr = np.concatenate([[0], np.cumsum(colcount)]).astype(np.int32)
-        # gather maps with the pinned entries dropped: off-diagonal entries take -K.ravel()[off_src],
-        # diagonal-block entries take D.ravel()[diag_src] with D (N, 4) the per-disk sums of K
-        off_dst, off_src, diag_dst, diag_src = [], [], [], []
-        start = 0
-        for k, (kind, size) in enumerate(zip(kinds, sizes)):
-            sl = slot[start:start + size]
-            good = sl >= 0
-            src = np.flatnonzero(good)
-            ab = 2 * kind[1] + kind[2]
-            if kind[0] == "d":
-                diag_dst.append(sl[good])
-                diag_src.append(4 * self._diag_disks[k][src] + ab)
-            else:
-                off_dst.append(sl[good])
-                off_src.append(4 * src + ab)
-            start += size
-        self._off_dst = np.concatenate(off_dst)
-        self._off_src = np.concatenate(off_src)
-        self._diag_dst = np.concatenate(diag_dst)
-        self._diag_src = np.concatenate(diag_src)
+        self._diag_disks = [disks if a == b else paired for a, b in d_ab]
+        # 2x2 blocks (row disk, column disk): block q is disk q's diagonal one, then the pairs':
+        # lower: (max(i, j), min(i, j)); full: (i, j), then (j, i)
+        if lower:
+            R, C = np.maximum(i, j), np.minimum(i, j)
+        else:
+            R, C = np.concatenate([i, j]), np.concatenate([j, i])
+        base, width, start = _block_positions(np.concatenate([disks, R]), np.concatenate([disks, C]), n)
+        # the kept entries (both dofs free) in the order of the gather maps: per (a, b) of d_ab the
+        # diagonal blocks' over their disks, then per (block, a, b) the pairs' over the pairs
+        diag_pos, diag_row, self._diag_src = self._diagonal_entries(d_ab, degree, base[:n], width[:n])
+        off_pos, off_row, self._off_src = self._offdiagonal_entries(R, C, base[n:], width[n:])
+        # data slot of each entry: the number of kept entries before it in the CSC layout
+        before = np.zeros(len(base) * 4 + 1, dtype=np.int64)
+        before[diag_pos + 1] = 1
+        before[off_pos + 1] = 1
+        np.cumsum(before, out=before)
+        self.nnz = int(before[-1])
+        self._diag_dst = before[diag_pos]
+        self._off_dst = before[off_pos]
+        self.indptr = np.append(before[start[keep]], self.nnz).astype(np.int32)
+        reduced = np.full(2 * n, -1, dtype=np.int64)  # row / column of each dof in the reduced matrix
+        reduced[keep] = np.arange(self.nred)
+        self.indices = np.empty(self.nnz, dtype=np.int32)
+        self.indices[self._diag_dst] = reduced[diag_row]
+        self.indices[self._off_dst] = reduced[off_row]
         # disk-pair incidence (N, P); its product with K sums each disk's blocks in pair order
-        self._incidence = sp.csr_matrix((np.ones(2 * npair), (np.stack([i, j], axis=1).ravel(),
-                                                               np.repeat(np.arange(npair), 2))),
-                                        shape=(n, npair))
+        self._incidence = _incidence(i, j, n, degree)
         self._extra_cols = np.array([0, 3])  # the (0,0) and (1,1) components of D
-        self.n = n
         self._matrix = None
+
+    def _diagonal_entries(self, d_ab, degree, base, width):
+        """The kept entries of the disks' diagonal blocks, per ``(a, b)`` of ``d_ab`` over the
+        disks of ``self._diag_disks`` (all of them, or those with a pair): layout positions,
+        rows (dofs) and gather sources ``4 * disk + 2 * a + b``."""
+        a = np.array([ab[0] for ab in d_ab])[:, None]  # (kinds, 1)
+        b = np.array([ab[1] for ab in d_ab])[:, None]
+        dof = 2 * np.arange(self.n)
+        kept = self.keep[dof + a] & self.keep[dof + b] & ((a == b) | (degree > 0))  # (kinds, disks)
+        return (base + b * width + a)[kept], (dof + a)[kept], (2 * dof + (2 * a + b))[kept]
+
+    def _offdiagonal_entries(self, R, C, base, width):
+        """The kept entries of the pairs' blocks ``(R, C)`` (one block per pair, or two), in the
+        order (block, a, b, pair): layout positions, rows (dofs) and gather sources
+        ``4 * pair + 2 * a + b``."""
+        shape = (1 if self.lower else 2, 1, 1, self.n_pairs)
+        a = np.array([0, 1]).reshape(1, 2, 1, 1)
+        b = np.array([0, 1]).reshape(1, 1, 2, 1)
+        row = 2 * R.reshape(shape) + a
+        good = self.keep[row] & self.keep[2 * C.reshape(shape) + b]  # (block, a, b, pair)
+        pos = base.reshape(shape) + b * width.reshape(shape) + a
+        src = 4 * np.arange(self.n_pairs) + (2 * a + b)
+        return pos[good], np.broadcast_to(row, good.shape)[good], np.broadcast_to(src, good.shape)[good]
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """Matrix from pair blocks ``K`` (P,2,2) and an extra diagonal (2N,) (tethers)."""
@@ -379,27 +442,32 @@ class PatternAssembler:
     def __init__(self, pattern: HessianPattern, pattern_keys, plist: PairList):
         self.pattern = pattern
         self.pattern_keys = np.asarray(pattern_keys, dtype=np.int64)
-        rows, cols, vals = [], [], []  # cols in pattern-pair space: 4 * pattern pair + component
-        # off-diagonal entries: -K of one pair
-        rows.append(pattern._off_dst)
-        cols.append(pattern._off_src)
-        vals.append(-np.ones(len(pattern._off_src)))
-        # diagonal-block entries: sums of K over the disk's pattern pairs, in the incidence's order
-        q, ab = np.divmod(pattern._diag_src, 4)
+        # row s of M (slot s of the pattern's data): an off-diagonal slot takes -K of its pair
+        # (one entry, weight -1), a diagonal-block slot the sum of K over its disk's pairs (one
+        # entry per pair, the incidence's weight, in the incidence's order: csr_matvec sums each
+        # row in stored order, as the incidence product does); cols in pattern-pair space:
+        # 4 * pattern pair + component
         inc = pattern._incidence
-        counts = np.diff(inc.indptr)[q]
-        t = np.repeat(np.arange(len(q)), counts)
-        at = inc.indptr[q][t] + np.arange(len(t)) - np.repeat(np.cumsum(counts) - counts, counts)
-        rows.append(pattern._diag_dst[t])
-        cols.append(4 * inc.indices[at] + ab[t])
-        vals.append(inc.data[at])
-        rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-        # CSR in the order built (per entry: its pairs in incidence order): csr_matvec sums each
-        # row in stored order, as the incidence product did
-        order = np.argsort(rows, kind="stable")
-        self._indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=pattern.nnz))])
-        self._cols, self._vals = cols[order], vals[order]
-        self._pp, self._comp = np.divmod(self._cols, 4)  # pattern pair and component of each entry
+        q, ab = pattern._diag_src >> 2, pattern._diag_src & 3
+        off_dst, off_src = pattern._off_dst, pattern._off_src
+        count = np.zeros(pattern.nnz, dtype=np.int64)
+        count[off_dst] = 1
+        count[pattern._diag_dst] = np.diff(inc.indptr)[q]
+        self._indptr = np.zeros(pattern.nnz + 1, dtype=np.int64)
+        np.cumsum(count, out=self._indptr[1:])
+        # each row's entries are consecutive ones of a source: the incidence's (diagonal
+        # slots: from the disk's row start), then one per off-diagonal entry
+        first = np.empty(pattern.nnz, dtype=np.int64)
+        first[pattern._diag_dst] = inc.indptr[q]
+        first[off_dst] = len(inc.indices) + np.arange(len(off_dst))
+        at = np.repeat(first - self._indptr[:-1], count) + np.arange(self._indptr[-1])
+        self._pp = np.concatenate([inc.indices, off_src >> 2])[at]  # pattern pair of each entry
+        self._vals = np.concatenate([inc.data, -np.ones(len(off_src))])[at]
+        comp = np.empty(pattern.nnz, dtype=np.int64)
+        comp[pattern._diag_dst] = ab
+        comp[off_dst] = off_src & 3
+        self._comp = np.repeat(comp, count)  # component (2 * a + b) of each entry
+        self._cols = 4 * self._pp + self._comp
         aa = (ab == 0) | (ab == 3)
         self._extra_dst = pattern._diag_dst[aa]
         self._extra_src = (2 * q + (ab == 3))[aa]
@@ -410,18 +478,24 @@ class PatternAssembler:
         n = plist.n
         keys = plist.i * n + plist.j
         order = np.argsort(keys, kind="stable")
-        at = np.minimum(np.searchsorted(keys[order], self.pattern_keys), max(len(keys) - 1, 0))
-        found = (keys[order][at] == self.pattern_keys) if len(keys) else np.zeros(len(at), bool)
+        sorted_keys = keys[order]
+        at = np.minimum(np.searchsorted(sorted_keys, self.pattern_keys), max(len(keys) - 1, 0))
+        found = (sorted_keys[at] == self.pattern_keys) if len(keys) else np.zeros(len(at), bool)
         # list pair of each pattern pair (none at all when the list is empty)
         src = np.where(found, order[at], 0) if len(keys) else np.zeros(len(at), np.int64)
         self.covers = np.zeros(len(keys), dtype=bool)
         self.covers[src[found]] = True
         self.uncovered = np.flatnonzero(~self.covers)  # list pairs without a slot (all non-bonded)
-        pp = self._pp
-        # a pattern pair absent from the list contributes an exact zero (weight 0)
-        vals = np.where(found[pp], self._vals, 0.0)
-        self._M = RawCSR(vals, 4 * src[pp] + self._comp, self._indptr,
-                         (self.pattern.nnz, 4 * max(len(keys), 1)))
+        # a pattern pair absent from the list contributes an exact zero (weight 0); all present
+        # is the usual case with the smaller contact margin (from 1000 disks on)
+        vals = self._vals.copy() if found.all() else np.where(found[self._pp], self._vals, 0.0)
+        # the column (4 * list pair + c) of each column 4 * pattern pair + c; int32 as RawCSR's
+        # indices (while they fit): the gather below then makes them without a conversion
+        cols = np.empty(4 * len(src), dtype=np.int32 if 4 * len(keys) < 2 ** 31 else np.int64)
+        src4 = 4 * src
+        for c in range(4):
+            cols[c::4] = src4 + c
+        self._M = RawCSR(vals, cols[self._cols], self._indptr, (self.pattern.nnz, 4 * max(len(keys), 1)))
         self.epoch = plist.epoch
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:

@@ -4,6 +4,7 @@ import pytest
 
 from agf_net import mechanics as mech
 from agf_net.box import Box
+from agf_net.errors import InputError
 from agf_net.network import Network, build_bonds
 from conftest import random_network
 
@@ -200,6 +201,83 @@ def test_pattern_assembler_bit_identical_to_pattern_assembly():
     assert np.array_equal(got.data, ref.data)
     # covers: bonds and the pattern's non-bonded pairs present in the list, nothing else
     assert asm.covers[:nb].all() and asm.covers.sum() == nb + np.isin(keys[nb:], extra_keys).sum()
+
+
+def _reference_pattern_matrix(i, j, n, fixed, lower, K, extra):
+    """The pattern's matrix and structure by a plain loop: dense ``(2N, 2N)`` with each pair's
+    off-diagonal block(s) ``-K_p`` and the diagonal blocks summed over the disk's pairs in pair
+    order (the order the pattern sums in, so the values are bit-identical), plus ``extra`` on
+    the diagonal; pinned dofs removed, only the lower triangle when ``lower``."""
+    H = np.zeros((2 * n, 2 * n))
+    S = np.zeros((2 * n, 2 * n), dtype=bool)  # structure: diagonal entries, full blocks of paired disks
+    D = np.zeros((n, 2, 2))
+    for p, (a, b) in enumerate(zip(i, j)):
+        for r, c in ((a, b), (b, a)):
+            H[2 * r:2 * r + 2, 2 * c:2 * c + 2] = -K[p]
+            S[2 * r:2 * r + 2, 2 * c:2 * c + 2] = True
+            S[2 * r:2 * r + 2, 2 * r:2 * r + 2] = True
+        D[a] += K[p]
+        D[b] += K[p]
+    D[:, [0, 1], [0, 1]] += extra.reshape(-1, 2)
+    for q in range(n):
+        H[2 * q:2 * q + 2, 2 * q:2 * q + 2] = D[q]
+    S[np.arange(2 * n), np.arange(2 * n)] = True
+    keep = np.ones(2 * n, dtype=bool)
+    keep[list(fixed)] = False
+    H, S = H[np.ix_(keep, keep)], S[np.ix_(keep, keep)]
+    if lower:
+        H, S = np.tril(H), np.tril(S)
+    return H, S
+
+
+@pytest.mark.parametrize("lower", [True, False])
+def test_hessian_pattern_matches_a_plain_construction(lower):
+    """HessianPattern's structure, incidence and assembly (and PatternAssembler's) against the
+    straightforward constructions, on random pair sets (unsorted, either orientation, disks
+    without pairs, pinned dofs, no pairs at all)."""
+    from types import SimpleNamespace
+
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(11)
+    for _ in range(40):
+        n = int(rng.integers(1, 25))
+        every = np.stack(np.triu_indices(n, 1), axis=1)
+        pairs = every[rng.permutation(len(every))[:int(rng.integers(0, len(every) + 1))]]
+        flip = rng.random(len(pairs)) < 0.3
+        i, j = np.where(flip, pairs[:, 1], pairs[:, 0]), np.where(flip, pairs[:, 0], pairs[:, 1])
+        npin = int(rng.integers(0, min(4, 2 * n) + 1))
+        fixed = tuple(rng.choice(2 * n, size=npin, replace=False).tolist())
+        pat = mech.HessianPattern(i, j, n, fixed, lower=lower)
+        K, extra = rng.standard_normal((len(i), 2, 2)), rng.standard_normal(2 * n)
+        H, S = _reference_pattern_matrix(i, j, n, fixed, lower, K, extra)
+        A = pat.assemble(K, extra)
+        assert A.shape == H.shape and pat.nnz == S.sum() == A.nnz
+        assert A.indices.dtype == A.indptr.dtype == np.int32
+        assert np.array_equal(np.diff(A.indptr), S.sum(axis=0))  # columns, rows ascending in each
+        assert np.array_equal(A.indices, np.nonzero(S.T)[1])
+        assert np.array_equal(A.toarray(), H)  # bit for bit
+        ref = sp.csr_matrix((np.ones(2 * len(i)), (np.stack([i, j], axis=1).ravel(),
+                                                  np.repeat(np.arange(len(i)), 2))), shape=(n, len(i)))
+        inc = pat._incidence
+        for name in ("indptr", "indices", "data"):
+            x, y = getattr(inc, name), getattr(ref, name)
+            assert x.dtype == y.dtype and np.array_equal(x, y), name
+        if len(i):  # the assembler, on a list with the pattern's pairs in another order
+            keys = np.minimum(i, j) * n + np.maximum(i, j)
+            perm = rng.permutation(len(i))
+            plist = SimpleNamespace(i=keys[perm] // n, j=keys[perm] % n, n=n, epoch=0)
+            asm = mech.PatternAssembler(pat, keys, plist)
+            assert np.array_equal(asm.assemble(K[perm], extra).toarray(), H) and asm.covers.all()
+
+
+def test_hessian_pattern_rejects_repeated_pairs():
+    with pytest.raises(InputError):
+        mech.HessianPattern([0, 1, 0], [1, 2, 1], 3)
+    with pytest.raises(InputError):
+        mech.HessianPattern([0, 1], [1, 0], 3, lower=False)
+    with pytest.raises(InputError):
+        mech.HessianPattern([1], [1], 3)
 
 
 def test_lower_symmetric_matvec_matches_full_matrix():
