@@ -12,7 +12,12 @@ factorises (``factor_interleaved_ms``, ``factorization_equivalents``: its patter
 with explicit zeros for near non-bonded pairs and past contacts, so that CHOLMOD's analysis
 survives new contacts) and that of the Hessian's nonzero entries alone
 (``factor_nonzeros_ms``, ``factorization_equivalents_nonzeros``: the floor of any Cholesky
-method on this Hessian).  The first was the only one until the nineteenth session.
+method on this Hessian).  The first was the only one until the nineteenth session, and its
+meaning changed then from 1000 disks on: the solver's padding went from gaps below 0.3 to below
+0.1 there (``NewtonSolver.margin_for``), whose pattern factorises nearly as fast as the bare
+Hessian (N = 5000: 27.8 ms against 39.4 ms with the 0.3 padding), so earlier sessions'
+``factorization_equivalents`` at N = 5000 and 50,000 are not comparable with later ones; the
+``_nonzeros`` columns are.
 
 Usage::
 
