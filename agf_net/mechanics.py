@@ -245,7 +245,7 @@ def _incidence(i: np.ndarray, j: np.ndarray, n: int, degree: np.ndarray) -> sp.c
     The arrays of ``sp.csr_matrix((ones, (ends, pairs)))`` with ``ends = [i0, j0, i1, j1, ...]``,
     built without its conversion from COO: a stable sort of the ends by disk gives the same
     rows, sorted and without duplicates (distinct pairs, ``i != j``).  Up to 2**16 disks the
-    ends are sorted as 16-bit keys, which NumPy sorts by radix (about 10x faster than its
+    ends are sorted as 16-bit keys, which NumPy sorts by radix (several times faster than its
     merge sort of int64 keys, same result).
 
     Parameters
@@ -284,14 +284,14 @@ def _block_positions(R: np.ndarray, C: np.ndarray, n: int):
 
     Raises
     ------
-    InputError
+    ValueError
         If two blocks coincide (a pair given twice, or a pair of a disk with itself).
     """
     key = C * n + R
     order = np.argsort(key, kind="stable")  # nearly sorted input (bonds, contacts): a few runs
     sorted_key = key[order]
     if np.any(sorted_key[1:] == sorted_key[:-1]):
-        raise InputError("the pairs of a Hessian pattern must be distinct, with i != j")
+        raise ValueError("the pairs of a Hessian pattern must be distinct, with i != j")
     rank = np.empty(len(key), dtype=np.int64)
     rank[order] = np.arange(len(key))
     count = np.bincount(C, minlength=n)  # blocks per column disk
@@ -317,7 +317,7 @@ class HessianPattern:
     ----------
     i, j : (P,) int
         The pairs whose 2x2 blocks enter the matrix (each unordered pair at most once,
-        ``i != j``; :class:`InputError` otherwise).
+        ``i != j``; ``ValueError`` otherwise: an internal invariant, not bad input).
     n : int
         Number of disks.
     fixed : (k,) int
@@ -366,6 +366,8 @@ class HessianPattern:
         self.nnz = int(before[-1])
         self._diag_dst = before[diag_pos]
         self._off_dst = before[off_pos]
+        if self.nnz >= 2 ** 31:  # CHOLMOD's int (SciPy's int32) indices
+            raise ValueError(f"a Hessian pattern of {self.nnz} entries does not fit 32-bit indices")
         self.indptr = np.append(before[start[keep]], self.nnz).astype(np.int32)
         reduced = np.full(2 * n, -1, dtype=np.int64)  # row / column of each dof in the reduced matrix
         reduced[keep] = np.arange(self.nred)

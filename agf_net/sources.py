@@ -11,8 +11,8 @@ e1009173) step by step:
    or ``active_by = "relaxed"`` with a file ``state`` and ``network.tether_width``
    with file tethers, are refused rather than silently ignored) or an *initial configuration* with only ``pos``, ``diam`` and
    ``box`` (fully periodic unless it carries ``periodic``; positions anywhere,
-   e.g. in ``[-L/2, L/2)``: kept as given within one box length of the box, wrapped
-   along the network's periodic directions beyond, :func:`wrap_far`).
+   e.g. in ``[-L/2, L/2)``: kept as given when all lie within one box length of the
+   box, a periodic direction of the network wrapped otherwise, :func:`wrap_far`).
 2. **Cut the strip** (``packing.strip_center`` y0 and ``strip_half_width`` h,
    both set): keep the disks with ``|y - y0| <= h`` (minimum image along a
    periodic y; the program keeps ``bottom - 2 R_small <= y <= top + 2 R_small``,
@@ -114,13 +114,15 @@ def y_offsets(pos: np.ndarray, box: Box, y0: float) -> np.ndarray:
 
 
 def wrap_far(pos: np.ndarray, box: Box) -> np.ndarray:
-    """``pos`` with its coordinates along each periodic direction of ``box`` wrapped into
-    ``[0, L)`` where any of them lies outside ``[-L, 2 L)``; otherwise as given.
+    """``pos`` with each periodic direction of ``box`` wrapped into ``[0, L)`` -- all the
+    coordinates along it -- when any of them lies outside ``[-L, 2 L)``; otherwise as given.
 
     An initial configuration's positions are kept as the file gives them (e.g. the authors'
     ``[-L/2, L/2)``), but coordinates far outside the box leave the minimum-image differences
     without their last digits: at ``x ~ 1e9 L`` Newton stalls at max|F| ~ 1e-5.  The wrap
-    itself is exact (``x - L floor(x / L)`` up to one rounding of the result).
+    itself is exact (``x - L floor(x / L)`` up to one rounding of the result).  A free
+    direction is left as given: far from the origin it has the same limit (a free y at
+    ``1e9 L`` stalls at max|F| ~ 3e-6, and the solver says that this is the forces' round-off).
     """
     pos = np.asarray(pos, dtype=np.float64)
     axes = [a for a in (0, 1) if box.periodic[a]
@@ -233,7 +235,7 @@ def network_from_source(scene: dict, first_relaxation: str = "newton") -> tuple[
     else:
         pos, diam, box = _read_configuration(arrays, path)
         src = None
-        y_given = pos[:, 1].copy()
+        y_given = pos[:, 1]
     n_source = pos.shape[0]
     t_load = time.perf_counter()
 

@@ -218,7 +218,7 @@ def test_an_initial_configuration_far_outside_the_box_is_wrapped_one_near_it_is_
     assert np.array_equal(got["centred"].pos, net64.pos - 0.5 * L)  # as given
     far = got["far"].pos
     assert np.all((far >= 0) & (far < L))  # wrapped along both periodic directions
-    np.testing.assert_allclose(far[:, 1], net64.pos[:, 1], atol=0)  # y was inside: unchanged
+    np.testing.assert_array_equal(far[:, 1], net64.pos[:, 1])  # y was inside: unchanged
     res = relax(got["far"], ftol=1e-12)
     assert res.converged and res.max_force <= 1e-12, res.message
 

@@ -4,7 +4,6 @@ import pytest
 
 from agf_net import mechanics as mech
 from agf_net.box import Box
-from agf_net.errors import InputError
 from agf_net.network import Network, build_bonds
 from conftest import random_network
 
@@ -272,11 +271,12 @@ def test_hessian_pattern_matches_a_plain_construction(lower):
 
 
 def test_hessian_pattern_rejects_repeated_pairs():
-    with pytest.raises(InputError):
+    """An internal invariant (every caller passes distinct pairs): ValueError, not bad input."""
+    with pytest.raises(ValueError, match="distinct"):
         mech.HessianPattern([0, 1, 0], [1, 2, 1], 3)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError, match="distinct"):
         mech.HessianPattern([0, 1], [1, 0], 3, lower=False)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError, match="distinct"):
         mech.HessianPattern([1], [1], 3)
 
 
@@ -360,3 +360,22 @@ def test_wrapped_max_force_is_evaluated_only_where_the_wrap_could_matter():
     assert mech.wrapped_max_force(far, f_far, ftol=f_far + 1e-3) is None  # no rounding reaches 1e-3
     inside = Network([[0.3, 5.0], [1.35, 5.0]], [1.0, 1.0], [[0, 1]], box)
     assert mech.wrapped_max_force(inside, 0.0, ftol=1e-12) is None  # nothing to wrap
+
+
+def test_incidence_of_more_than_65536_disks_matches_scipy():
+    """Above 2**16 disks the pair ends are sorted as int64 keys (not 16-bit ones): the same CSR
+    arrays as SciPy's COO conversion."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(3)
+    for n in (65536, 65537, 70000):
+        npair = 3 * n
+        i = rng.integers(0, n, npair)
+        j = (i + rng.integers(1, n, npair)) % n
+        degree = np.bincount(np.concatenate([i, j]), minlength=n)
+        inc = mech._incidence(i, j, n, degree)
+        ref = sp.csr_matrix((np.ones(2 * npair), (np.stack([i, j], axis=1).ravel(),
+                                                 np.repeat(np.arange(npair), 2))), shape=(n, npair))
+        for name in ("indptr", "indices", "data"):
+            x, y = getattr(inc, name), getattr(ref, name)
+            assert x.dtype == y.dtype and np.array_equal(x, y), (n, name)

@@ -11,13 +11,17 @@ Two floors are timed after every equilibrium: the factorisation of the matrix th
 factorises (``factor_interleaved_ms``, ``factorization_equivalents``: its pattern is padded
 with explicit zeros for near non-bonded pairs and past contacts, so that CHOLMOD's analysis
 survives new contacts) and that of the Hessian's nonzero entries alone
-(``factor_nonzeros_ms``, ``factorization_equivalents_nonzeros``: the floor of any Cholesky
-method on this Hessian).  The first was the only one until the nineteenth session, and its
-meaning changed then from 1000 disks on: the solver's padding went from gaps below 0.3 to below
-0.1 there (``NewtonSolver.margin_for``), whose pattern factorises nearly as fast as the bare
-Hessian (N = 5000: 27.8 ms against 39.4 ms with the 0.3 padding), so earlier sessions'
-``factorization_equivalents`` at N = 5000 and 50,000 are not comparable with later ones; the
-``_nonzeros`` columns are.
+(``factor_nonzeros_ms``, ``factorization_equivalents_nonzeros``: CHOLMOD on the unpadded
+Hessian, in its own AMD order; not a strict lower bound, since the two patterns are ordered
+differently, e.g. at N = 5000 the 0.1-padded one factorises as fast).  The first was the only one
+until the nineteenth session, and its meaning changed then from 1000 disks on: the solver's
+padding went from gaps below 0.3 to below 0.1 there (``NewtonSolver.margin_for``), whose pattern
+factorises about as fast as the unpadded Hessian (N = 5000: 22.1 ms interleaved against 33.8 ms
+with the 0.3 padding, the committed CSV and ``validation/performance_history.md``), so earlier
+sessions' ``factorization_equivalents`` at N = 5000 and 50,000 are not comparable with later
+ones; the ``_nonzeros`` columns are.  Each timing follows an untimed factorisation of the same
+analysis (a new nonzero pattern comes with most equilibria, and the first factorisation after an
+analysis is slower).
 
 Usage::
 
@@ -156,8 +160,10 @@ def _factor_time(solver, net, nonzeros: bool = False) -> float:
     ``nonzeros=False`` factorises the matrix the solver factorises: its pattern also holds the
     near non-bonded pairs (``contact_margin``) and the contacts seen before, as explicit zeros,
     so that its symbolic analysis survives new contacts.  ``nonzeros=True`` factorises the
-    Hessian's nonzero entries alone, in CHOLMOD's order for them: the floor of any Cholesky
-    method on this Hessian (at N = 512 about 0.6 ms against the padded pattern's 0.8 ms).
+    Hessian's nonzero entries alone, in CHOLMOD's order for them (at N = 512 about 0.6 ms
+    against the padded pattern's 0.8 ms).  A new analysis (kept one per kind: at N = 50,000 a
+    factor takes about 100 MB) is followed by one untimed factorisation, so that every timing is
+    of a factorisation that follows another of the same analysis, as in the solver.
     """
     from sksparse import cholmod
 
@@ -171,13 +177,14 @@ def _factor_time(solver, net, nonzeros: bool = False) -> float:
         H = H.copy()
         H.eliminate_zeros()
     key = (H.shape, H.nnz, H.indptr.tobytes(), H.indices.tobytes())
-    cache = getattr(_factor_time, "cache", {})
-    if key not in cache:
-        mode = "simplicial" if H.shape[0] < SIMPLICIAL_BELOW else "supernodal"
-        cache[key] = cholmod.analyze(H, mode=mode)
-        _factor_time.cache = cache
-    f = cache[key]
+    cache = getattr(_factor_time, "cache", {})  # kind -> (pattern key, analysis)
+    _factor_time.cache = cache
     beta = ZERO_MODE_SHIFT * float(np.max(np.abs(H.diagonal())))
+    if cache.get(nonzeros, (None,))[0] != key:
+        mode = "simplicial" if H.shape[0] < SIMPLICIAL_BELOW else "supernodal"
+        cache[nonzeros] = (key, cholmod.analyze(H, mode=mode))
+        cache[nonzeros][1].cholesky_inplace(H, beta=beta)  # untimed: the first after an analysis
+    f = cache[nonzeros][1]
     t0 = time.perf_counter()
     f.cholesky_inplace(H, beta=beta)
     return time.perf_counter() - t0

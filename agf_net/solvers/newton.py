@@ -218,8 +218,8 @@ class NewtonSolver:
         a new pattern once (structure, assembly maps, analysis), and the factorisation's
         share of an equilibrium grows with N; None (the default) takes
         :data:`CONTACT_MARGIN_SMALL` (0.3) below :data:`CONTACT_MARGIN_FROM` (1000)
-        disks and :data:`CONTACT_MARGIN_LARGE` (0.1) from there on (measured
-        trade in ``validation/performance_history.md``, nineteenth session).
+        disks and :data:`CONTACT_MARGIN_LARGE` (0.1) from there on (the measured
+        trade: ``validation/bench_margin.py`` and its CSV; about even at 1000 disks).
     chord : bool
         Reuse factorisations (Krylov or chord steps); False gives plain Newton
         with one factorisation per iteration.
@@ -366,7 +366,7 @@ class NewtonSolver:
         if pat is None:
             keys = self._contact_keys(pos, net, plist)
             old = self._extra_keys if self._pattern is not None and self._pattern.fixed == fixed else np.zeros(0, np.int64)
-            # also near contacts (gap < contact_margin), so that new contacts rarely change the pattern
+            # also near contacts (gap < margin_for(N)), so that new contacts rarely change the pattern
             _, r, dij, _ = mech._geometry(pos, net, plist)
             near = np.flatnonzero(~plist.bonded & (r < dij + self.margin_for(net.n)))
             near_keys = plist.i[near] * net.n + plist.j[near]
