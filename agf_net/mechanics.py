@@ -465,11 +465,10 @@ class PatternAssembler:
         at = np.repeat(first - self._indptr[:-1], count) + np.arange(self._indptr[-1])
         self._pp = np.concatenate([inc.indices, off_src >> 2])[at]  # pattern pair of each entry
         self._vals = np.concatenate([inc.data, -np.ones(len(off_src))])[at]
-        comp = np.empty(pattern.nnz, dtype=np.int64)
+        comp = np.empty(pattern.nnz, dtype=np.int64)  # component (2 * a + b) of each slot
         comp[pattern._diag_dst] = ab
         comp[off_dst] = off_src & 3
-        self._comp = np.repeat(comp, count)  # component (2 * a + b) of each entry
-        self._cols = 4 * self._pp + self._comp
+        self._cols = 4 * self._pp + np.repeat(comp, count)
         aa = (ab == 0) | (ab == 3)
         self._extra_dst = pattern._diag_dst[aa]
         self._extra_src = (2 * q + (ab == 3))[aa]
@@ -490,7 +489,7 @@ class PatternAssembler:
         self.uncovered = np.flatnonzero(~self.covers)  # list pairs without a slot (all non-bonded)
         # a pattern pair absent from the list contributes an exact zero (weight 0); all present
         # is the usual case with the smaller contact margin (from 1000 disks on)
-        vals = self._vals.copy() if found.all() else np.where(found[self._pp], self._vals, 0.0)
+        vals = self._vals if found.all() else np.where(found[self._pp], self._vals, 0.0)  # M is read-only
         # the column (4 * list pair + c) of each column 4 * pattern pair + c; int32 as RawCSR's
         # indices (while they fit): the gather below then makes them without a conversion
         cols = np.empty(4 * len(src), dtype=np.int32 if 4 * len(keys) < 2 ** 31 else np.int64)
