@@ -16,7 +16,9 @@ The onset ``n*`` is found at event resolution: the constriction sequence of
 ``events.csv`` is replayed with an incremental union-find with image offsets
 (:func:`agf_net.analysis.percolation_onset`) on the bonds and bond image shifts
 of the base snapshot (``n000.npz``, else the snapshot with the fewest
-constricted disks).  Bonds never change during a run; the image shifts of
+constricted disks), from the base's state with the disks of the events up to
+its n made active again (a source's own constricted disks stay constricted).
+Bonds never change during a run; the image shifts of
 later equilibria differ from the base ones only by disks that crossed the
 periodic boundary, which does not change the winding of any cycle, so the
 replay is exact although positions move between events.
@@ -162,16 +164,21 @@ def analyze_run(run) -> dict:
     base_set = set(np.flatnonzero(base.state == CONSTRICTED).tolist())
     n0 = len(base_set)
     pre = [p for p, na in zip(events["particle"], events["n"]) if na <= n0]
-    events_reach_back = set(pre) == base_set and len(pre) == n0
-    if set(pre) != base_set:
+    pre_set = set(pre)
+    # the events with n <= n0 are the base's constricted disks, or some of them (a run from a
+    # source with constricted disks writes no snapshot of its initial state)
+    events_reach_back = pre_set <= base_set and len(pre) == len(pre_set)
+    if not events_reach_back:
         warnings.append(f"events with n <= {n0} do not match the constricted disks of "
                         f"{files[b].name}")
     later = [k for k, na in enumerate(events["n"]) if na > n0]
     start = base
-    if n0 and events_reach_back:
-        # the events reach back to a state with no constricted disk (the n000 snapshot is not
-        # there): replay them all from the base's bonds, so that n* is exact, not the base's n
-        start = replace(base, state=np.where(base.state == CONSTRICTED, ACTIVE, base.state).astype(np.int8))
+    if pre and events_reach_back:
+        # replay from the state before the first event (the base minus the disks of the events
+        # up to its n), so that n* is exact, not the base's n
+        undo = np.zeros(base.n, dtype=bool)
+        undo[list(pre_set)] = True
+        start = replace(base, state=np.where(undo, ACTIVE, base.state).astype(np.int8))
         later = list(range(len(events["n"])))
     try:
         onset = percolation_onset(start, [events["particle"][k] for k in later],

@@ -99,7 +99,9 @@ class Box:
         return out
 
     def image_shift(self, dr: np.ndarray) -> np.ndarray:
-        """Image counts ``(..., 2)`` int64 with ``minimum_image(dr) = dr - shift * L``."""
+        """Image counts ``(..., 2)`` int64 with ``minimum_image(dr) = dr - shift * L`` for every
+        ``dr`` not within round-off of an odd multiple of ``L / 2`` (there the two round the
+        half differently; bonds are shorter than ``L / 2`` by validation)."""
         shift = np.rint(np.asarray(dr, dtype=np.float64) / self.lengths)
         shift[..., ~self.periodic] = 0.0
         return shift.astype(np.int64)

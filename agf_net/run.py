@@ -442,8 +442,8 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
             extremes.append({"n": n, "step": steps, **population_extremes(stress, net.state)})
             for obs in observers:
                 obs("equilibrium", frame)
-            if n == 0 and 0 not in snapshots:
-                snapshots[0] = frame
+            if steps == 0 and n not in snapshots:
+                snapshots[n] = frame  # the initial state: n = 0, or a source's constricted count
             while pending and n >= pending[0]:
                 name = pending.pop(0)
                 snapshots[name] = Frame(name, steps, net, stress)

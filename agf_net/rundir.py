@@ -25,7 +25,9 @@ class SnapshotWriter:
         self.folder.mkdir(parents=True, exist_ok=True)
 
     def __call__(self, kind, frame):
-        if kind in ("snapshot", "final") or (kind == "equilibrium" and frame.n == 0 and frame.step == 0):
+        # the initial state too (n000.npz, or named by a source's constricted count), so that
+        # the events can be replayed from it (`agf-net analyze`)
+        if kind in ("snapshot", "final") or (kind == "equilibrium" and frame.step == 0):
             io.save_network(frame.network, self.folder / io.snapshot_name(frame.n), stress=frame.stress)
 
 

@@ -510,3 +510,24 @@ def test_cli_analyze_writes_both_outputs_or_neither(tmp_path, capsys):
     (run / "figures" / "analysis.png").rmdir()
     code, out, err = run_cli(["analyze", str(run)], capsys)
     assert code == 0 and json.loads((run / "analysis.json").read_text())["n_star"] == 10
+
+
+def test_cli_analyze_run_from_a_source_with_constricted_disks(tmp_path, capsys):
+    """A run whose source already has constricted disks (here {0, 1} of a ring around x) and no
+    snapshot of its initial state: the events with n <= n0 of the base snapshot are some of its
+    constricted disks, not all.  Replaying from the base minus those disks gives the onset at
+    the event that closes the ring (n = 4); before the twentieth session the base's own n (5) was
+    reported, with a warning that the events do not match (a helper's find)."""
+    pos = [(0.5, 2.0), (1.5, 2.0), (2.5, 2.0), (3.5, 2.0), (1.0, 5.0), (2.0, 5.0), (3.0, 5.0)]
+    bonds = [(0, 1), (0, 3), (1, 2), (2, 3), (4, 5), (5, 6)]
+    state = np.array([2, 2, 2, 2, 1, 1, 2], np.int8)   # after the events 2 (n = 3), 3 (n = 4), 6 (n = 5)
+    run = tmp_path / "rd"
+    (run / "snapshots").mkdir(parents=True)
+    save_npz(run / "snapshots" / "n005.npz", make_net(pos, bonds, state, box=(4.0, 8.0)))
+    (run / "events.csv").write_text("step,n,particle,stress,stress_max\n"
+                                    "1,3,2,0.1,0.1\n2,4,3,0.1,0.1\n3,5,6,0.1,0.1\n")
+    code, out, err = run_cli(["analyze", str(run), "--no-figure"], capsys)
+    assert code == 0, err
+    res = json.loads((run / "analysis.json").read_text())
+    assert res["n_star"] == 4 and res["warnings"] == [] and err == ""
+    assert res["events"]["n"] == [3, 4, 5] and res["events"]["percolates"] == [False, True, True]

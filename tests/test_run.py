@@ -668,3 +668,33 @@ def test_every_state_meets_ftol_as_it_is_written():
         w = f.network.with_positions(f.network.box.wrap(f.network.pos))
         worst = max(worst, mech.max_force(mech.net_energy_forces(w)[1]))
     assert len(res.frames) > 30 and worst <= 1e-12
+
+
+def test_a_run_from_constricted_disks_snapshots_its_initial_state(tmp_path, capsys):
+    """The first equilibrium of a run is written as a snapshot also when the source has
+    constricted disks (named by their count), so that ``analyze`` replays the events from it:
+    its n* is the onset from the source's state, here below the first requested snapshot."""
+    from agf_net.analysis import percolation_onset
+
+    first = tmp_path / "first"
+    assert main(["run", "--out", str(first), "--particles", "64", "--packing-seed", "7", "--beta=1e4",
+                 "--n-target", "20", "--snapshots", "4", "--quiet", "--no-figures"]) == 0
+    scene = tmp_path / "from4.toml"
+    scene.write_text(f'[packing]\nsource = "{first / "snapshots" / "n004.npz"}"\n'
+                     '[activity]\nbeta = 1e4\n[run]\nn_target = 20\nsnapshots = [16]\n')
+    out = tmp_path / "second"
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--no-figures"]) == 0
+    names = sorted(p.name for p in (out / "snapshots").glob("n*.npz"))
+    assert names[0] == "n004.npz" and "n000.npz" not in names and "n016.npz" in names
+    start = load_network(out / "snapshots" / "n004.npz")
+    np.testing.assert_array_equal(start.state, load_network(first / "snapshots" / "n004.npz").state)
+    ev = read_events(out / "events.csv")
+    expected = percolation_onset(start, ev["particle"].tolist(), ev["n"].tolist())["n_star"]
+    assert expected is not None and expected < 16, expected  # the case that needs the replay
+    capsys.readouterr()
+    for drop in (False, True):  # also without the initial snapshot (run directories of older versions)
+        if drop:
+            (out / "snapshots" / "n004.npz").unlink()
+        assert main(["analyze", str(out), "--no-figure"]) == 0
+        res = json.loads((out / "analysis.json").read_text())
+        assert res["n_star"] == expected and res["warnings"] == [], (drop, res["warnings"])

@@ -227,7 +227,8 @@ def snapshot_metrics(net: Network, include_components: bool = False,
         (<cos 2 phi> of the principal axes: +1 along x), ``mean_abs_axis_cos2``,
         ``mean_axis_angle_deg``, ``mean_linearity`` (<diameter / (size - 1)>
         over components of size >= 3: 1 for unbranched open chains),
-        ``largest_diameter``, ``mean_component_size``, ``size_distribution``
+        ``largest_diameter`` (the hop diameter of the largest component, not the
+        largest hop diameter of any), ``mean_component_size``, ``size_distribution``
         ({str(size): count}), ``diameter_vs_size`` ([[size, diameter], ...],
         one per component, largest first).
 

@@ -332,7 +332,8 @@ def percolation_onset(net0: Network, particles: Sequence[int], n_after: Sequence
     -------
     dict
         ``n_star``: first ``n_after`` value at which a component wraps along x
-        (None if never), ``event_index`` (its row, or None), ``n_star_y``
+        (None if never; the constricted count of ``net0`` with ``event_index``
+        None if ``net0`` already percolates), ``event_index`` (its row, or None), ``n_star_y``
         (same along y), and per event the lists ``n``, ``largest``,
         ``n_components``, ``percolates``.
 
