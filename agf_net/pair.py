@@ -1,4 +1,4 @@
-"""Scalar pair law of the AGF model (paper, Eqs. 1-2 and 6).
+"""Scalar pair law of the AGF model (paper, Sec. III.D: the repulsive and attractive potentials).
 
 Both the repulsion and the adhesion are the same harmonic expression
 ``V(r) = (eps/2) (1 - r/d)^2``; what differs is *where* it acts (bonded pairs at

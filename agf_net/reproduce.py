@@ -2,7 +2,8 @@
 
 Five runs on one packing (N = 512, seed 1): beta = 1e4, 10, 0, -10, -1e4, each
 to n = 141 (Fig. 4) or until the stop rule, with snapshots at n = 25, 50, 75,
-100, 141.  Writes one run directory per beta, the figures of Figs. 3, 4, 5, 6(c), 7,
+100, 141 (141: the n of Fig. 4's file label in the paper's source, ``t2-betacomp_141``; its
+caption says only "a larger value of n").  Writes one run directory per beta, the figures of Figs. 3, 4, 5, 6(c), 7,
 8 and 9 and Movies 1 and 2 as GIFs, and ``report.md`` with what was run and
 how long it took.  Fig. 6(c) is one straight chain of four constricted disks in the
 relaxed packing, with the mean stress of the chain, of the disks alongside it and of
