@@ -5,22 +5,141 @@ Newton equilibrium reached from it, the displacement to it (rigid translation
 removed when the network has translation zero modes), the particle-stress
 differences, and whether the ranking of the most tensile and most compressed
 active disks (which drive the protocol) changes.
+
+The reference equilibrium is resolved to ``min(ftol, REFINE * max|F|)`` of the given
+state (not below ten times the forces' round-off there), so that a state that already
+meets ``ftol`` is still compared with something closer to the exact equilibrium than
+itself; where Newton fails, the fallback of ``agf-net relax`` takes over (recorded in
+``fallbacks``).  Where the equilibrium is not unique -- mechanisms, zero modes of the
+Hessian besides the translations, such as a disk on a single bond or an unstressed
+chain -- the end point along them depends on the minimiser: ``mechanism_disks`` counts
+the disks that move in those modes (:func:`mechanism_disks`) and
+``max_displacement_rigid`` leaves them out.
+
+Verdicts, in order: ``"equilibrium"`` (max|F| of the given state <= ftol),
+``"close to equilibrium"`` (stresses within ``CLOSE_STRESS`` = 1e-6 of the reference and
+the same ordered top-k tensile and compressive active disks), ``"not an equilibrium;
+protocol ranking unchanged"`` (the same rankings) and ``"not an equilibrium; protocol
+ranking changes"``.
 """
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from . import mechanics as mech
 from .blas import single_threaded
 from .errors import ConvergenceError
 from .network import ACTIVE, Network
-from .solvers import relax
+from .solvers import fallback, relax
+
+REFINE = 1e-3  # the reference equilibrium is resolved to this fraction of the given state's max|F|
+ROUNDOFF_REACH = 10.0  # ... but not below this many times the forces' round-off
+ZERO_MODE = 1e-6  # eigenvalues below this fraction of max|H_ii| are zero modes (mechanisms)
+MECHANISM_WEIGHT = 1e-3  # a disk whose share of the zero modes exceeds this moves in them
+CLOSE_STRESS = 1e-6  # "close to equilibrium": stresses within this of the reference
+DENSE_BELOW = 400  # unknowns: dense eigenvalues below, shift-invert Lanczos above
 
 
 def _top(values, idx, k, largest=True):
     order = np.argsort(values[idx], kind="stable")
     sel = order[::-1][:k] if largest else order[:k]
     return idx[sel]
+
+
+def reference_equilibrium(net: Network, ftol: float = 1e-12):
+    """The Newton equilibrium that ``net`` is compared with: ``(result, tolerance, fallbacks)``.
+
+    Resolved to ``min(ftol, max(REFINE * max|F|, ROUNDOFF_REACH * force_roundoff))``; where
+    that fails (round-off), to ``ftol``; where Newton fails there, by the fallback of
+    ``agf-net relax`` (:func:`agf_net.solvers.fallback`), recorded.  Raises
+    :class:`ConvergenceError` when none converges (also at a saddle).
+    """
+    f_in = mech.max_force(mech.net_energy_forces(net)[1])
+    target = min(ftol, max(REFINE * f_in, ROUNDOFF_REACH * mech.force_roundoff(net)))
+    if not target > 0:
+        target = ftol
+    res = relax(net, method="newton", ftol=target)
+    if not res.converged and target < ftol and not res.at_saddle:
+        target = ftol  # the finer tolerance is beyond what Newton resolved here
+        res = relax(net, method="newton", ftol=target)
+    records = []
+    if not res.converged and not res.at_saddle:
+        res, record = fallback(net, res, target)
+        records.append(record)
+    if not res.converged:
+        raise ConvergenceError(f"newton did not converge from the given state: {res.message}", res)
+    return res, target, records
+
+
+def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHANISM_WEIGHT) -> np.ndarray:
+    """Disks that move in the zero modes of the Hessian at ``net`` other than translations.
+
+    At an equilibrium these are the directions along which it is not unique (a disk on a
+    single bond turning about its partner, an unstressed chain of disks): a minimiser's end
+    point along them depends on its path.  The modes are the eigenvectors of the Hessian
+    (one disk pinned when there are translation zero modes) with eigenvalues below
+    ``zero * max|H_ii|``: dense below ``DENSE_BELOW`` unknowns, else by shift-invert Lanczos
+    (SciPy's ``eigsh``; the number of modes sought doubles until one above the threshold is
+    found).  A disk is in them when its share of the modes' squared amplitudes (summed over
+    the modes, each of unit norm) exceeds ``weight``.
+
+    Returns
+    -------
+    (N,) bool
+
+    Examples
+    --------
+    Two disks on one bond in a large box: pinned one, the other turns about it.
+
+    >>> from agf_net import Box, Network
+    >>> net = Network([[1.0, 1.0], [2.0, 1.0]], [1.0, 1.0], [[0, 1]], Box([10.0, 10.0]))
+    >>> mechanism_disks(net).tolist()
+    [False, True]
+    """
+    H = mech.hessian(net).tocsc()
+    keep = np.ones(2 * net.n, dtype=bool)
+    if not net.has_tethers:
+        plist = mech.PairList(net)
+        on = mech._geometry(net.pos, net, plist)[3]
+        pin = int(np.argmax(np.bincount(plist.pairs[on].ravel(), minlength=net.n)))
+        keep[2 * pin:2 * pin + 2] = False
+    dofs = np.flatnonzero(keep)
+    A = H[dofs][:, dofs]
+    scale = float(np.max(np.abs(A.diagonal()))) if A.shape[0] else 0.0
+    if A.shape[0] == 0:
+        return np.zeros(net.n, dtype=bool)
+    if scale == 0.0:  # no interacting pair: every disk is free
+        return np.ones(net.n, dtype=bool)
+    thresh = zero * scale
+    if A.shape[0] < DENSE_BELOW:
+        w, V = np.linalg.eigh(A.toarray())
+    else:
+        w, V = _lowest_modes(A, thresh)
+    Z = V[:, w < thresh]
+    share = np.zeros(2 * net.n)
+    share[dofs] = np.sum(Z * Z, axis=1)
+    return share.reshape(-1, 2).sum(axis=1) > weight
+
+
+def _lowest_modes(A: sp.csc_matrix, thresh: float):
+    """Eigenpairs of ``A`` (sparse, symmetric, positive semi-definite up to ``thresh``) from the
+    lowest up to the first at or above ``thresh`` (or all that shift-invert Lanczos finds)."""
+    n = A.shape[0]
+    shifted = (A + thresh * sp.identity(n, format="csc")).tocsc()
+    lu = spla.splu(shifted, permc_spec="MMD_AT_PLUS_A")
+    op = spla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
+    k = 8
+    v0 = np.ones(n) / np.sqrt(n)  # a fixed start: the same modes every time
+    while True:
+        k = min(k, n - 2)
+        w, V = spla.eigsh(A, k=k, sigma=-thresh, OPinv=op, which="LM", v0=v0)
+        order = np.argsort(w)
+        w, V = w[order], V[:, order]
+        if w[-1] >= thresh or k >= n - 2:
+            return w, V
+        k *= 2
 
 
 @single_threaded()
@@ -31,24 +150,22 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     -------
     dict
         ``max_force_input``, ``max_displacement``, ``rms_displacement``,
-        ``max_stress_diff``, ``rms_stress_diff``, ``top_tensile_same``,
-        ``top_compressive_same`` (same ordered top-``top`` list),
-        ``top_tensile_overlap`` (fraction of the same disks), ``verdict``, and the
-        Newton result's ``iterations``, ``max_force``.
+        ``max_displacement_rigid`` (without the mechanism disks), ``max_stress_diff``,
+        ``rms_stress_diff``, ``top_tensile_same``, ``top_compressive_same`` (same ordered
+        top-``top`` list), ``top_tensile_overlap`` (fraction of the same disks), ``verdict``,
+        the reference's ``newton_iterations``, ``newton_max_force`` and
+        ``reference_ftol``, ``fallbacks``, ``dangling_disks`` (fewer than two interacting
+        partners) and ``mechanism_disks`` (see the module docstring).
     """
-    _, F = mech.net_energy_forces(net)
-    f_in = mech.max_force(F)
-    res = relax(net, method="newton", ftol=ftol)
-    if not res.converged:
-        raise ConvergenceError(f"newton did not converge from the given state: {res.message}", res)
+    f_in = mech.max_force(mech.net_energy_forces(net)[1])
+    res, target, records = reference_equilibrium(net, ftol)
     eq = res.network
     u = net.box.minimum_image(eq.pos - net.pos)
-    # dangling disks (fewer than two interacting partners) have floppy zero modes: their position at
-    # the minimum is not unique, so they are left out of the displacement (their stress is unique)
     plist = mech.PairList(eq)
     _, _, _, on = mech._geometry(eq.pos, eq, plist)
     degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
-    rigid = degree >= 2
+    moving = mechanism_disks(eq) | (degree < 2)
+    rigid = ~moving
     if not net.has_tethers:
         u = u - u.mean(axis=0)  # INTERFACES.md: the plain mean is removed
     du_all = np.sqrt(np.einsum("ij,ij->i", u, u))
@@ -78,18 +195,24 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
         "top_compressive_overlap": float(len(set(comp_in) & set(comp_eq)) / max(k, 1)),
         "newton_iterations": res.iterations,
         "newton_max_force": res.max_force,
+        "reference_ftol": target,
+        "fallbacks": records,
         "tethered": net.has_tethers,
-        "dangling_disks": int(np.sum(~rigid)),
+        "dangling_disks": int(np.sum(degree < 2)),
+        "mechanism_disks": int(np.sum(moving)),
+        "ranked": "active disks" if net.state is not None and np.any(net.state == ACTIVE) else "all disks",
     }
-    out["verdict"] = verdict(out)
+    out["verdict"] = verdict(out, ftol)
     return out
 
 
-def verdict(r: dict) -> str:
-    if r["max_force_input"] <= 1e-10 and r["max_stress_diff"] <= 1e-9:
+def verdict(r: dict, ftol: float = 1e-12) -> str:
+    """The verdict of a :func:`check_equilibrium` report (module docstring)."""
+    if r["max_force_input"] <= ftol:
         return "equilibrium"
-    if r["max_stress_diff"] <= 1e-6 and r["top_tensile_same"] and r["top_compressive_same"]:
+    same = r["top_tensile_same"] and r["top_compressive_same"]
+    if r["max_stress_diff"] <= CLOSE_STRESS and same:
         return "close to equilibrium"
-    if r["top_tensile_same"] and r["top_compressive_same"]:
+    if same:
         return "not an equilibrium; protocol ranking unchanged"
     return "not an equilibrium; protocol ranking changes"

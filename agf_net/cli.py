@@ -89,12 +89,12 @@ def cmd_relax(args) -> int:
         # such; a fallback would replace it by the exact answer, which is another method
         if not (args.accept_approximate and res.stats.get("step_taken", True)):
             hint = "" if args.accept_approximate else "; --accept-approximate writes it anyway"
-            why = ("" if _at_saddle(res) else  # the message says why (a saddle, at any max|F|)
+            why = ("" if res.at_saddle else  # the message says why (a saddle, at any max|F|)
                    f", max|F| = {res.max_force:.3e} > ftol {args.ftol:g}")
             raise ConvergenceError(f"{res.method} is approximate: {res.message}{why}{hint}", res)
         warnings.warn(f"{res.method} is approximate ({res.message}): the result is not an equilibrium "
                       f"(max|F| = {res.max_force:.3e} > ftol {args.ftol:g})", RuntimeWarning, stacklevel=1)
-    elif not res.converged and args.fallback and not _at_saddle(res):
+    elif not res.converged and args.fallback and not res.at_saddle:
         # the costlier robust path, and said: a failure of the chosen method is not the last word
         from .solvers import fallback
 
@@ -244,12 +244,6 @@ def _on_sigterm(handler):
     if handler is _terminate and signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
         return None
     return signal.signal(signal.SIGTERM, handler)
-
-
-def _at_saddle(res) -> bool:
-    """A result certified a saddle (by any method): that is the answer (exit 3), not a failure
-    that another method from the same state could mend; leaving it would need a kick."""
-    return "not a minimum" in res.message or "saddle point" in res.message
 
 
 def main(argv=None) -> int:

@@ -84,3 +84,46 @@ def test_check_two_disks_by_hand(tmp_path, capsys):
     assert last["max_force_input"] == pytest.approx(0.2) and last["max_displacement"] == pytest.approx(0.1)
     assert last["max_stress_diff"] == pytest.approx(0.2) and last["max_displacement_rigid"] == 0.0
     assert last["dangling_disks"] == 2
+
+
+def test_a_state_within_ftol_is_compared_with_a_finer_equilibrium(net64):
+    """A state that already meets ``ftol`` (here 1e-9, its max|F| ~ 3e-10) was its own reference
+    (0 Newton iterations: displacement and stress difference exactly 0, a helper's find); the
+    reference is now resolved to 1e-3 of its max|F|, and the displacement is the perturbation."""
+    from agf_net.check import check_equilibrium
+
+    eq = relax(net64, ftol=1e-13).network
+    rng = np.random.default_rng(3)
+    delta = rng.normal(0, 3e-11, eq.pos.shape)
+    state = eq.with_positions(eq.pos + delta)
+    r = check_equilibrium(state, ftol=1e-9)
+    assert 1e-11 < r["max_force_input"] <= 1e-9 and r["verdict"] == "equilibrium"
+    assert r["newton_iterations"] >= 1 and r["reference_ftol"] < 1e-2 * r["max_force_input"]
+    d = delta - delta.mean(axis=0)
+    expected = np.sqrt(np.max(np.sum(d * d, axis=1)))
+    assert r["max_displacement"] == pytest.approx(expected, rel=0.05)
+    assert r["max_stress_diff"] > 0
+
+
+def test_newton_failing_from_the_state_falls_back_as_relax_does(tmp_path, capsys, net64, monkeypatch):
+    """Where Newton does not converge from the given state, the fallback of ``agf-net relax`` finds
+    the reference (before, ``check`` exited 3 where ``relax`` converged); recorded and said."""
+    import agf_net.check as chk
+
+    real = chk.relax
+    monkeypatch.setattr(chk, "relax", lambda net, **kw: real(net, maxiter=1, **kw))  # Newton gives up
+    eq = relax(net64).network
+    pert = eq.with_positions(eq.pos + np.random.default_rng(4).normal(0, 0.02, eq.pos.shape))
+    path = tmp_path / "pert.npz"
+    save_network(pert, path)
+    code, out, err = run(["check", path], capsys)
+    assert code == 0, err
+    r = json.loads(out.strip().splitlines()[-1])
+    assert len(r["fallbacks"]) == 1 and r["fallbacks"][0]["converged"]
+    assert r["newton_max_force"] <= 1e-12
+    assert "did not converge" in err and len(err.strip().splitlines()) == 1
+    # the same reference as without the fallback, up to the tolerance
+    monkeypatch.setattr(chk, "relax", real)
+    r0 = chk.check_equilibrium(pert)
+    assert r0["fallbacks"] == [] and r0["mechanism_disks"] == r["mechanism_disks"]
+    assert r["max_stress_diff"] == pytest.approx(r0["max_stress_diff"], abs=1e-9)

@@ -116,3 +116,20 @@ def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_
             checked += 1
         net = res.network
     assert checked == 3 and not all(kinds)
+
+
+def test_check_leaves_the_mechanisms_out_of_the_rigid_displacement(default_eq):
+    """``check``'s mechanism disks are those of the extra zero modes (159, and 451, 30, 14; found by
+    shift-invert Lanczos at this size), not only the dangling disk 159: moved along the
+    three-disk mechanism, a state relaxes back with no displacement of the rest (a helper found
+    ``max_displacement_rigid`` = 0.084 when only dangling disks were left out)."""
+    from agf_net.check import check_equilibrium, mechanism_disks
+
+    net = default_eq[0]
+    assert np.flatnonzero(mechanism_disks(net)).tolist() == [14, 30, 159, 451]
+    pos = net.pos.copy()
+    pos[451] += [0.0, 0.08]
+    pos[14] += [0.05, 0.0]
+    r = check_equilibrium(net.with_positions(pos))
+    assert r["mechanism_disks"] == 4 and r["dangling_disks"] == 1
+    assert r["max_displacement"] > 0.04 and r["max_displacement_rigid"] < 1e-9

@@ -66,6 +66,12 @@ class MinimizeResult:
     def positions(self) -> np.ndarray:
         return self.network.pos
 
+    @property
+    def at_saddle(self) -> bool:
+        """Certified a saddle (by any method, also a stationary start): that is the answer, not
+        a failure that another method from the same state could mend (leaving it needs a kick)."""
+        return "not a minimum" in self.message or "saddle point" in self.message
+
     def summary(self) -> dict:
         return {
             "method": self.method,
