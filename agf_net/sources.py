@@ -34,7 +34,8 @@ e1009173) step by step:
    its MD loosely; ``first_relaxation="authors-md"`` reproduces that rule:
    damped MD, dt 0.01, damping 0.5, stopped when the pair energy changes by at
    most 1e-3 relative over 1000 steps.  On the shipped data, the exact and the
-   loose first relaxation differ by up to ~0.17 d_small.)
+   loose first relaxation differ by up to ~0.17 d_small for disks with two or more bonds,
+   0.27 counting the three dangling disks.)
 5. **Tethers**: disks whose relaxed ``dy = y - y0`` lies in the edge layers
    ``h - w <= dy < h`` (top) or ``-h < dy <= -h + w`` (bottom), with
    ``w = network.tether_width``, as the program's rule

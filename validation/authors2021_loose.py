@@ -293,6 +293,11 @@ def write_md(path: Path, summaries, info, ref_diff, args, base=()):
          f"max|F| = {fr['max_force']:.2e})"
          + (f", which reproduces the program's relaxed positions to {ref_diff:.1e} d_small" if ref_diff is not None else "")
          + ". Then per state: loose = the program's damped MD with its energy-change stop; exact = Newton to 1e-12. "
+           "Two details differ from the program (a helper's reading of its `main.f`, twentieth session): "
+           "the loose arm relaxes state 0 once more (8000 MD steps; the program takes its stresses right "
+           "after its first relaxation: active-disk stresses then differ by up to 0.041, disks by up to "
+           "0.11 d_small, and the top-5 tensile order changes), and every MD relaxation starts from zero "
+           "velocities (the program keeps them between relaxations). "
            "Same run seed in both arms (common random numbers).", "",
          "| seed | first event with another particle | first event with another step | common constricted at end | "
          "loose max\\|F\\| median (range) | MD steps median | s per MD relaxation | loose->exact max disp median (max) | "

@@ -172,7 +172,13 @@ def main(argv=None) -> int:
         f"(mean {r0['mean_iterations']:.2f} Newton iterations, max|F| <= 1e-12 every time): "
         f"about {A['seconds_40pct_approx'] / np.median(t40):.0f}x faster than the program to 40%, "
         f"{A['seconds_per_relaxation'] * 1e3 / np.median(ms_eq):.0f}x per relaxation, with equilibria "
-        "exact instead of max|F| ~ 1e-3.",
+        "exact instead of max|F| 2e-3-5e-3 (10-90 % of the loose arm's 580 states in "
+        "`authors2021_loose_states.csv`, median 3.1e-3; 1.4 % at or below 1e-3).",
+        "",
+        "The factor to 40 % rests on the data's rounded \"about 10 minutes\" to 40 %; no log of that run is in the "
+        "data. Its own rate to 10 % (2.13 s per constriction) would give 388 x 2.13 = 830 s, about 130x; "
+        "the MD step counts of the loose arm (mean 2345, falling from about 2500 to 2080 along the run) "
+        "at 0.6 ms per step give about 540 s, 85x (a helper's re-derivation, twentieth session).",
         "",
         f"CPU time of this process to 40%: median {np.median(c40):.1f} s "
         f"({A['seconds_40pct_approx'] / np.median(c40):.0f}x below the program's ~600 s); the 1-minute load average at "
