@@ -44,7 +44,9 @@ def read_arrays(path, keys=KEYS) -> dict:
     key that holds an object array."""
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: no such file")
+        what = ("a directory, not a network file" if path.is_dir() else
+                "not a regular file" if path.exists() else "no such file")
+        raise InputError(f"{path}: {what}")
     try:
         data = np.load(path, allow_pickle=False)
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:

@@ -189,6 +189,10 @@ def validate(net: Network) -> None:
         _fail("diam contains NaN or inf")
     if np.any(diam <= 0):
         _fail(f"diam must be positive (disk {int(np.argmin(diam))} has {float(diam.min())})")
+    half_box = 0.5 * net.box.lengths[net.box.periodic]
+    if half_box.size and float(diam.max()) >= float(half_box.min()):
+        _fail(f"the largest disk ({float(diam.max()):.3g}) is not below half the periodic box "
+              f"({float(half_box.min()):.3g}): pairs would interact with more than one image")
     if bonds.size:
         if bonds.min() < 0 or bonds.max() >= n:
             _fail(f"bond index out of range [0, {n})")

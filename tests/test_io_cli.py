@@ -69,6 +69,10 @@ def _bad_cases(net):
     d = dict(g); b = net.bonds.copy(); b[0, 1] = b[0, 0]; d["bonds"] = b; cases["self bond"] = (d, "self")
     d = dict(g); dd = net.diam.copy(); dd[2] = 0.0; d["diam"] = dd; cases["zero diam"] = (d, "diam")
     d = dict(g); dd = net.diam.copy(); dd[2] = -1.0; d["diam"] = dd; cases["neg diam"] = (d, "diam")
+    # a disk as wide as half the periodic box: refused on reading, naming the file (it was refused
+    # later, without the file's name, when the pair list was built: a helper's find)
+    d = dict(g); dd = net.diam.copy(); dd[2] = 0.5 * net.box.lengths[0]; d["diam"] = dd
+    cases["disk of half the box"] = (d, "half_the_box.npz: the largest disk")
     d = dict(g); d["box"] = np.array([0.0, 5.0]); cases["zero box"] = (d, "box")
     d = dict(g); d["box"] = np.array([-3.0, 5.0]); cases["neg box"] = (d, "box")
     d = dict(g); d["box"] = np.array([3.0]); cases["box shape"] = (d, "box")
@@ -233,6 +237,10 @@ def test_save_network_refuses_a_stress_it_could_not_read_back(tmp_path, net64):
 def test_not_a_file_and_not_npz(tmp_path, capsys):
     code, _, err = run_cli(["relax", tmp_path / "nope.npz", "--out", tmp_path / "o.npz"], capsys)
     assert code == 2 and "no such file" in err
+    (tmp_path / "adir.npz").mkdir()
+    code, _, err = run_cli(["check", tmp_path / "adir.npz"], capsys)
+    assert code == 2 and "a directory, not a network file" in err and len(err.strip().splitlines()) == 1
+    (tmp_path / "adir.npz").rmdir()
     junk = tmp_path / "junk.npz"
     junk.write_text("not a zip")
     code, _, err = run_cli(["relax", junk, "--out", tmp_path / "o.npz"], capsys)
