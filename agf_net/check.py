@@ -151,13 +151,15 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     dict
         ``max_force_input``, ``max_displacement``, ``rms_displacement``,
         ``max_displacement_rigid`` (without the mechanism disks), ``max_stress_diff``,
-        ``rms_stress_diff``, ``top_tensile_same``, ``top_compressive_same`` (same ordered
+        ``rms_stress_diff``, ``max_displacement_disk`` and ``max_stress_diff_disk`` (where
+        they are), ``energy_input`` and ``energy_equilibrium``, ``top_tensile_same``, ``top_compressive_same`` (same ordered
         top-``top`` list), ``top_tensile_overlap`` (fraction of the same disks), ``verdict``,
         the reference's ``newton_iterations``, ``newton_max_force`` and
         ``reference_ftol``, ``fallbacks``, ``dangling_disks`` (fewer than two interacting
         partners) and ``mechanism_disks`` (see the module docstring).
     """
-    f_in = mech.max_force(mech.net_energy_forces(net)[1])
+    e_in, F_in = mech.net_energy_forces(net)
+    f_in = mech.max_force(F_in)
     res, target, records = reference_equilibrium(net, ftol)
     eq = res.network
     u = net.box.minimum_image(eq.pos - net.pos)
@@ -186,7 +188,11 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
         "max_displacement": float(du_all.max()),
         "rms_displacement": float(np.sqrt(np.mean(du_all**2))),
         "max_displacement_rigid": float(du.max()) if du.size else 0.0,
+        "max_displacement_disk": int(np.argmax(du_all)),
         "max_stress_diff": float(np.abs(ds).max()),
+        "max_stress_diff_disk": int(np.argmax(np.abs(ds))),
+        "energy_input": float(e_in),
+        "energy_equilibrium": float(res.energy),
         "rms_stress_diff": float(np.sqrt(np.mean(ds**2))),
         "top_k": int(k),
         "top_tensile_same": bool(np.array_equal(tens_in, tens_eq)),

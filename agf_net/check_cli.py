@@ -27,13 +27,18 @@ def cmd_check(args) -> int:
         warnings.warn(f"newton did not converge from the given state ({rec['failure']}); "
                       f"{rec['fallback']}: converged", RuntimeWarning, stacklevel=1)
     print(f"{args.state}: max|F| = {r['max_force_input']:.3e} as given; Newton equilibrium in "
-          f"{r['newton_iterations']} iterations moves disks by up to {r['max_displacement']:.3e} "
+          f"{r['newton_iterations']} iterations (energy {r['energy_input']:.12g} -> {r['energy_equilibrium']:.12g}) "
+          f"moves disks by up to {r['max_displacement']:.3e} (disk {r['max_displacement_disk']}) "
           f"(rms {r['rms_displacement']:.3e}; {r['max_displacement_rigid']:.3e} without the "
           f"{r['mechanism_disks']} disks of its mechanisms, whose positions are not unique); stress "
-          f"differs by up to {r['max_stress_diff']:.3e} (rms {r['rms_stress_diff']:.3e}); "
+          f"differs by up to {r['max_stress_diff']:.3e} (disk {r['max_stress_diff_disk']}; rms "
+          f"{r['rms_stress_diff']:.3e}); "
           f"top-{r['top_k']} tensile {r['ranked']} "
           f"{'unchanged' if r['top_tensile_same'] else 'reordered'}, compressive "
           f"{'unchanged' if r['top_compressive_same'] else 'reordered'}: {r['verdict']}")
+    if r["newton_iterations"] == 0:
+        print(f"(its max|F| is within {r['reference_ftol']:.1e}, ten times the forces' round-off here: no "
+              f"finer equilibrium is resolved, so the differences above are 0 by construction)")
     print_json(r)
     return EXIT_OK
 

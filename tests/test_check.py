@@ -84,6 +84,9 @@ def test_check_two_disks_by_hand(tmp_path, capsys):
     assert last["max_force_input"] == pytest.approx(0.2) and last["max_displacement"] == pytest.approx(0.1)
     assert last["max_stress_diff"] == pytest.approx(0.2) and last["max_displacement_rigid"] == 0.0
     assert last["dangling_disks"] == 2
+    assert last["energy_input"] == pytest.approx(0.02) and last["energy_equilibrium"] == pytest.approx(0.0, abs=1e-24)
+    assert last["max_displacement_disk"] == 0 and last["max_stress_diff_disk"] == 0  # equal: the first
+    assert "(disk 0)" in out.splitlines()[0]
 
 
 def test_a_state_within_ftol_is_compared_with_a_finer_equilibrium(net64):
