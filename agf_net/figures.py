@@ -387,7 +387,7 @@ def configuration_grid(rows, out=None, panel_width: float = 2.2, legend: bool = 
         ``(row_label, [(col_label, net), ...])``, e.g. rows ``beta_label(b)`` for
         b = 1e4, 10, 0, -10, -1e4 and columns ``n_label(n)`` for n = 25, 50, 100.
         Disk states are taken from each ``net.state``.  Column labels are shown
-        above the first row; rows may be ragged.
+        above the first row, and inside a later panel whose label differs; rows may be ragged.
     out : path, optional
         Save the figure there.
     panel_width : float
@@ -430,8 +430,11 @@ def configuration_grid(rows, out=None, panel_width: float = 2.2, legend: bool = 
             draw_configuration(ax, net, mode="state")
             _set_common_view(ax, span)
             above = parsed[0][1][c][0] if c < len(parsed[0][1]) else None
-            if r == 0 or col_label != above:
+            if r == 0:
                 ax.set_title(col_label, fontsize=11, pad=4)
+            elif col_label != above:  # e.g. a panel's own count where a step constricted two disks
+                ax.text(0.02, 0.98, col_label, transform=ax.transAxes, ha="left", va="top", fontsize=9,
+                        bbox=dict(facecolor="white", alpha=0.85, edgecolor="none", pad=1.5))
             if c == 0:
                 ax.set_ylabel(row_label, fontsize=11, labelpad=4)
     if legend:
@@ -455,7 +458,9 @@ def stress_map(nets_with_labels, out=None, band=True, crop: bool = True,
         Save the figure there.
     band : bool
         Colour only the active band (disks with state 1 or 2) and take the two
-        colour scales over it, as in the paper; other disks are light gray.
+        colour scales over it (the paper's caption takes them over the whole system; they
+        differ where the largest stress of either sign lies outside the band); other disks
+        are light gray.
         Needs ``net.state``; with ``band=False`` all disks are coloured.
     crop : bool
         With ``band``, restrict the view to the band's vertical extent.

@@ -22,6 +22,7 @@ from . import figures as F
 from .cli import EXIT_OK, extra_command, print_json
 from .errors import InputError, TargetError
 from .io import write_text
+from .network import CONSTRICTED
 
 BETAS = (1e4, 10.0, 0.0, -10.0, -1e4)
 SNAPS = [25, 50, 75, 100, 141]
@@ -199,8 +200,8 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
         row = []
         for n in (25, 50, 100):
             fr = _frame_at(results[beta], n)
-            if fr is not None:
-                row.append((F.n_label(n), fr.network))
+            if fr is not None:  # labelled by its own count: a step may constrict more than one disk
+                row.append((F.n_label(int(np.count_nonzero(fr.network.state == CONSTRICTED))), fr.network))
         rows.append((F.beta_label(beta), row))
     F.configuration_grid(rows, out=figdir / "fig3_configurations.png")
     rows4 = []
@@ -277,11 +278,15 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
               f"{t_fig:.1f} s; total {total:.1f} s.", "",
               "Figures (`figures/`):", ""]
     captions = {
-        "fig3_configurations.png": "Fig. 3: the configurations of the five betas at n = 25, 50, 100.",
+        "fig3_configurations.png": "Fig. 3: the configurations of the five betas at n = 25, 50, 100 "
+                                   "(each panel the first equilibrium with at least that many "
+                                   "constricted disks, labelled by its own count).",
         "fig4_configurations_n141.png": "Fig. 4: the same at n = 141.",
         "fig5_stress_maps.png": "Fig. 5: particle stress of beta = 1e4 and -1e4 at n = 100; the colour "
                                 "scales are relative to the largest tensile and compressive stress of "
-                                "the active band (the paper's sigma_max^A), not of the whole system.",
+                                "the active band (its active and constricted disks), where the paper's "
+                                "caption takes those of the whole system (at n = 100 of the default "
+                                "packing they differ only in the compressive scale of beta = -1e4).",
         "fig6c_chain_stress.png": "Fig. 6(c): the stress around a straight chain of four constricted "
                                   "disks in the relaxed packing.",
         "fig7_sorted_stress.png": "Fig. 7: beta = 1e4, particle stress sorted within each population, "

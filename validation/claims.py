@@ -195,15 +195,16 @@ def report(rows, path: Path, seconds: float | None, packings: int):
 
     L += ["## Claims and verdicts", ""]
     claims = [
-        ("Tensile feedback makes chains: at n = 50 and 100, beta = 1e4 has fewer constricted "
-         "neighbours per constricted disk than beta = 0", [(1e4, "mean_constricted_neighbors", n, "<") for n in (50, 100)]),
+        ("Tensile feedback makes chains (agf-net's proxy, not a statement of the paper): at n = 50 and "
+         "100, beta = 1e4 has fewer constricted neighbours per constricted disk than beta = 0", [(1e4, "mean_constricted_neighbors", n, "<") for n in (50, 100)]),
         ("... and a smaller fraction of constricted disks with >= 3 constricted neighbours",
          [(1e4, "frac_neighbors_3plus", n, "<") for n in (50, 100)]),
         ("... and its components are more elongated (asphericity) than for beta = 0",
          [(1e4, "mean_asphericity", n, ">") for n in (50, 100)]),
         ("... and x-aligned: <cos 2 theta> of constricted-constricted bonds above beta = 0",
          [(1e4, "bond_order_cos2", n, ">") for n in (50, 100)]),
-        ("Moderate tensile feedback (beta = 10) is chain-like too (fewer neighbours than beta = 0)",
+        ("Moderate tensile feedback (beta = 10) is chain-like too (agf-net's proxy: fewer neighbours "
+         "than beta = 0)",
          [(10.0, "mean_constricted_neighbors", n, "<") for n in (50, 100)]),
         ("Compressive feedback makes compact clusters: beta = -1e4 has more constricted neighbours "
          "per constricted disk than beta = 0", [(-1e4, "mean_constricted_neighbors", n, ">") for n in (50, 100)]),
@@ -215,6 +216,12 @@ def report(rows, path: Path, seconds: float | None, packings: int):
          "constricted neighbours than beta = -1e4", [(1e4, "frac_neighbors_3plus", n, "<", -1e4) for n in (50, 100)]),
         ("... and more elongated components than beta = -1e4",
          [(1e4, "mean_asphericity", n, ">", -1e4) for n in (50, 100)]),
+        ("Paper (Sec. IV.A): for beta = 10 the chains are \"more fragmented and less aligned\" than for "
+         "beta = 1e4: more components", [(10.0, "n_components", n, ">", 1e4) for n in (50, 100)]),
+        ("... and a smaller <cos 2 theta> of constricted-constricted bonds",
+         [(10.0, "bond_order_cos2", n, "<", 1e4) for n in (50, 100)]),
+        ("Paper: for beta = -10 the clusters are \"much smaller\" than for beta = -1e4: a smaller largest "
+         "component", [(-10.0, "largest", n, "<", -1e4) for n in (50, 100)]),
     ]
     for text, tests in claims:
         parts, verdicts = [], []
@@ -231,13 +238,20 @@ def report(rows, path: Path, seconds: float | None, packings: int):
           "neighbours than beta = 0\" is not what chains look like here; what distinguishes chains is shape "
           "and orientation (elongated, x-aligned components) and, against the compressive-feedback clusters, "
           "fewer branch points (>= 3 constricted neighbours).", ""]
-    # beta = -10 close to 0 early, different later
-    early = cmp(-10.0, "mean_constricted_neighbors", 25, ">")
-    late = cmp(-10.0, "mean_constricted_neighbors", 141, ">")
-    L.append(f"- beta = -10 resembles beta = 0 early and differs later: mean constricted neighbours at "
-             f"n = 25: {early[1]:.3f} vs {early[2]:.3f} (p = {early[3]:.2g}); at n = 141: {late[1]:.3f} vs "
-             f"{late[2]:.3f} (p = {late[3]:.2g}) — "
-             + ("**holds**" if (early[3] > 0.05 and late[3] < 0.05) else "**not as stated**"))
+    # beta = -10 close to 0 up to n = 100, different later (the paper: "the cluster distribution")
+    L.append("- Paper: for beta = -10 the cluster distribution resembles beta = 0 up to n = 100 and differs "
+             "much more later (Fig. 4, n = 141); per metric, no significant difference at n = 25, 50, 100 "
+             "and one at n = 141:")
+    for key, label in (("largest", "largest component"), ("n_components", "number of components"),
+                       ("mean_component_size", "mean component size"),
+                       ("mean_constricted_neighbors", "mean constricted neighbours")):
+        tests = [(n, cmp(-10.0, key, n, ">")) for n in (25, 50, 100, 141)]
+        early_same = all(t[3] > 0.05 for n, t in tests[:3])
+        late_diff = tests[3][1][3] < 0.05
+        v = ("**holds**" if early_same and late_diff else
+             "**partly**" if early_same or late_diff else "**not seen**")
+        L.append(f"  - {label}: " + "; ".join(f"n={n}: {t[1]:.3g} vs {t[2]:.3g} (p = {t[3]:.2g})"
+                                             for n, t in tests) + f" — {v}")
     # percolation
     L += ["", "## Percolation along x (onset n*, first n with a component winding around x)", "",
           "| beta | runs | percolated by the end | median n* | n* quartiles |", "|---|---|---|---|---|"]
@@ -251,10 +265,24 @@ def report(rows, path: Path, seconds: float | None, packings: int):
         return float(np.median(fin)) if fin else math.nan
 
     med = {b: median_or_nan(per_run(rows, b, "n_star")) for b in BETAS}
-    L += ["", f"- Paper: percolation at about n = 100 for beta = 1e4: measured median n* = {med[1e4]:.0f}.",
-          f"- Paper: about n = 130 for beta = 10: measured median n* = {med[10.0]:.0f}.",
+    def percolated_at(beta, n):
+        v = series(rows, beta, n, "percolates")
+        return sum(1 for x in v if x in (True, 1.0, "True", "true")), len(v)
+
+    a50, a100 = percolated_at(1e4, 50), percolated_at(1e4, 100)
+    fin = {b: sum(1 for x in per_run(rows, b, "n_star") if isinstance(x, float) and math.isfinite(x))
+           for b in BETAS}
+    L += ["", "Medians and quartiles of n* are over the runs that percolated (the third column); "
+          "the others have n* above 141.", "",
+          "- Paper (Sec. IV.A, one run, the frames of Fig. 3): for beta = 1e4 the chains are disconnected at "
+          f"n = 25 and 50 and percolate by n = 100, i.e. 50 < n* <= 100: measured, percolated at n = 100 in "
+          f"{a100[0]} of {a100[1]} runs and at n = 50 in {a50[0]} of {a50[1]} (median n* = {med[1e4]:.0f}): "
+          f"consistent; {a100[0] - a50[0]} of the {a100[1]} runs percolate between those two frames.",
+          f"- Paper: for beta = 10 percolation comes later, at n ~ 130: measured median n* = {med[10.0]:.0f} "
+          f"({fin[10.0]} of 20 runs percolated).",
           f"- Paper: much later for beta < 0: measured median n* = {med[-10.0]:.0f} (beta = -10), "
-          f"{med[-1e4]:.0f} (beta = -1e4), against {med[0.0]:.0f} for beta = 0 (NaN: most runs never percolate).",
+          f"{med[-1e4]:.0f} (beta = -1e4), against {med[0.0]:.0f} for beta = 0 ({fin[0.0]} of 20 runs "
+          "percolated; NaN: none did).",
           ""]
     # stop rule
     L += ["## Stop rule (sigma_max^A <= 0)", ""]
