@@ -140,14 +140,17 @@ def figures(rows, out_metrics: Path, out_nstar: Path):
     from matplotlib.lines import Line2D
 
     # the runs are drawn as jittered points, so the boxes draw no outlier circles of their own
-    ax.boxplot(data, tick_labels=labels, showmeans=True, showfliers=False,
-               meanprops=dict(marker="^", markerfacecolor="tab:green", markeredgecolor="tab:green"))
+    ax.boxplot(data, tick_labels=labels, showmeans=False, showfliers=False)
+    for k, v in enumerate(data, start=1):  # the mean of the runs that percolated (not of the 160s)
+        fin = [x for x in v if x <= 141]
+        if fin:
+            ax.plot([k], [np.mean(fin)], marker="^", color="tab:green", ls="", zorder=4)
     for k, v in enumerate(data, start=1):
         ax.scatter(np.full(len(v), k) + np.random.default_rng(k).uniform(-0.15, 0.15, len(v)), v, s=8,
                    color="k", alpha=0.5, zorder=3)
     ax.axhline(141, color="gray", lw=0.8, ls="--")
     ax.legend(handles=[Line2D([], [], color="k", marker="o", ls="", ms=3, alpha=0.5, label="one run"),
-                       Line2D([], [], color="tab:green", marker="^", ls="", label="mean"),
+                       Line2D([], [], color="tab:green", marker="^", ls="", label="mean of the runs that percolated"),
                        Line2D([], [], color="tab:orange", label="median (box: quartiles)"),
                        Line2D([], [], color="gray", lw=0.8, ls="--", label="end of the runs, n = 141")],
               fontsize=7.5, frameon=False, loc="center right")  # the empty corner under beta < 0
@@ -199,7 +202,8 @@ def report(rows, path: Path, seconds: float | None, packings: int):
          "100, beta = 1e4 has fewer constricted neighbours per constricted disk than beta = 0", [(1e4, "mean_constricted_neighbors", n, "<") for n in (50, 100)]),
         ("... and a smaller fraction of constricted disks with >= 3 constricted neighbours",
          [(1e4, "frac_neighbors_3plus", n, "<") for n in (50, 100)]),
-        ("... and its components are more elongated (asphericity) than for beta = 0",
+        ("... and its components are more elongated (asphericity, over the components that do not wrap "
+         "around x: at n = 100 every beta = 1e4 run has percolated) than for beta = 0",
          [(1e4, "mean_asphericity", n, ">") for n in (50, 100)]),
         ("... and x-aligned: <cos 2 theta> of constricted-constricted bonds above beta = 0",
          [(1e4, "bond_order_cos2", n, ">") for n in (50, 100)]),
