@@ -267,3 +267,39 @@ def test_omega_max_at_equal_masses_and_md_out_of_steps():
     assert omega_max(net, np.ones(4)) == pytest.approx(dense, rel=1e-8)
     res = relax(Network(pos[:2], np.ones(2), np.zeros((0, 2), int), Box([10, 10])), method="md", maxiter=10)
     assert not res.converged and "no convergence in 10 MD steps" in res.message
+
+
+def test_fire_never_moves_a_disk_more_than_max_step(case):
+    """No step moves a disk more than ``max_step``; a step after P <= 0 adds the backstep, half the
+    last step, so at most 1.5 ``max_step``.  Before, the backstep took half of ``dt v`` where the
+    last step had been capped below ``dt`` (LAMMPS takes ``dtv``): 2.58 ``max_step`` here, at
+    step 61; and a capped step's recomputed velocity was not capped again.  Runs stopped after
+    1, 2, ... steps from the same start differ by exactly one step."""
+    from agf_net.solvers.fire import FIRESolver
+
+    net, _, _, _ = case
+    start = net.with_positions(net.pos + np.random.default_rng(5).normal(0, 0.05, net.pos.shape))
+    cap = 0.01
+    prev, uphill_before = start.pos, 0
+    plain, with_backstep = [], []
+    for k in range(1, 80):
+        res = FIRESolver(ftol=1e-14, max_step=cap, maxsteps=k).minimize(start)
+        step = net.box.minimum_image(res.network.pos - prev)
+        moved = float(np.sqrt(np.max(np.sum(step * step, axis=1)))) / cap
+        (with_backstep if res.stats["uphill_steps"] > uphill_before else plain).append(moved)
+        prev, uphill_before = res.network.pos, res.stats["uphill_steps"]
+    assert with_backstep and max(plain) <= 1 + 1e-12 and max(with_backstep) <= 1.5 + 1e-12
+    assert max(plain) > 0.99  # the cap was active
+
+
+def test_fire_stops_at_a_runaway_step_with_a_consistent_state():
+    """A step far beyond any box (here dt = 1e100) stops the run at the last finite state, its
+    energy and forces those of that state (it raised a k-d tree overflow before; a helper's find)."""
+    from agf_net import Box, Network
+    from agf_net.solvers.fire import FIRESolver
+
+    net = Network([[1.0, 1.0], [2.3, 1.0]], [1.0, 1.0], [[0, 1]], Box([10.0, 10.0]))
+    res = FIRESolver(dt=1e100, max_step=1e308).minimize(net)
+    assert not res.converged and "runaway positions" in res.message
+    E, F = mech.net_energy_forces(res.network)
+    assert res.energy == E and res.max_force == mech.max_force(F)

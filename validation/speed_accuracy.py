@@ -8,9 +8,9 @@ sequences part).  Methods (the reference is Newton at 1e-12):
 * ``newton`` at 1e-8, 1e-10, 1e-12;
 * ``fire`` (FIRE 2.0, the solver's defaults dt = 0.1, dt_max = 1) at 1e-6, 1e-8, 1e-10 (1e-12 if it fits);
 * ``md``: damped MD, the paper's pair damping b = 0.5, masses (d_i0/d_small)^2 from the *initial*
-  diameters, dt = ``--md-dt`` (default 0.3; ``validation/stability_map.py`` finds 0.4 the largest
-  converging dt on a constricted state and 0.5 failing, h omega_max = 1.89, so 0.3 keeps a margin
-  for stiffer states), at 1e-6, 1e-8.  The paper's dt = 0.01 is not run: MD steps scale as 1/dt
+  diameters, dt = ``--md-dt`` (default 0.3; ``validation/stability_map.py`` finds 0.5 the largest
+  converging dt on a constricted state (h omega_max = 1.82) and 0.6 failing, so 0.3 keeps a margin
+  for stiffer states), at 1e-6, 1e-8.  The 2021 program's dt = 0.01 (the paper gives none) is not run: MD steps scale as 1/dt
   (stability_map section A), i.e. ~30x the dt = 0.3 cost;
 * ``md-2021``: the 2021 program's loose rule (dt 0.01, stop when the pair energy changed by
   <= 1e-3 relative over 1000 steps), accepted whatever its residual, on a short prefix;

@@ -536,7 +536,7 @@ def write_outputs(args, md_out, w0, newton_res, curves, elapsed):
         L.append("")
         L.append(f"Cost: MD steps to 1e-6 scale as 1/dt ({a['steps']} at dt = {a['value']:g}, {z['steps']} at "
                  f"dt = {z['value']:g}: steps x dt = {a['steps'] * a['value']:.0f} vs {z['steps'] * z['value']:.0f}); "
-                 f"the paper's dt = 0.01 would need ~{a['steps'] * a['value'] / 0.01:.0f} steps for this one state.")
+                 f"the 2021 program's dt = 0.01 (the paper gives none) would need ~{a['steps'] * a['value'] / 0.01:.0f} steps for this one state.")
     L += ["", "## B. FIRE settings (ftol 1e-10, maxsteps 30000)", "",
           "| setting | outcome | steps | max\\|F\\| (fresh) | max\\|dsigma\\| vs Newton | message / counters |",
           "|---|---|---|---|---|---|"]
@@ -627,7 +627,8 @@ def findings(md_out, w0):
         fails = sum(0 if r["converged"] else 1 for r in nw)
         worst = max(nw, key=lambda r: r["shifts"])
         out.append(f"* **Newton**: {len(nw) - fails}/{len(nw)} protocol runs converged (max|F| <= 1e-12) at every "
-                   f"equilibrium; shifts were needed only for strong constrictions (most: '{worst['case']}', "
+                   f"equilibrium; shifted steps occur at every factor, 0.6 included, most for strong constrictions "
+                   f"(most: '{worst['case']}', "
                    f"{worst['shifts']} shifts in {worst['shifted_equilibria']} equilibria, max "
                    f"{worst['max_iterations']} iterations of the 100 allowed).")
         det = [r for r in ROWS if r["section"] == "newton" and r["case"].startswith("SPDSolver")]
@@ -657,8 +658,8 @@ def findings(md_out, w0):
         f06e = [r["stress_error"] for r in le if r["parameter"] == fac]
         out.append(f"* **Linear variants** (never 'converged', their residual is recorded): at {fac} one "
                    f"Newton step errs by max|dsigma| {min(f06):.2g}-{max(f06):.2g}, the linear-elastic network "
-                   f"by {min(f06e):.2g}-{max(f06e):.2g} (growing with n); both grow steeply with the constriction "
-                   f"strength (see D).")
+                   f"by {min(f06e):.2g}-{max(f06e):.2g} (growing with n); the linear-elastic error grows steeply "
+                   f"with the constriction strength, the one-step error less so (see D).")
     return out
 
 

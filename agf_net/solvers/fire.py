@@ -48,6 +48,8 @@ from .md import PROGRESS_EVERY, check_masses
 from . import checks
 from .result import MinimizeResult
 
+RUNAWAY = 1e12  # a step taking a disk beyond this many box lengths (or its start) ends the run
+
 _DEFAULTS = {"2.0": {"n_delay": 20, "alpha_start": 0.25},
              "1.0": {"n_delay": 5, "alpha_start": 0.1}}
 
@@ -135,12 +137,14 @@ class FIRESolver:
         v2 = self.variant == "2.0"
         plist = mech.PairList(net, skin=self.skin)
         pos = net.pos.copy()
+        scale = max(float(np.max(net.box.lengths)), float(np.max(np.abs(pos))))
         v = np.zeros((n, 2))
         E, F = mech.energy_forces(pos, net, plist)
         E_start = E
         fmax = mech.max_force(F)
         history = [fmax]
         dt = self.dt
+        dtv = dt  # the step of the last move (dt, or less where the displacement cap applied)
         alpha = self.alpha_start
         last_negative = 0
         uphill = 0
@@ -183,7 +187,10 @@ class FIRESolver:
                                        f"consecutive steps (max|F| = {fmax:.3e})")
                             break
                         if self.backstep and np.any(v):
-                            pos = pos - 0.5 * dt * v
+                            # half of the last step taken, as LAMMPS's min_fire (x -= 0.5 dtv v):
+                            # its dtv may be capped below dt (with dt, shrunk or not, a capped
+                            # step's backstep reached 2.6 max_step: a helper's and our find)
+                            pos = pos - 0.5 * dtv * v
                             if plist.update(pos):
                                 stats["pair_list_rebuilds"] += 1
                             E, F = mech.energy_forces(pos, net, plist)
@@ -203,11 +210,16 @@ class FIRESolver:
                     vtrial = v + dtv * F * inv_m
                     if mix is not None:
                         vtrial = mix[0] * vtrial + mix[1] * F
+                    # the recomputed (mixed) velocity can be longer again: cap its step too
+                    vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", vtrial, vtrial))))
+                    if vmax * dtv > self.max_step:
+                        dtv = self.max_step / vmax
                 v = vtrial
-                pos = pos + dtv * v
-                if not np.all(np.isfinite(pos)):
-                    message = "non-finite positions"
+                trial = pos + dtv * v
+                if not (np.all(np.isfinite(trial)) and float(np.max(np.abs(trial))) < RUNAWAY * scale):
+                    message = "non-finite positions" if not np.all(np.isfinite(trial)) else "runaway positions"
                     break
+                pos = trial
                 if plist.update(pos):
                     stats["pair_list_rebuilds"] += 1
                 E, F = mech.energy_forces(pos, net, plist)
@@ -219,9 +231,9 @@ class FIRESolver:
         if converged:
             message = "converged" if step else "already at equilibrium"
         stats.update(steps=step, seconds=time.perf_counter() - t0, final_dt=dt, variant=self.variant)
-        if not np.all(np.isfinite(pos)):
-            pos = net.pos.copy()  # never hand back a broken network; converged is False here
-            message += " (positions reset to the input)"
+        if message in ("non-finite positions", "runaway positions"):
+            # the last accepted state (finite, its E and F evaluated): never a broken network
+            message += f" after {step} steps (stopped at the last finite state)"
         res = MinimizeResult(net.with_positions(pos), float(E), float(fmax), step, converged,
                              message, history, self.method, stats)
         if not checks.ended_uphill(res, E_start) and self.certify:  # also a stationary start

@@ -3,7 +3,11 @@
 Used by the packing generator to remove the large overlaps of random initial
 positions before Newton takes over; also available as ``relax(method="lbfgs")``.
 SciPy's own stopping tests are disabled: convergence is ``max_i |F_i| <= ftol``
-as for every agf-net minimiser (in practice L-BFGS stalls near 1e-10).
+as for every agf-net minimiser (in practice L-BFGS stalls near 1e-9: 3.7e-9 on the tests' 64-disk
+lattice, 1.3e-9 on the default network).  The result is the evaluated point of smallest
+max|F| (line-search trial points included), and ``history`` the running best of max|F| over
+the evaluations, not one entry per iteration's end point.  Like FIRE and MD, a result that ends
+above its starting energy is reported not converged (:func:`checks.ended_uphill`).
 """
 from __future__ import annotations
 
@@ -78,6 +82,6 @@ class LBFGSSolver:
         res = MinimizeResult(net.with_positions(pos), float(best["E"]), float(best["fmax"]), iters,
                              bool(converged), message, history, self.method,
                              {"seconds": time.perf_counter() - t0})
-        if self.certify:
+        if not checks.ended_uphill(res, float(mech.net_energy_forces(net)[0])) and self.certify:
             checks.certify_minimum(res)
         return res

@@ -16,8 +16,9 @@
     triangular-solve pair, then O(N)).  Neglects: geometric nonlinearity (bond
     directions and lengths enter only to first order), the coupling of two
     constricted ends of one bond (each end's load is computed with the other at
-    its reference size), and any change of the contact set (contacts of the
-    reference are kept, new ones are ignored).  Stresses are from the
+    its reference size), any change of the contact set (contacts of the
+    reference are kept, new ones are ignored), and the change of a constricted pair's
+    stiffness (``H0`` keeps ``1 / d0^2``).  Stresses are from the
     linearised pair distances ``r = r0 + n0 . (u_j - u_i)``.
 """
 from __future__ import annotations

@@ -61,8 +61,8 @@ for ``h omega < 2`` without damping, ``h omega < 1.82`` for any damping up to
 for the paper's networks and grows when constricted disks touch (``k = 2.8``
 for two disks at 0.6 d); ``gamma_max ~ b lambda_max(M^-1 L)`` with ``L`` the
 contact Laplacian of the ``n n^T`` blocks (``<~ 9 b / m_min``).  So
-``h <~ 0.5`` is stable for ``b = 0.5``; the default ``h = 0.01`` is the
-authors' value and far inside the limit.
+``h <~ 0.5`` is stable for ``b = 0.5``; the default ``h = 0.01`` is the value of the
+authors' 2021 program (the paper gives none) and far inside the limit.
 A step beyond the limit is detected and reported as ``converged=False`` with an
 "unstable integration" message, the last checked (finite) state being returned:
 the potential energy after every step and the total energy ``E + K`` at every
@@ -214,7 +214,9 @@ def omega_max(net: Network, masses) -> float:
 
 def stability_limit(damping: float) -> float:
     """Largest ``dt * omega_max`` of the damped velocity Verlet scheme (module notes): 2 without
-    damping, 1.82 with it."""
+    damping, 1.82 with it -- the smallest limit over the damping ratios ``gamma / omega`` of a
+    mode (1.82 near 0.62; 2 at 0 and at 1, about 2.67 at 1.5: a helper's computation of the
+    scheme's amplification matrix), so a run beyond it may still be stable."""
     return 2.0 if damping == 0 else 1.82
 
 
@@ -236,7 +238,7 @@ class DampedMDSolver:
     ftol : float
         Convergence when ``max_i |F_i| <= ftol``.
     dt : float
-        Time step (authors' value 0.01; see the module notes for the stability limit).
+        Time step (0.01, the authors' 2021 program's; see the module notes for the stability limit).
     damping : float
         Resistance constant ``b`` of Eq. (C.5) (paper: 0.5).  ``b=`` is accepted as an alias.
     maxsteps : int
@@ -408,7 +410,10 @@ class DampedMDSolver:
                 stopped_by = "unstable"
                 message = self._unstable_msg(
                     f"no convergence in {step} MD steps (max|F| = {fmax:.3e}) with dt * omega_max = "
-                    f"{h * omega:.3f} above the linear stability limit {limit:g}")
+                    f"{h * omega:.3f} above {limit:g}, the linear stability limit of the least stable "
+                    f"damping ratio" + ("" if self.damping == 0 else
+                                        " (a mode's own limit is 2 undamped and up to ~2.7 heavily damped: "
+                                        "possibly only slow)"))
         converged = bool(np.isfinite(fmax) and fmax <= self.ftol and stopped_by != "unstable")
         if converged and stopped_by in (None, "maxsteps"):
             message = "converged" if step else "already at equilibrium"
