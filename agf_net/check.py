@@ -40,6 +40,7 @@ ZERO_MODE = 1e-6  # eigenvalues below this fraction of max|H_ii| are zero modes 
 MECHANISM_WEIGHT = 1e-3  # a disk whose share of the zero modes exceeds this moves in them
 CLOSE_STRESS = 1e-6  # "close to equilibrium": stresses within this of the reference
 DENSE_BELOW = 400  # unknowns: dense eigenvalues below, shift-invert Lanczos above
+DENSE_UP_TO = 8000  # unknowns: where Lanczos fails, dense eigenvalues up to this size
 
 
 def _top(values, idx, k, largest=True):
@@ -48,15 +49,16 @@ def _top(values, idx, k, largest=True):
     return idx[sel]
 
 
-def reference_equilibrium(net: Network, ftol: float = 1e-12):
+def reference_equilibrium(net: Network, ftol: float = 1e-12, max_force_input: float | None = None):
     """The Newton equilibrium that ``net`` is compared with: ``(result, tolerance, fallbacks)``.
 
     Resolved to ``min(ftol, max(REFINE * max|F|, ROUNDOFF_REACH * force_roundoff))``; where
     that fails (round-off), to ``ftol``; where Newton fails there, by the fallback of
     ``agf-net relax`` (:func:`agf_net.solvers.fallback`), recorded.  Raises
-    :class:`ConvergenceError` when none converges (also at a saddle).
+    :class:`ConvergenceError` when none converges (also at a saddle).  ``max_force_input``: the
+    state's max|F| where the caller has it.
     """
-    f_in = mech.max_force(mech.net_energy_forces(net)[1])
+    f_in = mech.max_force(mech.net_energy_forces(net)[1]) if max_force_input is None else max_force_input
     target = min(ftol, max(REFINE * f_in, ROUNDOFF_REACH * mech.force_roundoff(net)))
     if not target > 0:
         target = ftol
@@ -134,7 +136,13 @@ def _lowest_modes(A: sp.csc_matrix, thresh: float):
     v0 = np.ones(n) / np.sqrt(n)  # a fixed start: the same modes every time
     while True:
         k = min(k, n - 2)
-        w, V = spla.eigsh(A, k=k, sigma=-thresh, OPinv=op, which="LM", v0=v0)
+        try:
+            w, V = spla.eigsh(A, k=k, sigma=-thresh, OPinv=op, which="LM", v0=v0)
+        except (spla.ArpackError, spla.ArpackNoConvergence):
+            if n > DENSE_UP_TO:
+                raise ConvergenceError(f"the Hessian's zero modes were not resolved (Lanczos, {k} "
+                                       f"modes of {n} unknowns did not converge)") from None
+            return np.linalg.eigh(A.toarray())  # slow but sure at this size
         order = np.argsort(w)
         w, V = w[order], V[:, order]
         if w[-1] >= thresh or k >= n - 2:
@@ -160,7 +168,7 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     """
     e_in, F_in = mech.net_energy_forces(net)
     f_in = mech.max_force(F_in)
-    res, target, records = reference_equilibrium(net, ftol)
+    res, target, records = reference_equilibrium(net, ftol, f_in)
     eq = res.network
     u = net.box.minimum_image(eq.pos - net.pos)
     plist = mech.PairList(eq)
