@@ -167,7 +167,11 @@ def analyze_run(run) -> dict:
     pre_set = set(pre)
     # the events with n <= n0 are the base's constricted disks, or some of them (a run from a
     # source with constricted disks writes no snapshot of its initial state)
-    events_reach_back = pre_set <= base_set and len(pre) == len(pre_set)
+    # ... and the rest of the base's are the source's: as many as the events' first step starts from
+    first_n = events["n"][0] if len(events["n"]) else n0
+    n_start = first_n - sum(1 for na in events["n"] if na == first_n) if len(events["n"]) else n0
+    events_reach_back = (pre_set <= base_set and len(pre) == len(pre_set)
+                         and len(base_set) - len(pre_set) == n_start)
     if not events_reach_back:
         warnings.append(f"events with n <= {n0} do not match the constricted disks of "
                         f"{files[b].name}")

@@ -33,10 +33,13 @@ from .blas import single_threaded
 from .errors import ConvergenceError
 from .network import ACTIVE, Network
 from .solvers import fallback, relax
+from .solvers.linalg import SPDSolver
+from .solvers.newton import CURVATURE_PER_FORCE, ROUNDOFF_REACH
 
 REFINE = 1e-3  # the reference equilibrium is resolved to this fraction of the given state's max|F|
-ROUNDOFF_REACH = 10.0  # ... but not below this many times the forces' round-off
-ZERO_MODE = 1e-6  # eigenvalues below this fraction of max|H_ii| are zero modes (mechanisms)
+# (but not below ROUNDOFF_REACH = 10 times the forces' round-off)
+ZERO_MODE = 1e-9  # eigenvalues below this fraction of the median |H_ii| are zero modes (mechanisms),
+# or below CURVATURE_PER_FORCE times the residual force of the state (its mechanisms' curvature)
 MECHANISM_WEIGHT = 1e-3  # a disk whose share of the zero modes exceeds this moves in them
 CLOSE_STRESS = 1e-6  # "close to equilibrium": stresses within this of the reference
 DENSE_BELOW = 400  # unknowns: dense eigenvalues below, shift-invert Lanczos above
@@ -59,13 +62,16 @@ def reference_equilibrium(net: Network, ftol: float = 1e-12, max_force_input: fl
     state's max|F| where the caller has it.
     """
     f_in = mech.max_force(mech.net_energy_forces(net)[1]) if max_force_input is None else max_force_input
-    target = min(ftol, max(REFINE * f_in, ROUNDOFF_REACH * mech.force_roundoff(net)))
+    floor = ROUNDOFF_REACH * mech.force_roundoff(net)
+    target = min(ftol, max(REFINE * f_in, floor))
     if not target > 0:
         target = ftol
     res = relax(net, method="newton", ftol=target)
     if not res.converged and target < ftol and not res.at_saddle:
-        target = ftol  # the finer tolerance is beyond what Newton resolved here
-        res = relax(net, method="newton", ftol=target)
+        # the finer tolerance is beyond what Newton resolved here: go on from where it got to
+        target = ftol
+        start = res.network if np.isfinite(res.max_force) and res.max_force < f_in else net
+        res = relax(start, method="newton", ftol=target)
     records = []
     if not res.converged and not res.at_saddle:
         res, record = fallback(net, res, target)
@@ -75,14 +81,18 @@ def reference_equilibrium(net: Network, ftol: float = 1e-12, max_force_input: fl
     return res, target, records
 
 
-def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHANISM_WEIGHT) -> np.ndarray:
+def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHANISM_WEIGHT,
+                    force: float = 0.0) -> np.ndarray:
     """Disks that move in the zero modes of the Hessian at ``net`` other than translations.
 
     At an equilibrium these are the directions along which it is not unique (a disk on a
     single bond turning about its partner, an unstressed chain of disks): a minimiser's end
     point along them depends on its path.  The modes are the eigenvectors of the Hessian
     (one disk pinned when there are translation zero modes) with eigenvalues below
-    ``zero * max|H_ii|``: dense below ``DENSE_BELOW`` unknowns, else by shift-invert Lanczos
+    ``max(zero * median|H_ii|, CURVATURE_PER_FORCE * force)`` (``force``: the state's max|F|,
+    whose residual tensions give its mechanisms curvatures of that order; the median, not the
+    largest, diagonal, so that stiff constricted pairs do not lift the threshold to the soft
+    elastic modes: a reviewer's find): dense below ``DENSE_BELOW`` unknowns, else by shift-invert Lanczos
     (SciPy's ``eigsh``; the number of modes sought doubles until one above the threshold is
     found).  A disk is in them when its share of the modes' squared amplitudes (summed over
     the modes, each of unit norm) exceeds ``weight``.
@@ -109,12 +119,12 @@ def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHA
         keep[2 * pin:2 * pin + 2] = False
     dofs = np.flatnonzero(keep)
     A = H[dofs][:, dofs]
-    scale = float(np.max(np.abs(A.diagonal()))) if A.shape[0] else 0.0
     if A.shape[0] == 0:
         return np.zeros(net.n, dtype=bool)
-    if scale == 0.0:  # no interacting pair: every disk is free
+    diag = np.abs(A.diagonal())
+    if not np.any(diag > 0):  # no interacting pair (and no tether): every disk is free
         return np.ones(net.n, dtype=bool)
-    thresh = zero * scale
+    thresh = max(zero * float(np.median(diag[diag > 0])), CURVATURE_PER_FORCE * force)
     if A.shape[0] < DENSE_BELOW:
         w, V = np.linalg.eigh(A.toarray())
     else:
@@ -129,9 +139,9 @@ def _lowest_modes(A: sp.csc_matrix, thresh: float):
     """Eigenpairs of ``A`` (sparse, symmetric, positive semi-definite up to ``thresh``) from the
     lowest up to the first at or above ``thresh`` (or all that shift-invert Lanczos finds)."""
     n = A.shape[0]
-    shifted = (A + thresh * sp.identity(n, format="csc")).tocsc()
-    lu = spla.splu(shifted, permc_spec="MMD_AT_PLUS_A")
-    op = spla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
+    spd = SPDSolver()  # CHOLMOD (or SuperLU in symmetric mode), as the solvers factorise
+    spd.factorize(sp.tril(A).tocsc() if spd.lower_only else A, None, thresh)
+    op = spla.LinearOperator((n, n), matvec=spd.solve, dtype=np.float64)
     k = 8
     v0 = np.ones(n) / np.sqrt(n)  # a fixed start: the same modes every time
     while True:
@@ -174,7 +184,7 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     plist = mech.PairList(eq)
     _, _, _, on = mech._geometry(eq.pos, eq, plist)
     degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
-    moving = mechanism_disks(eq) | (degree < 2)
+    moving = mechanism_disks(eq, force=res.max_force)
     rigid = ~moving
     if not net.has_tethers:
         u = u - u.mean(axis=0)  # INTERFACES.md: the plain mean is removed
@@ -212,7 +222,8 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
         "reference_ftol": target,
         "fallbacks": records,
         "tethered": net.has_tethers,
-        "dangling_disks": int(np.sum(degree < 2)),
+        "dangling_disks": int(np.sum((degree < 2) & ((net.tether_k == 0) if net.has_tethers else True))),
+        "reference_is_input": bool(np.array_equal(eq.pos, net.pos)),
         "mechanism_disks": int(np.sum(moving)),
         "ranked": "active disks" if net.state is not None and np.any(net.state == ACTIVE) else "all disks",
     }

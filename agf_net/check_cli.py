@@ -36,9 +36,10 @@ def cmd_check(args) -> int:
           f"top-{r['top_k']} tensile {r['ranked']} "
           f"{'unchanged' if r['top_tensile_same'] else 'reordered'}, compressive "
           f"{'unchanged' if r['top_compressive_same'] else 'reordered'}: {r['verdict']}")
-    if r["newton_iterations"] == 0:
-        print(f"(its max|F| is within {r['reference_ftol']:.1e}, ten times the forces' round-off here: no "
-              f"finer equilibrium is resolved, so the differences above are 0 by construction)")
+    if r["reference_is_input"]:
+        print(f"(no finer equilibrium than the state itself was resolved: its max|F| is within the "
+              f"reference tolerance {r['reference_ftol']:.1e}, so the differences above are 0 by "
+              f"construction)")
     print_json(r)
     return EXIT_OK
 

@@ -531,3 +531,20 @@ def test_cli_analyze_run_from_a_source_with_constricted_disks(tmp_path, capsys):
     res = json.loads((run / "analysis.json").read_text())
     assert res["n_star"] == 4 and res["warnings"] == [] and err == ""
     assert res["events"]["n"] == [3, 4, 5] and res["events"]["percolates"] == [False, True, True]
+
+
+def test_cli_analyze_warns_about_missing_events_of_a_source_run(tmp_path, capsys):
+    """Events missing from events.csv are not taken for a source's constricted disks: the base's
+    disks that no event accounts for must be as many as the first event's step starts from (a
+    reviewer's find: with the n = 4 row removed, n* = 3 and no warning)."""
+    pos = [(0.5, 2.0), (1.5, 2.0), (2.5, 2.0), (3.5, 2.0), (1.0, 5.0), (2.0, 5.0), (3.0, 5.0)]
+    bonds = [(0, 1), (0, 3), (1, 2), (2, 3), (4, 5), (5, 6)]
+    run = tmp_path / "rd"
+    (run / "snapshots").mkdir(parents=True)
+    save_npz(run / "snapshots" / "n005.npz",
+             make_net(pos, bonds, np.array([2, 2, 2, 2, 1, 1, 2], np.int8), box=(4.0, 8.0)))
+    (run / "events.csv").write_text("step,n,particle,stress,stress_max\n1,3,2,0.1,0.1\n3,5,6,0.1,0.1\n")
+    code, out, err = run_cli(["analyze", str(run), "--no-figure"], capsys)
+    assert code == 0, err
+    res = json.loads((run / "analysis.json").read_text())
+    assert any("do not match" in w for w in res["warnings"]), res["warnings"]

@@ -130,3 +130,18 @@ def test_newton_failing_from_the_state_falls_back_as_relax_does(tmp_path, capsys
     r0 = chk.check_equilibrium(pert)
     assert r0["fallbacks"] == [] and r0["mechanism_disks"] == r["mechanism_disks"]
     assert r["max_stress_diff"] == pytest.approx(r0["max_stress_diff"], abs=1e-9)
+
+
+def test_tethered_disks_are_not_mechanism_disks():
+    """Tethers pin the positions of disks with fewer than two partners: they are neither dangling
+    nor in a mechanism (they were counted as both, and left out of max_displacement_rigid)."""
+    from agf_net import Box, Network
+    from agf_net.check import check_equilibrium
+
+    pos = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0], [6.0, 5.0]])
+    net = Network(pos, np.ones(4), [[0, 1], [1, 2]], Box([10.0, 10.0]),
+                  tether_anchor=pos.copy(), tether_k=np.full(4, 0.05))
+    pulled = net.with_positions(pos + [[0.0, 0.05], [0.0, 0.0], [0.03, 0.0], [0.02, 0.01]])
+    r = check_equilibrium(pulled)
+    assert r["tethered"] and r["mechanism_disks"] == 0 and r["dangling_disks"] == 0
+    assert r["max_displacement_rigid"] == pytest.approx(r["max_displacement"])

@@ -133,3 +133,19 @@ def test_check_leaves_the_mechanisms_out_of_the_rigid_displacement(default_eq):
     r = check_equilibrium(net.with_positions(pos))
     assert r["mechanism_disks"] == 4 and r["dangling_disks"] == 1
     assert r["max_displacement"] > 0.04 and r["max_displacement_rigid"] < 1e-9
+
+
+def test_stiff_constricted_pairs_do_not_turn_soft_modes_into_mechanisms(default_eq):
+    """The zero-mode threshold scales with the median diagonal of the Hessian, not its largest:
+    with ten bonded pairs constricted to 0.03 (stiffness ~1e3) the largest diagonal lifted it to
+    the soft elastic modes, and 466 of the 512 disks were called mechanism disks (a reviewer's
+    find); the mechanism disks are still among the four of the unconstricted network."""
+    from agf_net.check import mechanism_disks
+    from agf_net.network import constrict
+
+    net = default_eq[0]
+    b = net.bonds[np.random.default_rng(0).choice(len(net.bonds), 10, replace=False)]
+    eq = relax(constrict(net, np.unique(b.ravel()), 0.03), ftol=1e-10)
+    assert eq.converged
+    m = np.flatnonzero(mechanism_disks(eq.network, force=eq.max_force)).tolist()
+    assert 1 <= len(m) and set(m) <= {14, 30, 159, 451}, m

@@ -273,7 +273,8 @@ def test_fire_never_moves_a_disk_more_than_max_step(case):
     """No step moves a disk more than ``max_step``; a step after P <= 0 adds the backstep, half the
     last step, so at most 1.5 ``max_step``.  Before, the backstep took half of ``dt v`` where the
     last step had been capped below ``dt`` (LAMMPS takes ``dtv``): 2.58 ``max_step`` here, at
-    step 61; and a capped step's recomputed velocity was not capped again.  Runs stopped after
+    step 61.  (The second cap of a capped step's recomputed, mixed velocity is a guard that this
+    sequence does not reach.)  Runs stopped after
     1, 2, ... steps from the same start differ by exactly one step."""
     from agf_net.solvers.fire import FIRESolver
 
@@ -294,7 +295,8 @@ def test_fire_never_moves_a_disk_more_than_max_step(case):
 
 def test_fire_stops_at_a_runaway_step_with_a_consistent_state():
     """A step far beyond any box (here dt = 1e100) stops the run at the last finite state, its
-    energy and forces those of that state (it raised a k-d tree overflow before; a helper's find)."""
+    energy and forces those of that state (before, it ended with max|F| = nan at the input's
+    positions and the energy of another state; a helper's find)."""
     from agf_net import Box, Network
     from agf_net.solvers.fire import FIRESolver
 

@@ -32,7 +32,7 @@ def ended_uphill(res: MinimizeResult, start_energy: float) -> bool:
     if res.converged and res.energy > start_energy + noise:
         res.converged = False
         res.message = (f"ended above its starting energy ({start_energy:.6g} -> {res.energy:.6g}): "
-                       "not a minimisation (time step too large? the network may have folded)")
+                       "not a minimisation (FIRE and MD: time step too large? the network may have folded)")
         return True
     return False
 

@@ -51,7 +51,8 @@ class LBFGSSolver:
             plist.update(pos)
             E, F = mech.energy_forces(pos, net, plist)
             fm = mech.max_force(F)
-            if not best or fm < best["fmax"]:
+            best.setdefault("E0", E)  # the starting energy
+            if "fmax" not in best or fm < best["fmax"]:
                 best.update(x=x.copy(), E=E, fmax=fm)
             if fm <= self.ftol:
                 raise _Converged
@@ -82,6 +83,6 @@ class LBFGSSolver:
         res = MinimizeResult(net.with_positions(pos), float(best["E"]), float(best["fmax"]), iters,
                              bool(converged), message, history, self.method,
                              {"seconds": time.perf_counter() - t0})
-        if not checks.ended_uphill(res, float(mech.net_energy_forces(net)[0])) and self.certify:
+        if not checks.ended_uphill(res, best["E0"]) and self.certify:
             checks.certify_minimum(res)
         return res
