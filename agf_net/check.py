@@ -82,7 +82,7 @@ def reference_equilibrium(net: Network, ftol: float = 1e-12, max_force_input: fl
 
 
 def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHANISM_WEIGHT,
-                    force: float = 0.0) -> np.ndarray:
+                    force: float = 0.0, plist: mech.PairList | None = None) -> np.ndarray:
     """Disks that move in the zero modes of the Hessian at ``net`` other than translations.
 
     At an equilibrium these are the directions along which it is not unique (a disk on a
@@ -110,12 +110,11 @@ def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHA
     >>> mechanism_disks(net).tolist()
     [False, True]
     """
-    H = mech.hessian(net).tocsc()
+    plist = mech.PairList(net) if plist is None else plist
+    H = mech.hessian(net, plist=plist).tocsc()
     keep = np.ones(2 * net.n, dtype=bool)
     if not net.has_tethers:
-        plist = mech.PairList(net)
-        on = mech._geometry(net.pos, net, plist)[3]
-        pin = int(np.argmax(np.bincount(plist.pairs[on].ravel(), minlength=net.n)))
+        pin = int(np.argmax(mech.partner_counts(net.pos, net, plist)))  # never a mechanism disk
         keep[2 * pin:2 * pin + 2] = False
     dofs = np.flatnonzero(keep)
     A = H[dofs][:, dofs]
@@ -182,9 +181,8 @@ def check_equilibrium(net: Network, ftol: float = 1e-12, top: int = 10) -> dict:
     eq = res.network
     u = net.box.minimum_image(eq.pos - net.pos)
     plist = mech.PairList(eq)
-    _, _, _, on = mech._geometry(eq.pos, eq, plist)
-    degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
-    moving = mechanism_disks(eq, force=res.max_force)
+    degree = mech.partner_counts(eq.pos, eq, plist)
+    moving = mechanism_disks(eq, force=res.max_force, plist=plist)
     rigid = ~moving
     if not net.has_tethers:
         u = u - u.mean(axis=0)  # INTERFACES.md: the plain mean is removed

@@ -176,6 +176,13 @@ def _pair_coefficient(pos, net: Network, plist: PairList) -> np.ndarray:
     return coef
 
 
+def partner_counts(pos, net: Network, plist: PairList) -> np.ndarray:
+    """``(N,)`` int: the number of interacting partners of each disk at ``pos`` (bonded pairs,
+    and non-bonded ones while they overlap)."""
+    on = _geometry(pos, net, plist)[3]
+    return np.bincount(plist.pairs[on].ravel(), minlength=net.n)
+
+
 def _tether_disp(pos, net: Network):
     return net.box.minimum_image(pos - net.tether_anchor)
 

@@ -333,8 +333,7 @@ class NewtonSolver:
             return ()
         if self._pinned is not None and self._pinned[0] == plist.epoch:
             return self._pinned[1]
-        _, _, _, on = mech._geometry(pos, net, plist)
-        degree = np.bincount(plist.pairs[on].ravel(), minlength=net.n)
+        degree = mech.partner_counts(pos, net, plist)
         p = int(np.argmax(degree))
         if self.krylov and self._pinned is not None:
             # keep the last pinned disk while it is well connected: a new pin changes the reduced
