@@ -29,13 +29,13 @@ import contextlib
 import functools
 import threading
 
-__all__ = ["single_threaded"]
+__all__ = ["kernels", "single_threaded"]
 
 
 @functools.lru_cache(maxsize=1)
-def _openblas_handles() -> tuple:
-    """(get, set) thread-count functions of the OpenBLAS copies bundled with NumPy and SciPy."""
-    handles = []
+def _openblas_libraries() -> tuple:
+    """``(package, ctypes library)`` of the OpenBLAS copies bundled with the NumPy and SciPy wheels."""
+    libs = []
     try:
         import ctypes
         import glob
@@ -47,19 +47,59 @@ def _openblas_handles() -> tuple:
         for mod in (np, scipy):
             libdir = os.path.join(os.path.dirname(os.path.dirname(mod.__file__)), mod.__name__ + ".libs")
             for path in sorted(glob.glob(os.path.join(libdir, "*openblas*"))):
-                lib = ctypes.CDLL(path)
-                for get_name, set_name in (("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
-                                           ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
-                                           ("openblas_get_num_threads", "openblas_set_num_threads")):
-                    get, set_ = getattr(lib, get_name, None), getattr(lib, set_name, None)
-                    if get is not None and set_ is not None:
-                        get.restype = ctypes.c_int
-                        set_.argtypes = [ctypes.c_int]
-                        handles.append((get, set_))
-                        break
+                libs.append((mod.__name__, ctypes.CDLL(path)))
     except Exception:  # pragma: no cover - other platforms / builds
-        handles = []
+        libs = []
+    return tuple(libs)
+
+
+def _symbol(lib, *names):
+    """The first of ``names`` that ``lib`` exports (the wheels' OpenBLAS prefixes and suffixes)."""
+    for name in names:
+        fn = getattr(lib, name, None)
+        if fn is not None:
+            return fn
+    return None
+
+
+@functools.lru_cache(maxsize=1)
+def _openblas_handles() -> tuple:
+    """(get, set) thread-count functions of the OpenBLAS copies bundled with NumPy and SciPy."""
+    import ctypes
+
+    handles = []
+    for _, lib in _openblas_libraries():
+        for get_name, set_name in (("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
+                                   ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
+                                   ("openblas_get_num_threads", "openblas_set_num_threads")):
+            get, set_ = _symbol(lib, get_name), _symbol(lib, set_name)
+            if get is not None and set_ is not None:
+                get.restype = ctypes.c_int
+                set_.argtypes = [ctypes.c_int]
+                handles.append((get, set_))
+                break
     return tuple(handles)
+
+
+def kernels() -> dict:
+    """``{package: core}``: the CPU kernel set that each bundled OpenBLAS chose (e.g. ``"Zen"``,
+    ``"Haswell"``, ``"SkylakeX"``; ``OPENBLAS_CORETYPE`` overrides it before the library loads).
+
+    Results are bit for bit the same only with the same kernels: their dot products and
+    ``daxpy`` round differently (vector width, fused multiply-add), SciPy's L-BFGS-B calls
+    them, and a jammed packing, reached by a chaotic descent, then ends elsewhere (README,
+    "Reproducibility").  Empty where the wheels' OpenBLAS is not found.
+    """
+    import ctypes
+
+    out = {}
+    for package, lib in _openblas_libraries():
+        fn = _symbol(lib, "scipy_openblas_get_corename", "scipy_openblas_get_corename64_",
+                     "openblas_get_corename")
+        if fn is not None:
+            fn.restype = ctypes.c_char_p
+            out[package] = fn().decode(errors="replace")
+    return out
 
 
 _LOCK = threading.Lock()

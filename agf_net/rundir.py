@@ -153,6 +153,20 @@ class OutDir:
         self.created = []
 
 
+def platform_info() -> dict:
+    """What the bits of a run depend on besides its scene: Python, NumPy and SciPy versions, the
+    machine and the CPU kernels of the bundled OpenBLAS (:func:`agf_net.blas.kernels`)."""
+    import platform
+
+    import numpy as np
+    import scipy
+
+    from .blas import kernels
+
+    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "machine": platform.machine(), "blas_kernels": kernels()}
+
+
 def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, figures=None,
             initial=None, keep_frames=None):
     """Run ``scene`` and write its run directory at ``out``; return (RunResult, summary dict).
@@ -197,6 +211,7 @@ def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, fi
         n_eq = max(result.solver_stats.get("equilibria", 1), 1)
         summary["ms_per_equilibrium_step"] = 1e3 * result.seconds["protocol"] / n_eq
         summary["figures"] = figs
+        summary["platform"] = platform_info()
         io.write_json(tmp / "summary.json", summary)
         target.commit()
     except BaseException:

@@ -151,3 +151,24 @@ def test_cli_and_protocol_entry_points_are_wrapped(two_threads, monkeypatch, tmp
                         lambda self, n: (seen.append(tuple(_threads())), original(self, n))[1])
     assert cli.main(["relax", str(tmp_path / "in.npz"), "--out", str(tmp_path / "out.npz")]) == 0
     assert seen and all(set(s) == {1} for s in seen)
+
+
+def test_kernels_name_the_openblas_core_that_was_chosen():
+    """``kernels`` reads the bundled libraries themselves: a core forced by ``OPENBLAS_CORETYPE``
+    before they load is the one reported (for NumPy's and SciPy's copies alike)."""
+    import json
+    import os
+    import platform
+    import subprocess
+    import sys
+
+    here = blas.kernels()
+    if not here:
+        pytest.skip("no bundled OpenBLAS found (not the NumPy/SciPy wheels)")
+    if platform.machine() not in ("x86_64", "AMD64"):
+        pytest.skip("Nehalem is an x86-64 core type")
+    code = "import json; from agf_net.blas import kernels; print(json.dumps(kernels()))"
+    env = {**os.environ, "OPENBLAS_CORETYPE": "Nehalem"}  # SSE4.2: any x86-64 CPU since 2008
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    forced = json.loads(out.stdout)
+    assert set(forced) == set(here) and set(forced.values()) == {"Nehalem"}

@@ -93,8 +93,10 @@ def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_
     """With the run loop's cheap rule (``certify_end=False``) Newton certifies the end point of
     a constriction by a factorisation there, unless its
     last factorisation stands for it (unshifted, and its local shift of dangling disks hid nothing
-    the end point has).  Both kinds occur on the default network; the uncertified kind is
-    checked here by a dense eigensolve."""
+    the end point has); the uncertified kind is checked here by a dense eigensolve.  Which kinds
+    occur depends on the packing: both in the first 40 constrictions of the packing of the
+    earlier sessions' machine, only the uncertified one in all 253 of this session's (README,
+    Reproducibility); the certified kind is also tested on built networks (test_newton.py)."""
     from agf_net.network import ACTIVE, constrict
     from agf_net.solvers.newton import NewtonSolver
 
@@ -115,31 +117,54 @@ def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_
             assert w[0] > -1e-10 * w[-1]  # no negative eigenvalue beyond round-off
             checked += 1
         net = res.network
-    assert checked == 3 and not all(kinds)
+    assert checked == 3 and len(kinds) == 40
+
+
+def dense_mechanism_disks(net, H, w, V) -> list:
+    """The disks that move in the zero modes of the full dense Hessian other than the two
+    translations (an independent computation of ``check.mechanism_disks``: no pinning, the
+    translations projected out of the zero-mode space, the same thresholds)."""
+    from agf_net.check import MECHANISM_WEIGHT, ZERO_MODE
+
+    Z = V[:, np.abs(w) < ZERO_MODE * np.median(np.abs(np.diag(H)))]
+    T = translations(net.n)
+    U, sv, _ = np.linalg.svd(Z - T @ (T.T @ Z), full_matrices=False)
+    B = U[:, sv > 0.5]  # an orthonormal basis of the zero modes that are not translations
+    weight = np.sum(B.reshape(net.n, 2, -1) ** 2, axis=(1, 2))
+    return np.flatnonzero(weight > MECHANISM_WEIGHT).tolist()
 
 
 def test_check_leaves_the_mechanisms_out_of_the_rigid_displacement(default_eq):
-    """``check``'s mechanism disks are those of the extra zero modes (159, and 451, 30, 14; found by
-    shift-invert Lanczos at this size), not only the dangling disk 159: moved along the
-    three-disk mechanism, a state relaxes back with no displacement of the rest (a helper found
-    ``max_displacement_rigid`` = 0.084 when only dangling disks were left out)."""
+    """``check``'s mechanism disks are those of the extra zero modes (found by shift-invert
+    Lanczos at this size), here against a dense eigensolve, and not only the dangling disks:
+    with them moved (their bonds stretched), a state relaxes back with no displacement of the
+    rest.  (On the packing
+    of the earlier sessions' machine they were 159 and the three-disk mechanism 451, 30, 14,
+    and a helper found ``max_displacement_rigid`` = 0.084 when only dangling disks were left
+    out; which mechanisms a packing has depends on the packing, see README, Reproducibility.)"""
     from agf_net.check import check_equilibrium, mechanism_disks
 
-    net = default_eq[0]
-    assert np.flatnonzero(mechanism_disks(net)).tolist() == [14, 30, 159, 451]
+    net, _, H, w, V = default_eq
+    expected = dense_mechanism_disks(net, H, w, V)
+    assert expected and np.flatnonzero(mechanism_disks(net)).tolist() == expected
+    plist = mech.PairList(net)
+    dangling = int(np.sum(mech.partner_counts(net.pos, net, plist) == 1))
+    # each mechanism disk moved by 0.05 away from the mean of its partners: its bonds stretched
+    dr, _, _, on = mech._geometry(net.pos, net, plist)
     pos = net.pos.copy()
-    pos[451] += [0.0, 0.08]
-    pos[14] += [0.05, 0.0]
+    for q in expected:
+        away = np.concatenate([-dr[on & (plist.i == q)], dr[on & (plist.j == q)]]).mean(axis=0)
+        pos[q] += 0.05 * away / np.linalg.norm(away)
     r = check_equilibrium(net.with_positions(pos))
-    assert r["mechanism_disks"] == 4 and r["dangling_disks"] == 1
-    assert r["max_displacement"] > 0.04 and r["max_displacement_rigid"] < 1e-9
+    assert r["mechanism_disks"] == len(expected) and r["dangling_disks"] == dangling
+    assert r["max_displacement"] > 0.01 and r["max_displacement_rigid"] < 1e-9
 
 
 def test_stiff_constricted_pairs_do_not_turn_soft_modes_into_mechanisms(default_eq):
     """The zero-mode threshold scales with the median diagonal of the Hessian, not its largest:
     with ten bonded pairs constricted to 0.03 (stiffness ~1e3) the largest diagonal lifted it to
     the soft elastic modes, and 466 of the 512 disks were called mechanism disks (a reviewer's
-    find); the mechanism disks are still among the four of the unconstricted network."""
+    find); the mechanism disks are still among those of the unconstricted network."""
     from agf_net.check import mechanism_disks
     from agf_net.network import constrict
 
@@ -148,4 +173,4 @@ def test_stiff_constricted_pairs_do_not_turn_soft_modes_into_mechanisms(default_
     eq = relax(constrict(net, np.unique(b.ravel()), 0.03), ftol=1e-10)
     assert eq.converged
     m = np.flatnonzero(mechanism_disks(eq.network, force=eq.max_force)).tolist()
-    assert 1 <= len(m) and set(m) <= {14, 30, 159, 451}, m
+    assert 1 <= len(m) and set(m) <= set(dense_mechanism_disks(net, *default_eq[2:])), m

@@ -293,19 +293,26 @@ def test_staged_resume_from_a_continuation_keeps_its_count(tmp_path, monkeypatch
     assert np.array_equal(q.pos, p.pos)
 
 
-@pytest.mark.parametrize("n, seed", [(16, 14), (128, 10)])
-def test_a_basin_that_unjams_abruptly_does_not_stall_the_trials(n, seed):
+@pytest.mark.parametrize("n, seeds", [(16, (14, 7, 21)), (128, (10, 2, 5, 8))])
+def test_a_basin_that_unjams_abruptly_does_not_stall_the_trials(n, seeds):
     """Seeds whose jammed state stays far above the window down to where it unjams abruptly (a
     helper found 1-3 % of seeds at N = 16-512): the midpoint rule used to approach that phi
     for all 40 trials (E/N ~ 1e-7-1e-6, not converged); now the run starts again from the
-    unjammed positions and reaches the window, certified."""
-    p = jammed_packing(n, np.random.default_rng(seed))
-    assert p.converged and 1e-14 <= p.energy_per_disk <= 2e-14 and p.minimizations < 25
-    phis = [t["phi"] for t in p.trials]
-    kinds = [t["kind"] for t in p.trials]
-    # the restart: a trial dphi above an unjammed one, after two stable trials
-    assert any(kinds[k] == "unjammed" and abs(phis[j] - (phis[k] + 0.005)) < 1e-12
-               for j in range(len(phis)) for k in range(j))
+    unjammed positions and reaches the window, certified.  Which seeds take that path depends
+    on the BLAS kernels (README, Reproducibility: N = 16 seed 14 and N = 128 seed 10 on the
+    earlier sessions' machine, 128 seed 2 on this session's): the first seed of the list that
+    restarts is checked, and one must."""
+    for seed in seeds:
+        p = jammed_packing(n, np.random.default_rng(seed))
+        assert p.converged and 1e-14 <= p.energy_per_disk <= 2e-14, seed
+        phis = [t["phi"] for t in p.trials]
+        kinds = [t["kind"] for t in p.trials]
+        # the restart: a trial dphi above an unjammed one, after two stable trials
+        if any(kinds[k] == "unjammed" and abs(phis[j] - (phis[k] + 0.005)) < 1e-12
+               for j in range(len(phis)) for k in range(j)):
+            assert p.minimizations < 25
+            return
+    pytest.fail(f"none of the seeds {seeds} took the restart path at N = {n}")
 
 
 @pytest.mark.parametrize("kw", [{"ratio": 0.9}, {"e_high": np.inf}, {"max_ratio": 0}, {"max_ratio": np.nan},

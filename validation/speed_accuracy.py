@@ -56,6 +56,7 @@ import csv
 import json
 import math
 import sys
+import textwrap
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,6 +67,7 @@ HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
 sys.path.insert(0, str(REPO))
 
+from agf_net.blas import kernels as blas_kernels  # noqa: E402
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.analysis.metrics import snapshot_metrics  # noqa: E402
 from agf_net.io import load_network, save_network  # noqa: E402
@@ -90,6 +92,11 @@ def log(*a):
     print(*a, flush=True)
 
 
+def brief(message: str, width: int) -> str:
+    """``message`` cut to at most ``width`` characters at a word boundary, with " ..." where cut."""
+    return message if len(message) <= width else textwrap.shorten(message, width, placeholder=" ...")
+
+
 def code_version() -> str:
     """git HEAD of the repository and whether agf_net/ has uncommitted changes (read-only git calls)."""
     import subprocess
@@ -99,7 +106,9 @@ def code_version() -> str:
                               text=True, timeout=10).stdout.strip()
         dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--", "agf_net"],
                                capture_output=True, text=True, timeout=10).stdout.strip()
-        return f"agf_net at git {head}" + (" with uncommitted changes in agf_net/" if dirty else "")
+        kernels = ", ".join(sorted(set(blas_kernels().values()))) or "unknown"
+        return (f"agf_net at git {head}" + (" with uncommitted changes in agf_net/" if dirty else "")
+                + f" (OpenBLAS kernels {kernels})")
     except Exception:  # noqa: BLE001
         return "agf_net version unknown"
 
@@ -163,7 +172,7 @@ class SolverEq:
         if not res.converged:
             self.unconverged += 1
             if len(self.messages) < 3:
-                self.messages.append(res.message[:120])
+                self.messages.append(brief(res.message, 160))
         plist = getattr(self.solver, "pair_list", None)
         return res.network, mech.particle_stress(res.network, plist=plist)
 

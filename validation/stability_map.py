@@ -57,7 +57,7 @@ from agf_net.solvers.linalg import NotPositiveDefinite, SPDSolver  # noqa: E402
 from agf_net.solvers.linear import LinearElasticNetwork, OneStepSolver  # noqa: E402
 from agf_net.solvers.md import DampedMDSolver, default_masses  # noqa: E402
 from agf_net.solvers.newton import NewtonSolver  # noqa: E402
-from speed_accuracy import cached_initial, code_version, protocol_loop, scene_for, SolverEq  # noqa: E402
+from speed_accuracy import brief, cached_initial, code_version, protocol_loop, scene_for, SolverEq  # noqa: E402
 
 ROWS = []
 FIELDS = ["section", "case", "parameter", "value", "outcome", "converged", "steps", "seconds",
@@ -153,7 +153,7 @@ class Recorder(SolverEq):
         self.records.append(rec)
         if not res.converged:
             self.unconverged += 1
-            self.messages.append(res.message[:120])
+            self.messages.append(brief(res.message, 160))
         plist = getattr(self.solver, "pair_list", None)
         return res.network, stress(res.network, plist)
 
@@ -192,11 +192,11 @@ def section_md(state, eq_ref, m0, s_ref, quick):
             out[(b, dt)] = (outcome, res.iterations)
             add(section="md", case=f"b={b:g}", parameter="dt", value=dt, outcome=outcome,
                 converged=res.converged, steps=res.iterations, seconds=sec, max_force=res.max_force,
-                true_max_force=true_max_force(res.network), stress_error=err, message=res.message[:160],
+                true_max_force=true_max_force(res.network), stress_error=err, message=brief(res.message, 160),
                 notes=f"maxsteps {maxsteps}; lowest max|F| on the way {f_low:.2e}, final kinetic energy "
                       f"{res.stats['kinetic_energy']:.3g}, final energy {res.energy:.6g}; h*omega_max = {dt * w0:.2f}")
             log(f"  b={b:g} dt={dt:<5g} h*w={dt * w0:5.2f}: {outcome:<10} steps {res.iterations:>6} "
-                f"max|F| {res.max_force:.2e} ({sec:.1f} s) {res.message[:90]}")
+                f"max|F| {res.max_force:.2e} ({sec:.1f} s) {brief(res.message, 90)}")
             if b == 0.0 and dt >= 1.5 and outcome == "unstable" and out.get((b, dts[max(dts.index(dt) - 1, 0)]),
                                                                             ("",))[0] == "unstable":
                 break  # well past the limit
@@ -207,8 +207,8 @@ def section_md(state, eq_ref, m0, s_ref, quick):
         outcome = "converged" if res.converged else res.stats["stopped_by"]
         add(section="md", case="b=0.5 masses=None", parameter="dt", value=dt, outcome=outcome,
             converged=res.converged, steps=res.iterations, max_force=res.max_force,
-            message=res.message[:160], notes=f"h*omega_max(constricted masses) = {dt * w1:.2f}")
-        log(f"  masses=None b=0.5 dt={dt}: {outcome} steps {res.iterations} {res.message[:80]}")
+            message=brief(res.message, 160), notes=f"h*omega_max(constricted masses) = {dt * w1:.2f}")
+        log(f"  masses=None b=0.5 dt={dt}: {outcome} steps {res.iterations} {brief(res.message, 80)}")
     return out, w0
 
 
@@ -264,12 +264,12 @@ def section_fire(state, s_ref, e_ref, eq_ref, quick):
             outcome = "not converged"
         add(section="fire", case=name, parameter=json.dumps(kw), value="", outcome=outcome,
             converged=res.converged, steps=res.iterations, seconds=sec, max_force=res.max_force,
-            true_max_force=fresh, stress_error=err, message=res.message[:160],
+            true_max_force=fresh, stress_error=err, message=brief(res.message, 160),
             notes=f"uphill {res.stats.get('uphill_steps')}, capped {res.stats.get('capped_steps')}, "
                   f"final dt {res.stats.get('final_dt'):.3g}" + extra)
         log(f"  {name:<52} {outcome:<14} {extra[2:]}")
         log(f"  {'':<52} {'':<14} steps {res.iterations:>6} max|F| {res.max_force:.2e} "
-            f"|ds| {err:.1e} ({sec:.1f} s) {res.message[:70]}")
+            f"|ds| {err:.1e} ({sec:.1f} s) {brief(res.message, 70)}")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -332,14 +332,14 @@ def section_newton(net0, netxy, quick):
         for rr in r:
             rr["input"] = None
         if fails:
-            note += f"; {len(fails)} equilibria not converged: {fails[0]['message'][:100]}"
+            note += f"; {len(fails)} equilibria not converged: {brief(fails[0]['message'], 100)}"
         add(section="newton", case=name, parameter="equilibria", value=len(r),
             outcome="all converged" if not fails else f"{len(fails)} not converged",
             converged=not fails, steps=sum(x["iterations"] for x in r), seconds=tr.seconds,
             max_force=max(x["max_force"] for x in r), shifts=shifts, shifted_equilibria=shifted,
             backtracks=sum(x["backtracks"] for x in r), max_iterations=max(x["iterations"] for x in r),
             equilibria=len(r), n_reached=tr.n_reached, lambda_min=lam, saddles=len(saddles),
-            message=(fails[0]["message"][:160] if fails else ""), notes=note)
+            message=(brief(fails[0]["message"], 160) if fails else ""), notes=note)
         results[name] = (r, tr)
         log(f"  {name:<38} n={tr.n_reached:>3} ({tr.stop_reason}) eq {len(r)} fails {len(fails)} "
             f"max it {max(x['iterations'] for x in r)} shifts {shifts} in {shifted} eq, backtracks "
@@ -367,12 +367,12 @@ def section_newton(net0, netxy, quick):
                 true_max_force=true_max_force(res.network), shifts=len(res.stats["shifts"]),
                 backtracks=res.stats["line_search_backtracks"], lambda_min=float(l1[0]),
                 saddles=(None if mini is None else int(not mini)),
-                message=res.message[:160],
+                message=brief(res.message, 160),
                 notes=f"lowest eigenvalue at the start {l0[0]:.3e}; at the end {', '.join(f'{e:.2e}' for e in l1)}"
                       + ("" if mini is None else f"; a minimum: {mini}"))
             log(f"  {name:<38} maxiter {maxiter}: converged {res.converged} it {res.iterations} shifts "
                 f"{len(res.stats['shifts'])} backtracks {res.stats['line_search_backtracks']} "
-                f"({sec:.1f} s) {res.message[:60]}; start lambda_min {l0[0]:.2e}")
+                f"({sec:.1f} s) {brief(res.message, 60)}; start lambda_min {l0[0]:.2e}")
             if res.converged:
                 break
     return results
@@ -521,7 +521,7 @@ def write_outputs(args, md_out, w0, newton_res, curves, elapsed):
     for r in ROWS:
         if r["section"] == "md" and r["parameter"] == "dt":
             L.append(f"| {r['case']} | {r['value']:g} | {r['notes'].split('= ')[-1]} | {r['outcome']} | "
-                     f"{r['steps']} | {r['max_force']:.2e} | {r['message'][:110]} |")
+                     f"{r['steps']} | {r['max_force']:.2e} | {brief(r['message'], 110)} |")
     L += ["", "With masses from the constricted diameters (what `DampedMDSolver(masses=None)`, and so the run's "
           "`md` equilibrator, uses):", ""]
     for r in ROWS:
@@ -543,7 +543,7 @@ def write_outputs(args, md_out, w0, newton_res, curves, elapsed):
     for r in ROWS:
         if r["section"] == "fire":
             L.append(f"| {r['case']} | {r['outcome']} | {r['steps']} | {r['true_max_force']:.2e} | "
-                     f"{r['stress_error']:.1e} | {r['message'][:90]}; {r['notes']} |")
+                     f"{r['stress_error']:.1e} | {brief(r['message'], 90)}; {r['notes']} |")
     det = [r for r in ROWS if r["section"] == "newton" and r["case"].startswith("SPDSolver")]
     L += ["", "## C. Newton (ftol 1e-12)", ""]
     if det:
@@ -564,7 +564,7 @@ def write_outputs(args, md_out, w0, newton_res, curves, elapsed):
     for r in ROWS:
         if r["section"] == "newton" and r["parameter"] == "maxiter":
             L.append(f"| {r['case']} | {r['value']} | {r['outcome']} | {r['steps']} | {r['shifts']} | "
-                     f"{r['backtracks']} | {r['max_force']:.1e} | {r['notes'][:140]} |")
+                     f"{r['backtracks']} | {r['max_force']:.1e} | {brief(r['notes'], 140)} |")
     L += ["", "## D. Linear-response variants on the reference's own states (beta = 1e4)", "",
           "max|dsigma| vs exact Newton / residual max|F| of the full model:", "",
           "| factor | n | one Newton step | linear-elastic | no relaxation (previous positions) |",
@@ -591,7 +591,7 @@ def findings(md_out, w0):
     upto = (f"stable and converging up to dt = {b5:g} (h omega_max = {b5 * w0:.2f})" if math.isfinite(b5)
             else "not converged at the smallest time step scanned")
     out.append(f"* **Damped MD (b = 0.5)**: {upto}; "
-               f"at dt = {bad5:g}: {sig[0]['outcome'] if sig else '?'} ({sig[0]['message'][:200] if sig else ''}). "
+               f"at dt = {bad5:g}: {sig[0]['outcome'] if sig else '?'} ({brief(sig[0]['message'], 200) if sig else ''}). "
                "Far beyond the limit the energy guard fires within a few steps (`stopped_by = unstable`, "
                "the last finite checked state returned).")
     lim = [r for r in ROWS if r["section"] == "md" and "linear stability limit" in str(r.get("message", ""))]
@@ -620,7 +620,7 @@ def findings(md_out, w0):
               "tangled state with many times the start energy; `converged` is True. The default max_step = 0.1 "
               "prevents it; FIRE has no energy check.")
     if fire_fail:
-        out.append("* **FIRE, reported failures**: " + "; ".join(f"'{r['case']}': {r['message'][:80]}"
+        out.append("* **FIRE, reported failures**: " + "; ".join(f"'{r['case']}': {brief(r['message'], 80)}"
                                                                 for r in fire_fail))
     nw = [r for r in ROWS if r["section"] == "newton" and r["parameter"] == "equilibria"]
     if nw:
