@@ -1,6 +1,8 @@
 """Graph analytics of constricted disks: percolation by winding, metrics, onset replay, CLI."""
 import json
 import math
+from dataclasses import replace
+
 
 import numpy as np
 import pytest
@@ -11,6 +13,8 @@ from agf_net.analysis import (component_metrics, component_winding, constricted_
 from agf_net.box import Box
 from agf_net.errors import InputError
 from agf_net.network import Network, build_bonds
+from agf_net.network import CONSTRICTED
+
 
 L = 10.0
 
@@ -548,3 +552,47 @@ def test_cli_analyze_warns_about_missing_events_of_a_source_run(tmp_path, capsys
     assert code == 0, err
     res = json.loads((run / "analysis.json").read_text())
     assert any("do not match" in w for w in res["warnings"]), res["warnings"]
+
+
+# From a mutation audit (twenty-first session): each test kills a mutant that survived the suite.
+def test_three_disk_ring_around_x_percolates():
+    """The smallest winding cycle: three constricted disks bonded in a ring through the x edge of
+    a box of length 3.3 (the suite's rings have more disks)."""
+    from agf_net.analysis import percolates, percolating_components, snapshot_metrics
+    L = 3.3
+    box = Box([L, 10.0], [True, False])
+    pos = np.array([[0.2, 5.0], [1.3, 5.0], [L - 0.9, 5.0]])
+    net = Network(pos, np.ones(3), [[0, 1], [1, 2], [0, 2]], box,
+                  state=np.full(3, CONSTRICTED, np.int8))
+    comps = percolating_components(net)
+    assert percolates(net) and len(comps) == 1 and comps[0]["winding_x"] == 1
+    assert snapshot_metrics(net)["percolates"]
+    # the same three disks as a triangle that does not wrap do not percolate
+    tri = Network([[1.0, 5.0], [2.1, 5.0], [1.55, 5.0 + 1.1 * np.sqrt(3) / 2]], np.ones(3),
+                  [[0, 1], [0, 2], [1, 2]], box, state=np.full(3, CONSTRICTED, np.int8))
+    assert not percolates(tri)
+
+
+
+def test_union_find_winding_is_the_gcd_of_every_cycle_and_onset_matches_bfs():
+    """A 3 x 3 square lattice in a periodic-xy box: constricting row 0 and column 0 with the
+    corner (0, 0) last closes an x ring and a y ring in the same event, so n* and n*_y are both 5,
+    as the BFS winding test of the final snapshot says.  Directly: windings 2 and 3 around x give
+    gcd 1, and a later y winding keeps the x one."""
+    from agf_net.analysis import OffsetUnionFind, percolates, percolation_onset
+    uf = OffsetUnionFind(2)
+    uf.union(0, 1, (0, 0))
+    uf.union(0, 1, (2, 0))
+    uf.union(0, 1, (3, 0))
+    uf.union(0, 1, (0, 1))
+    assert uf.wind[uf.find(0)[0]] == (1, 1)
+    a = 1.05
+    box = Box([3 * a, 3 * a], [True, True])
+    ij = np.array([(i, j) for j in range(3) for i in range(3)])  # disk k = i + 3 j
+    pos = (ij + 0.5) * a
+    net = Network(pos, np.ones(9), build_bonds(pos, np.ones(9), box), box, state=np.zeros(9, np.int8))
+    order = [1, 2, 3, 6, 0]  # (1,0), (2,0), (0,1), (0,2), then the corner (0,0)
+    out = percolation_onset(net, order)
+    final = replace(net, state=np.where(np.isin(np.arange(9), order), CONSTRICTED, 0).astype(np.int8))
+    assert percolates(final, "x") and percolates(final, "y")
+    assert out["n_star"] == 5 and out["n_star_y"] == 5 and out["event_index"] == 4

@@ -1,10 +1,13 @@
 """Energy, forces, Hessian and stress checked by independent computations."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from agf_net import mechanics as mech
 from agf_net.box import Box
 from agf_net.network import Network, build_bonds
+
 from conftest import random_network
 
 
@@ -379,3 +382,68 @@ def test_incidence_of_more_than_65536_disks_matches_scipy():
         for name in ("indptr", "indices", "data"):
             x, y = getattr(inc, name), getattr(ref, name)
             assert x.dtype == y.dtype and np.array_equal(x, y), (n, name)
+
+
+# From a mutation audit (twenty-first session): each test kills a mutant that survived the suite.
+def test_tethered_hessian_matches_finite_differences_of_forces():
+    """H = -dF/dx also with tethers: the tether adds k_i to both diagonal dofs of disk i.
+    (The suite checks tether forces by finite differences but the tethered Hessian only by
+    'H @ translation != 0', which any positive tether diagonal passes.)"""
+    net = random_network(10, seed=2)
+    rng = np.random.default_rng(0)
+    k = np.where(rng.random(net.n) < 0.5, 0.3, 0.0)
+    net = replace(net, tether_anchor=net.pos + rng.normal(0, 0.2, (net.n, 2)), tether_k=k)
+    plist = mech.PairList(net)
+    H = mech.hessian(net, plist=plist).toarray()
+    h = 1e-6
+    num = np.zeros_like(H)
+    for c in range(2 * net.n):
+        p1 = net.pos.copy().ravel(); p1[c] += h
+        p2 = net.pos.copy().ravel(); p2[c] -= h
+        F1 = mech.energy_forces(p1.reshape(-1, 2), net, plist)[1]
+        F2 = mech.energy_forces(p2.reshape(-1, 2), net, plist)[1]
+        num[:, c] = -(F1.ravel() - F2.ravel()) / (2 * h)
+    np.testing.assert_allclose(H, num, atol=1e-6)
+    # and the tether part alone is exactly diag(k_i, k_i)
+    free = replace(net, tether_anchor=None, tether_k=None)
+    Hfree = mech.hessian(free, plist=mech.PairList(free)).toarray()
+    np.testing.assert_allclose(H - Hfree, np.diag(np.repeat(k, 2)), atol=1e-14)
+
+
+
+def test_max_force_is_the_largest_disk_force_and_newton_meets_it():
+    """max_force is max_i |F_i| (not an RMS or mean), checked by hand and on a Newton end point
+    with an independent row-norm maximum of the forces."""
+    F = np.array([[3.0, 4.0], [0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+    assert mech.max_force(F) == 5.0
+    from agf_net import relax
+    net = random_network(14, seed=3)
+    res = relax(net, "newton", ftol=1e-10)
+    assert res.converged
+    F = mech.net_energy_forces(res.network)[1]
+    assert np.max(np.linalg.norm(F, axis=1)) <= 1e-10
+    assert res.max_force == pytest.approx(np.max(np.linalg.norm(F, axis=1)), rel=1e-6, abs=1e-18)
+
+
+
+def test_free_direction_is_never_minimum_imaged():
+    """Along the free y axis the box length is metadata: a bonded pair 1.3 apart in y in a box of
+    height 2 is 1.3 apart (not 0.7 through the free edge).  Energy, force and stress by hand."""
+    box = Box([10.0, 2.0], [True, False])
+    net = Network([[5.0, 0.2], [5.0, 1.5]], [1.0, 1.0], [[0, 1]], box)
+    np.testing.assert_allclose(box.minimum_image(np.array([[0.0, 1.3]])), [[0.0, 1.3]])
+    E, F = mech.net_energy_forces(net)
+    assert E == pytest.approx(0.5 * 0.3 ** 2, rel=1e-12)
+    np.testing.assert_allclose(F, [[0.0, 0.3], [0.0, -0.3]], atol=1e-12)  # stretched: pulls together
+    np.testing.assert_allclose(mech.particle_stress(net), [0.3, 0.3], atol=1e-12)
+
+
+
+def test_bond_criterion_includes_the_exact_cutoff():
+    """Two unit disks at exactly r = 1.1 (2.1 - 1.0 == 1.1 in double precision) are bonded
+    (r <= 1.1 d, Eq. 1); a hair further apart they are not.  A lattice source file hits such ties
+    (sources.py counts them)."""
+    box = Box([10.0, 10.0], [True, False])
+    assert 2.1 - 1.0 == 1.1 * 1.0
+    assert build_bonds(np.array([[1.0, 5.0], [2.1, 5.0]]), np.ones(2), box).tolist() == [[0, 1]]
+    assert build_bonds(np.array([[1.0, 5.0], [np.nextafter(2.1, 3.0), 5.0]]), np.ones(2), box).size == 0

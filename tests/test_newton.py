@@ -7,6 +7,7 @@ import scipy.linalg as sla
 
 from agf_net import mechanics as mech
 from agf_net.network import ACTIVE, constrict
+from agf_net.network import Network, build_bonds
 from agf_net.solvers import relax
 from agf_net.solvers.linalg import HAVE_CHOLMOD
 from agf_net.solvers.newton import NewtonSolver
@@ -571,3 +572,25 @@ def test_hessian_pattern_pads_near_pairs_by_the_margin_of_the_size(net64, k, mar
     padded = np.isin(nb[:, 0] * c.n + nb[:, 1], s._extra_keys)
     assert np.array_equal(padded, gap < margin)  # exactly the non-bonded pairs within the margin
     assert np.any((gap > 0.1) & (gap < 0.3))  # pairs that only the 0.3 margin takes
+
+
+# From a mutation audit (twenty-first session): each test kills a mutant that survived the suite.
+def test_certificate_rejects_a_saddle_whose_curvature_exceeds_the_residual_slack():
+    """A compressed four-disk ring through the x edge, one disk moved by 1e-3 along the ring:
+    max|F| = f ~ 1e-3, lowest Hessian eigenvalue ~ -0.2, far below -CURVATURE_PER_FORCE * f.
+    certify() must reject it (a slack growing faster with f would hide genuine saddles of
+    approximate end points, e.g. FIRE or MD ones certified through Equilibrator._certified)."""
+    from agf_net import Box as B
+    from agf_net.solvers.newton import CURVATURE_PER_FORCE, NewtonSolver
+    from agf_net.solvers.result import MinimizeResult
+    box = B([3.6, 10.0])
+    pos = np.c_[np.arange(4) * 0.9 + 0.45, np.full(4, 5.0)]
+    pos[1, 0] += 1e-3
+    net = Network(pos, np.ones(4), build_bonds(pos, np.ones(4), box), box)
+    E, F = mech.net_energy_forces(net)
+    f = mech.max_force(F)
+    lam = np.linalg.eigvalsh(mech.hessian(net).toarray())[0]
+    assert 0 < f < 1e-2 and lam < -20 * CURVATURE_PER_FORCE * f
+    res = MinimizeResult(net, float(E), float(f), 1, True, "converged", [f], "newton", {})
+    assert not NewtonSolver(ftol=1e-12).certify(res)
+    assert res.stats["certified"] is False

@@ -137,3 +137,15 @@ def test_overflowing_terms_saturate_and_nan_is_refused():
         assert np.all((P >= 0) & (P <= 1))
     with pytest.raises(InputError, match="stress is NaN"):
         constriction_probability(np.array([0.1, np.nan]), 1e4, probability="floored")
+
+
+# From a mutation audit (twenty-first session): each test kills a mutant that survived the suite.
+def test_floored_probability_negative_beta_by_hand():
+    """P = alpha max(floor, 1 + beta (s/scale)^p) / ((1 + beta) N_A), beta = -0.5 (allowed: > -1).
+    The suite's only floored case has beta > 0, where 1 + beta = 1 + |beta|."""
+    from agf_net.protocol import constriction_probability
+    sigma = np.array([0.5, -0.5, 0.25])
+    P, snorm = constriction_probability(sigma, beta=-0.5, alpha=1.0, p=3, probability="floored",
+                                        stress_scale=0.5, floor=1.0)
+    # (s/scale)^3 = 1, -1, 1/8 ; 1 + beta * that = 0.5, 1.5, 0.9375 ; floored at 1: 1, 1.5, 1
+    np.testing.assert_allclose(P, np.array([1.0, 1.5, 1.0]) / (0.5 * 3), rtol=1e-14)
