@@ -98,7 +98,8 @@ def kernels() -> dict:
                      "openblas_get_corename")
         if fn is not None:
             fn.restype = ctypes.c_char_p
-            out[package] = fn().decode(errors="replace")
+            name = fn()
+            out[package] = name.decode(errors="replace") if name else "unknown"
     return out
 
 
