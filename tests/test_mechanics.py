@@ -22,6 +22,18 @@ def fd_forces(net, plist, h=1e-6):
     return F
 
 
+def fd_hessian(net, plist, h=1e-6):
+    """``-dF/dx`` by central differences of the forces, ``(2N, 2N)`` dense."""
+    num = np.zeros((2 * net.n, 2 * net.n))
+    for k in range(2 * net.n):
+        p1 = net.pos.copy().ravel(); p1[k] += h
+        p2 = net.pos.copy().ravel(); p2[k] -= h
+        _, F1 = mech.energy_forces(p1.reshape(-1, 2), net, plist)
+        _, F2 = mech.energy_forces(p2.reshape(-1, 2), net, plist)
+        num[:, k] = -(F1.ravel() - F2.ravel()) / (2 * h)
+    return num
+
+
 @pytest.mark.parametrize("periodic", [(True, False), (True, True)])
 def test_forces_match_finite_differences(periodic):
     net = random_network(14, seed=3, periodic=periodic)
@@ -39,14 +51,7 @@ def test_hessian_matches_finite_differences_of_forces():
     net = random_network(14, seed=5)
     plist = mech.PairList(net)
     H = mech.hessian(net, plist=plist).toarray()
-    h = 1e-6
-    num = np.zeros_like(H)
-    for k in range(2 * net.n):
-        p1 = net.pos.copy().ravel(); p1[k] += h
-        p2 = net.pos.copy().ravel(); p2[k] -= h
-        _, F1 = mech.energy_forces(p1.reshape(-1, 2), net, plist)
-        _, F2 = mech.energy_forces(p2.reshape(-1, 2), net, plist)
-        num[:, k] = -(F1.ravel() - F2.ravel()) / (2 * h)
+    num = fd_hessian(net, plist)
     np.testing.assert_allclose(H, H.T, atol=1e-14)
     np.testing.assert_allclose(H, num, atol=1e-6)
 
@@ -395,15 +400,7 @@ def test_tethered_hessian_matches_finite_differences_of_forces():
     net = replace(net, tether_anchor=net.pos + rng.normal(0, 0.2, (net.n, 2)), tether_k=k)
     plist = mech.PairList(net)
     H = mech.hessian(net, plist=plist).toarray()
-    h = 1e-6
-    num = np.zeros_like(H)
-    for c in range(2 * net.n):
-        p1 = net.pos.copy().ravel(); p1[c] += h
-        p2 = net.pos.copy().ravel(); p2[c] -= h
-        F1 = mech.energy_forces(p1.reshape(-1, 2), net, plist)[1]
-        F2 = mech.energy_forces(p2.reshape(-1, 2), net, plist)[1]
-        num[:, c] = -(F1.ravel() - F2.ravel()) / (2 * h)
-    np.testing.assert_allclose(H, num, atol=1e-6)
+    np.testing.assert_allclose(H, fd_hessian(net, plist), atol=1e-6)
     # and the tether part alone is exactly diag(k_i, k_i)
     free = replace(net, tether_anchor=None, tether_k=None)
     Hfree = mech.hessian(free, plist=mech.PairList(free)).toarray()
