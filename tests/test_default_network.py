@@ -138,10 +138,10 @@ def test_check_leaves_the_mechanisms_out_of_the_rigid_displacement(default_eq):
     """``check``'s mechanism disks are those of the extra zero modes (found by shift-invert
     Lanczos at this size), here against a dense eigensolve, and not only the dangling disks:
     with them moved (their bonds stretched), a state relaxes back with no displacement of the
-    rest.  (On the packing
-    of the earlier sessions' machine they were 159 and the three-disk mechanism 451, 30, 14,
-    and a helper found ``max_displacement_rigid`` = 0.084 when only dangling disks were left
-    out; which mechanisms a packing has depends on the packing, see README, Reproducibility.)"""
+    rest.  (On the packing of the earlier sessions' machine they were 159 and the three-disk
+    mechanism 451, 30, 14, and a helper found ``max_displacement_rigid`` = 0.084 when only
+    dangling disks were left out; which mechanisms a packing has depends on the packing, see
+    README, Reproducibility.)"""
     from agf_net.check import check_equilibrium, mechanism_disks
 
     net, _, H, w, V = default_eq
