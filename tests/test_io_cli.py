@@ -308,14 +308,18 @@ def test_non_convergence_exit_3(tmp_path, capsys, net64):
 
 
 def test_relax_falls_back_where_newton_fails_and_says_so(tmp_path, capsys, net64):
-    """A network stretched to three times its length in a free box (every bond at 3x its rest
-    length): Newton's 100 trust-limited steps do not reach the collapsed state; FIRE + Newton do,
-    and the command says so (one warning line, ``fallbacks`` in the JSON) instead of exiting 3."""
+    """A network stretched to fifteen times its length in a free box: its end disks must move
+    by more than 14 L / 2 > 50 to collapse, more than Newton's 100 steps of at most ``max_step``
+    = 0.5 can take on any machine (at 3x, as before, whether 100 steps sufficed depended on the
+    packing, i.e. on the BLAS kernels); the fallback does, and the command says so (one warning
+    line, ``fallbacks`` in the JSON) instead of exiting 3."""
     from agf_net.box import Box
     from agf_net.network import Network
 
-    L = net64.box.lengths * [3.0, 1.0]
-    stretched = Network(net64.pos * [3.0, 1.0], net64.diam, net64.bonds, Box(L, [False, False]))
+    stretch = np.array([15.0, 1.0])
+    assert (stretch[0] - 1) * net64.box.lengths[0] / 2 > 100 * 0.5
+    L = net64.box.lengths * stretch
+    stretched = Network(net64.pos * stretch, net64.diam, net64.bonds, Box(L, [False, False]))
     src = tmp_path / "stretched.npz"
     save_network(stretched, src)
     out = tmp_path / "out.npz"
