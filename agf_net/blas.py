@@ -88,7 +88,9 @@ def kernels() -> dict:
     Results are bit for bit the same only with the same kernels: their dot products and
     ``daxpy`` round differently (vector width, fused multiply-add), SciPy's L-BFGS-B calls
     them, and a jammed packing, reached by a chaotic descent, then ends elsewhere (README,
-    "Reproducibility").  Empty where the wheels' OpenBLAS is not found.
+    "Reproducibility").  Only the copies bundled with the NumPy and SciPy wheels are named:
+    empty for other builds (conda's, a system OpenBLAS, Accelerate, MKL), whose dispatch
+    ``threadpoolctl.threadpool_info()`` reports where it is installed.
     """
     import ctypes
 

@@ -154,17 +154,26 @@ class OutDir:
 
 
 def platform_info() -> dict:
-    """What the bits of a run depend on besides its scene: Python, NumPy and SciPy versions, the
-    machine and the CPU kernels of the bundled OpenBLAS (:func:`agf_net.blas.kernels`)."""
+    """Provenance of a run's bits besides its scene: agf-net's, Python's, NumPy's, SciPy's and
+    scikit-sparse's versions, the machine and the CPU kernels of OpenBLAS
+    (:func:`agf_net.blas.kernels`).  Not recorded: NumPy's own CPU dispatch of some ufuncs and
+    the BLAS that CHOLMOD links (README, Reproducibility)."""
     import platform
+    from importlib import metadata
 
     import numpy as np
     import scipy
 
+    from . import __version__
     from .blas import kernels
 
-    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-            "machine": platform.machine(), "blas_kernels": kernels()}
+    try:
+        sksparse = metadata.version("scikit-sparse")
+    except metadata.PackageNotFoundError:
+        sksparse = None
+    return {"agf_net": __version__, "python": platform.python_version(), "numpy": np.__version__,
+            "scipy": scipy.__version__, "scikit_sparse": sksparse, "machine": platform.machine(),
+            "blas_kernels": kernels()}
 
 
 def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, figures=None,

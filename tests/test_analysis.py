@@ -12,8 +12,7 @@ from agf_net.analysis import (component_metrics, component_winding, constricted_
                               snapshot_metrics, unwrap_component)
 from agf_net.box import Box
 from agf_net.errors import InputError
-from agf_net.network import Network, build_bonds
-from agf_net.network import CONSTRICTED
+from agf_net.network import CONSTRICTED, Network, build_bonds
 
 
 L = 10.0

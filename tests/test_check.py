@@ -145,3 +145,22 @@ def test_tethered_disks_are_not_mechanism_disks():
     r = check_equilibrium(pulled)
     assert r["tethered"] and r["mechanism_disks"] == 0 and r["dangling_disks"] == 0
     assert r["max_displacement_rigid"] == pytest.approx(r["max_displacement"])
+
+
+def test_a_disk_between_two_collinear_unstressed_bonds_is_a_mechanism_disk():
+    """A disk with two partners can be in a mechanism too: between two tethered disks, on two
+    collinear bonds at rest length, its turning across the line has no stiffness.  It is a
+    mechanism disk (not dangling), and moved along the line it relaxes back without moving the
+    rest: ``max_displacement_rigid`` leaves it out (a check that left out only disks with fewer
+    than two partners survived every test on the default networks where the only mechanism disk
+    dangles)."""
+    from agf_net import Box, Network
+    from agf_net.check import check_equilibrium, mechanism_disks
+
+    pos = np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]])
+    net = Network(pos, np.ones(3), [[0, 1], [1, 2]], Box([10.0, 10.0]),
+                  tether_anchor=pos.copy(), tether_k=np.array([0.5, 0.0, 0.5]))
+    assert mechanism_disks(net).tolist() == [False, True, False]
+    r = check_equilibrium(net.with_positions(pos + [[0.0, 0.0], [0.05, 0.0], [0.0, 0.0]]))
+    assert r["mechanism_disks"] == 1 and r["dangling_disks"] == 0
+    assert r["max_displacement"] == pytest.approx(0.05, rel=1e-6) and r["max_displacement_rigid"] < 1e-9

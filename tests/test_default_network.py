@@ -1,13 +1,14 @@
 """The default network itself (N = 512, packing seed 1, the scene of ``agf-net run``) at equilibrium.
 
 ``test_newton.py`` checks "a minimum with exactly two zero modes" on a 64-disk network, where it
-holds.  The default network has more: its relaxed Hessian has four zero modes, the two
-translations, the turning of a disk that hangs on a single bond (disk 159) and a three-disk
-mechanism (disks 451, 30 and 14, with 3, 2 and 2 bonds).  Both extra modes are floppy modes of the bond
-network, not a numerical artefact: here they are counted independently, by the rank of the
-rigidity (compatibility) matrix of the interacting pairs (Maxwell-Calladine: its null space is
-the set of first-order motions that stretch no pair), and the Hessian is checked to vanish on
-that null space (the floppy parts carry no tension) and to be positive on its complement.
+holds.  The default network can have more: beyond the two translations, the turning of a disk
+that hangs on a single bond and small mechanisms (on the packing of the earlier sessions' machine
+disk 159 and the three disks 451, 30 and 14; which ones depends on the packing, and so on the
+BLAS kernels: README, Reproducibility).  The extra modes are floppy modes of the bond network,
+not a numerical artefact: here they are counted independently, by the rank of the rigidity
+(compatibility) matrix of the interacting pairs (Maxwell-Calladine: its null space is the set of
+first-order motions that stretch no pair), and the Hessian is checked to vanish on that null
+space (the floppy parts carry no tension) and to be positive on its complement.
 """
 import numpy as np
 import pytest
@@ -62,7 +63,7 @@ def test_default_network_equilibrium_is_a_minimum_whose_zero_modes_are_its_flopp
     rank = int(np.sum(s > 1e-9 * s.max()))
     floppy = vt[rank:].T  # (2N, 2N - rank): motions that stretch no interacting pair
     assert n_zero == 2 * net.n - rank, (n_zero, 2 * net.n - rank)
-    assert n_zero > 2  # this network is not just rigid up to translations (see the docstring)
+    assert n_zero >= 2  # the translations, and the packing's mechanisms if it has any
 
     # the two translations are floppy, and H vanishes on the whole floppy space (no tension there)
     t = translations(net.n)
@@ -103,12 +104,11 @@ def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_
     net = default_eq[0]
     solver = NewtonSolver(certify_start=False, certify_end=False)  # the run loop's cheap rule
     solver.minimize(net)
-    kinds, checked = [], 0
+    checked = 0
     for i in np.flatnonzero(net.state == ACTIVE)[:40]:
         res = solver.minimize(constrict(net, [i], 0.6))
         assert res.converged
         covered = res.stats["end_covered"]
-        kinds.append(covered)
         assert ("certified" in res.stats) == (not covered)
         if not covered:
             assert res.stats["certified"]
@@ -117,7 +117,7 @@ def test_end_points_not_certified_by_their_own_factorisation_are_minima(default_
             assert w[0] > -1e-10 * w[-1]  # no negative eigenvalue beyond round-off
             checked += 1
         net = res.network
-    assert checked == 3 and len(kinds) == 40
+    assert checked == 3
 
 
 def dense_mechanism_disks(net, H, w, V) -> list:
@@ -146,7 +146,9 @@ def test_check_leaves_the_mechanisms_out_of_the_rigid_displacement(default_eq):
 
     net, _, H, w, V = default_eq
     expected = dense_mechanism_disks(net, H, w, V)
-    assert expected and np.flatnonzero(mechanism_disks(net)).tolist() == expected
+    assert np.flatnonzero(mechanism_disks(net)).tolist() == expected
+    if not expected:
+        pytest.skip("this packing has no mechanism (test_check.py covers one on a built network)")
     plist = mech.PairList(net)
     dangling = int(np.sum(mech.partner_counts(net.pos, net, plist) == 1))
     # each mechanism disk moved by 0.05 away from the mean of its partners: its bonds stretched
@@ -173,4 +175,4 @@ def test_stiff_constricted_pairs_do_not_turn_soft_modes_into_mechanisms(default_
     eq = relax(constrict(net, np.unique(b.ravel()), 0.03), ftol=1e-10)
     assert eq.converged
     m = np.flatnonzero(mechanism_disks(eq.network, force=eq.max_force)).tolist()
-    assert 1 <= len(m) and set(m) <= set(dense_mechanism_disks(net, *default_eq[2:])), m
+    assert set(m) <= set(dense_mechanism_disks(net, *default_eq[2:])), m

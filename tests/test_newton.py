@@ -6,8 +6,7 @@ import pytest
 import scipy.linalg as sla
 
 from agf_net import mechanics as mech
-from agf_net.network import ACTIVE, constrict
-from agf_net.network import Network, build_bonds
+from agf_net.network import ACTIVE, Network, build_bonds, constrict
 from agf_net.solvers import relax
 from agf_net.solvers.linalg import HAVE_CHOLMOD
 from agf_net.solvers.newton import NewtonSolver

@@ -293,15 +293,17 @@ def test_staged_resume_from_a_continuation_keeps_its_count(tmp_path, monkeypatch
     assert np.array_equal(q.pos, p.pos)
 
 
-@pytest.mark.parametrize("n, seeds", [(16, (14, 7, 21)), (128, (10, 2, 5, 8))])
+@pytest.mark.parametrize("n, seeds", [(16, (14,)), (128, (10, 2, 5))])
 def test_a_basin_that_unjams_abruptly_does_not_stall_the_trials(n, seeds):
     """Seeds whose jammed state stays far above the window down to where it unjams abruptly (a
     helper found 1-3 % of seeds at N = 16-512): the midpoint rule used to approach that phi
     for all 40 trials (E/N ~ 1e-7-1e-6, not converged); now the run starts again from the
-    unjammed positions and reaches the window, certified.  Which seeds take that path depends
-    on the BLAS kernels (README, Reproducibility: N = 16 seed 14 and N = 128 seed 10 on the
-    earlier sessions' machine, 128 seed 2 on this session's): the first seed of the list that
-    restarts is checked, and one must."""
+    unjammed positions and reaches the window, certified.  Which seeds take the restart path
+    depends on the BLAS kernels (README, Reproducibility): N = 16 seed 14 on every kernel set
+    tried; at N = 128 seed 10 on the earlier sessions' machine, seeds 2 and 5 on this session's
+    Haswell, Nehalem and Sandybridge kernels (the restart itself is common at N = 128: a reviewer
+    found it in 2-3 of seeds 0-11 per kernel set; the stall it cures was rarer).  The first seed
+    of the list that restarts is checked, and one must."""
     for seed in seeds:
         p = jammed_packing(n, np.random.default_rng(seed))
         assert p.converged and 1e-14 <= p.energy_per_disk <= 2e-14, seed

@@ -1,7 +1,6 @@
 """The AGF run: scenes, protocol loop, run directory, reproducibility, refused scenes."""
 import json
 import warnings
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -715,16 +714,7 @@ def test_a_run_from_constricted_disks_snapshots_its_initial_state(tmp_path, caps
 
 
 # From a mutation audit (twenty-first session): each test kills a mutant that survived the suite.
-@pytest.fixture(scope="module")
-def net64_states():
-    from agf_net.packing import jammed_packing
-    net = jammed_packing(64, np.random.default_rng(7)).network()
-    L = net.box.lengths[1]
-    y = net.pos[:, 1]
-    return replace(net, state=np.where((y > 0.25 * L) & (y < 0.75 * L), 1, 0).astype(np.int8))
-
-
-def test_event_steps_include_the_idle_steps(net64_states):
+def test_event_steps_include_the_idle_steps(net64):
     """With beta = 0 every active disk constricts with alpha / N_A per step, whatever the
     stresses: replaying next_event on those probabilities with the run's seed gives the step of
     every event (idle steps + 1 per draw) and the run's idle total."""
@@ -733,10 +723,9 @@ def test_event_steps_include_the_idle_steps(net64_states):
     from agf_net.run import run_protocol
     from agf_net.scene import load_scene
     alpha = 0.2
-    scene = load_scene(overrides={"packing": {"n": 64, "seed": 7},
-                                  "activity": {"beta": 0.0, "alpha": alpha},
+    scene = load_scene(overrides={"activity": {"beta": 0.0, "alpha": alpha},
                                   "run": {"n_target": 6, "snapshots": [], "seed": 11}})
-    res = run_protocol(net64_states, scene, keep_frames=True)
+    res = run_protocol(_stateful(net64), scene, keep_frames=True)
     assert res.stop_reason == "n_target reached"
     rng = np.random.default_rng(11)
     step = idle_total = 0

@@ -94,7 +94,10 @@ def log(*a):
 
 def brief(message: str, width: int) -> str:
     """``message`` cut to at most ``width`` characters at a word boundary, with " ..." where cut."""
-    return message if len(message) <= width else textwrap.shorten(message, width, placeholder=" ...")
+    if len(message) <= width:
+        return message
+    cut = textwrap.shorten(message, width, placeholder=" ...")
+    return cut if cut != "..." else message[:max(width - 4, 0)] + " ..."  # a first word beyond width
 
 
 def code_version() -> str:
