@@ -30,10 +30,11 @@ Keys (type, default)
     positions with stiffness tether_k (float, 0.0, at most 1e6), as in the authors' 2021 code.
 [activity]
     stripe (two floats, [0.25, 0.75]) active band as fractions of L, by the
-    initial (packing) position; constriction_factor (float, 0.6; 0.01 <= f < 1: below about
-    0.05 the bonds between constricted partners, 1/f^2 stiffer, can put the forces' round-off
-    above the default ftol 1e-12; a run then stops with exit 3 and says so: raise run.ftol,
-    e.g. to 1e-10); alpha (1.0);
+    initial (packing) position; constriction_factor (float, 0.6; 0.01 <= f < 1: from about
+    0.05 down the bonds between constricted partners, 1/f^2 stiffer, can put the forces' round-off
+    above the default ftol 1e-12 (at 0.05 in about one 128-disk periodic-xy run of four); a run
+    then stops with exit 3 and says so, with the ftol within reach: raise run.ftol, e.g. to
+    1e-10); alpha (1.0);
     p (odd int, 3); beta (float, 1e4; |beta| <= 1e100); probability (str, "paper" = Eq. 7, or
     "floored" = the authors' 2021 code); stress_scale (float, 0.464676666):
     fixed normalisation of the floored variant; floor (float, 1.0) its cut;

@@ -519,6 +519,9 @@ def test_a_failure_at_the_forces_round_off_says_so(eq64):
     assert not res.converged and "round-off of the forces" in res.message
     floor = res.stats["force_roundoff"]
     assert 1e-17 < floor < 1e-13 and res.max_force <= 10 * floor
+    # the ftol it suggests is one that the state reached meets
+    suggested = float(res.message.split("ftol >= ")[1].split()[0])
+    assert suggested >= res.max_force and NewtonSolver(ftol=suggested).minimize(res.network).converged
     far = eq64.with_positions(eq64.pos + np.random.default_rng(1).normal(0, 0.2, eq64.pos.shape))
     res = NewtonSolver(ftol=1e-12, maxiter=2).minimize(far)
     assert not res.converged and "round-off" not in res.message and res.max_force > 1e-6

@@ -707,10 +707,14 @@ class NewtonSolver:
         whose bonds between constricted disks have stiffness up to 1e4: a helper's find)."""
         floor = mech.force_roundoff(net)
         stats["force_roundoff"] = floor
-        if fmax > ROUNDOFF_REACH * floor:
+        reach = ROUNDOFF_REACH * floor
+        if fmax > reach:
             return ""
+        scale = 10.0 ** (math.floor(math.log10(reach)) - 1)
+        reach = math.ceil(reach / scale) * scale  # two digits, rounded up: at least what was reached
         return (f"; that is at the round-off of the forces here (one ulp of the coordinates changes "
-                f"max|F| by {floor:.1e}): ftol {self.ftol:g} is below what double precision resolves")
+                f"max|F| by {floor:.1e}): ftol {self.ftol:g} is below what double precision resolves; "
+                f"ftol >= {reach:.1e} is within reach (run and relax: --ftol)")
 
     @staticmethod
     def _initial_shift(H) -> float:
