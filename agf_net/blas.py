@@ -82,8 +82,9 @@ def _openblas_handles() -> tuple:
 
 
 def kernels() -> dict:
-    """``{package: core}``: the CPU kernel set that each bundled OpenBLAS chose (e.g. ``"Zen"``,
-    ``"Haswell"``, ``"SkylakeX"``; ``OPENBLAS_CORETYPE`` overrides it before the library loads).
+    """``{package: core}``: the CPU kernel set that each bundled OpenBLAS chose (e.g. ``"Haswell"``,
+    also on AMD Zen, ``"Sandybridge"``, ``"SkylakeX"``; ``OPENBLAS_CORETYPE`` overrides it before
+    the library loads, and the name reported is that of the kernels it selects).
 
     Results are bit for bit the same only with the same kernels: their dot products and
     ``daxpy`` round differently (vector width, fused multiply-add), SciPy's L-BFGS-B calls
