@@ -34,7 +34,7 @@ __all__ = ["kernels", "single_threaded"]
 
 @functools.lru_cache(maxsize=1)
 def _openblas_libraries() -> tuple:
-    """``(package, ctypes library)`` of the OpenBLAS copies bundled with the NumPy and SciPy wheels."""
+    """``(package, ctypes library, path)`` of the OpenBLAS copies bundled with the NumPy and SciPy wheels."""
     libs = []
     try:
         import ctypes
@@ -47,10 +47,15 @@ def _openblas_libraries() -> tuple:
         for mod in (np, scipy):
             libdir = os.path.join(os.path.dirname(os.path.dirname(mod.__file__)), mod.__name__ + ".libs")
             for path in sorted(glob.glob(os.path.join(libdir, "*openblas*"))):
-                libs.append((mod.__name__, ctypes.CDLL(path)))
+                libs.append((mod.__name__, ctypes.CDLL(path), path))
     except Exception:  # pragma: no cover - other platforms / builds
         libs = []
     return tuple(libs)
+
+
+def _openblas_paths() -> list:
+    """File paths of the OpenBLAS copies bundled with the NumPy and SciPy wheels."""
+    return [path for _, _, path in _openblas_libraries()]
 
 
 def _symbol(lib, *names):
@@ -68,7 +73,7 @@ def _openblas_handles() -> tuple:
     import ctypes
 
     handles = []
-    for _, lib in _openblas_libraries():
+    for _, lib, _ in _openblas_libraries():
         for get_name, set_name in (("scipy_openblas_get_num_threads", "scipy_openblas_set_num_threads"),
                                    ("scipy_openblas_get_num_threads64_", "scipy_openblas_set_num_threads64_"),
                                    ("openblas_get_num_threads", "openblas_set_num_threads")):
@@ -96,7 +101,7 @@ def kernels() -> dict:
     import ctypes
 
     out = {}
-    for package, lib in _openblas_libraries():
+    for package, lib, _ in _openblas_libraries():
         fn = _symbol(lib, "scipy_openblas_get_corename", "scipy_openblas_get_corename64_",
                      "openblas_get_corename")
         if fn is not None:
@@ -125,29 +130,49 @@ def _threadpool_controller():
 
 
 def _limit_to_one():
-    """Set one BLAS thread; return a function that restores the counts found."""
-    controller = _threadpool_controller()
-    if controller is not None:
-        return controller.limit(limits=1, user_api="blas").restore_original_limits
+    """Set one BLAS thread; return a function that restores the counts found.
+
+    The OpenBLAS copies of the NumPy and SciPy wheels are set through their own functions:
+    threadpoolctl 3.8 lets only one live Python thread (the first to set a count) change
+    OpenBLAS's, so a block entered from another thread (a sweep's worker thread, say) did not
+    get one thread through it.  threadpoolctl serves the other BLAS libraries it sees.
+    """
     handles = _openblas_handles()
     old = [int(get()) for get, _ in handles]
     for _, set_ in handles:
         set_(1)
+    restore_others = _limit_others_to_one()
 
     def undo():
+        restore_others()
         for (_, set_), k in zip(handles, old):
             set_(max(k, 1))
     return undo
+
+
+def _limit_others_to_one():
+    """threadpoolctl's limit of the BLAS libraries other than the wheels' OpenBLAS (its undo)."""
+    controller = _threadpool_controller()
+    if controller is None:
+        return lambda: None
+    import os
+
+    bundled = {os.path.realpath(path) for path in _openblas_paths()}
+    others = [lib.filepath for lib in controller.lib_controllers
+              if lib.user_api == "blas" and os.path.realpath(lib.filepath) not in bundled]
+    if not others:
+        return lambda: None
+    return controller.select(filepath=others).limit(limits=1).restore_original_limits
 
 
 @contextlib.contextmanager
 def single_threaded():
     """Run the block with one BLAS thread (the old counts are restored afterwards).
 
-    Uses ``threadpoolctl`` (3.0 or later) when it is installed (it also reaches
-    other BLAS libraries that it supports, loaded before the first use), else
-    the thread-count functions of the OpenBLAS copies bundled with the
-    NumPy/SciPy wheels; a no-op where neither exists.  The setting is
+    Sets the OpenBLAS copies bundled with the NumPy/SciPy wheels through their own
+    thread-count functions and, where ``threadpoolctl`` (3.0 or later) is installed, the
+    other BLAS libraries it sees (loaded before the first use); a no-op where neither
+    exists.  The setting is
     process-wide: blocks may nest and may overlap in several threads (a depth
     count under a lock sets one thread at the first entry and restores the old
     counts at the last exit).  Costs about 10 us (14 us with threadpoolctl).

@@ -172,3 +172,65 @@ def test_kernels_name_the_openblas_core_that_was_chosen():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     forced = json.loads(out.stdout)
     assert set(forced) == set(here) and set(forced.values()) == {"Nehalem"}
+
+
+def test_block_in_a_second_thread_after_the_main_thread(two_threads):
+    """A block entered from another thread, after one in the main thread, runs on one thread.
+
+    threadpoolctl 3.8 lets only the first live thread that set OpenBLAS's count change it, so
+    limiting the wheels' OpenBLAS through it did nothing in the second thread (where it is
+    installed; without it this is the plain path)."""
+    import threading
+
+    with blas.single_threaded():
+        pass
+    seen = {}
+
+    def worker():
+        with blas.single_threaded():
+            seen["inside"] = _threads()
+
+    t = threading.Thread(target=worker)
+    t.start(), t.join(20)
+    assert set(seen["inside"]) == {1}
+    assert set(_threads()) == {2}
+
+
+class _FakeLib:
+    def __init__(self, path, user_api="blas"):
+        self.filepath, self.user_api = path, user_api
+
+
+class _FakeController:
+    """threadpoolctl's controller as far as single_threaded uses it."""
+
+    def __init__(self, paths):
+        self.lib_controllers = [_FakeLib(p) for p in paths] + [_FakeLib("/x/libgomp.so", "openmp")]
+        self.selected, self.restored = None, 0
+
+    def select(self, filepath):
+        self.selected = list(filepath)
+        return self
+
+    def limit(self, limits):
+        assert limits == 1
+        return self
+
+    def restore_original_limits(self):
+        self.restored += 1
+
+
+def test_threadpoolctl_sets_only_the_other_blas_libraries(two_threads, monkeypatch):
+    fake = _FakeController(blas._openblas_paths() + ["/usr/lib/libopenblas.so.0"])
+    monkeypatch.setattr(blas, "_threadpool_controller", lambda: fake)
+    with blas.single_threaded():
+        assert set(_threads()) == {1}  # the wheels' copies through their own functions
+        assert fake.selected == ["/usr/lib/libopenblas.so.0"]
+        assert fake.restored == 0
+    assert fake.restored == 1
+    assert set(_threads()) == {2}
+    only_bundled = _FakeController(blas._openblas_paths())
+    monkeypatch.setattr(blas, "_threadpool_controller", lambda: only_bundled)
+    with blas.single_threaded():
+        assert set(_threads()) == {1}
+    assert only_bundled.selected is None  # nothing else to limit: threadpoolctl not asked
