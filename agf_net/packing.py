@@ -124,7 +124,9 @@ the quench and the minimisers:
   (2) L-BFGS on the true energy to ``1e-3 sqrt(2 e)``;
   (3) :class:`_RegNewton` (regularised Newton ``H + mu I``, ``mu = max(1e-10,
   max|F|, mu_tr)`` with a Levenberg-Marquardt trust term; Gauss-Newton Hessian
-  when ``H + mu I`` is indefinite; secant line search on ``dE/dalpha`` with
+  when ``H + mu I`` is indefinite, unless max|F| has not halved for ``REG_STALL = 10``
+  steps: then ``mu`` is raised 10x at a time, up to ``REG_ESCALATIONS = 6`` times,
+  first; secant line search on ``dE/dalpha`` with
   force-based acceptance inside the energy's round-off) to ``1e-6 sqrt(2 e)``
   (to ``ftol`` near the window), at most 150 steps; (4) near the window (``E/N <= 10 e_high``) :func:`polish`,
   which certifies as in the legacy path.  A trial that does not reach its
@@ -844,6 +846,10 @@ def _lbfgs(disks, pos, ftol, maxiter, m=10, max_step=0.1):
     return pos, E, fm, it
 
 
+REG_ESCALATIONS = 6  # _RegNewton: 10x raises of the shift tried before a Gauss-Newton step ...
+REG_STALL = 10  # ... once max|F| has not halved for this many steps
+
+
 class _RegNewton:
     """Regularised Newton: ``(H + mu I) p = F`` factorised with CHOLMOD.
 
@@ -853,15 +859,23 @@ class _RegNewton:
     line search had to cut the step below a tenth and lowered 10x after a (nearly) full
     step.  No disk is pinned (``mu > 0`` removes the translations).  If ``H + mu I`` is
     not positive definite the Gauss-Newton Hessian (no prestress terms, PSD) is used for
-    that step.  The line search brackets the root of ``dE/dalpha = -F(x + alpha p).p``
+    that step -- unless the run has stalled (max|F| not halved in the last ``REG_STALL``
+    steps): then ``mu`` is first raised 10x at a time, at most ``escalations`` times
+    (``stats["shift_escalations"]``), and the step is taken on the true Hessian where one
+    of them factorises.  Far from a minimum the Gauss-Newton step is the better one (the
+    escalated shifts need more steps from random starts); where the prestress terms it
+    drops matter, its steps can wander without converging: at N = 50,000, E/N ~ 7e-6, 150
+    of them left max|F| between 1e-6 and 3e-5 (``validation/packing_large_n.md``, twenty-
+    second session).  The line search brackets the root of ``dE/dalpha = -F(x + alpha p).p``
     (secant steps, forces are accurate to round-off) and accepts the best trial on the
     energy (Armijo) or, within the energy's round-off, on the decrease of ``sum |F|^2``.
     The Hessian pattern (contacts plus pairs within ``margin`` of contact) and so
     CHOLMOD's symbolic analysis are kept while no new contact appears outside it.
     """
 
-    def __init__(self, disks, shift_floor=1e-10, margin=0.05, max_step=0.1):
+    def __init__(self, disks, shift_floor=1e-10, margin=0.05, max_step=0.1, escalations=None):
         self.disks = disks
+        self.escalations = REG_ESCALATIONS if escalations is None else int(escalations)
         self.floor = float(shift_floor)
         self.margin = float(margin)
         self.max_step = float(max_step)
@@ -870,7 +884,7 @@ class _RegNewton:
         self.pat = None
         self.key = 0
         self.mu_tr = 0.0
-        self.stats = {"factorizations": 0, "failed_factorizations": 0, "gauss_newton_steps": 0,
+        self.stats = {"factorizations": 0, "failed_factorizations": 0, "shift_escalations": 0, "gauss_newton_steps": 0,
                       "patterns": 0, "iterations": 0, "force_evaluations": 0}
 
     def _slots(self, keys, r):
@@ -924,11 +938,21 @@ class _RegNewton:
         E, F, geo = s.energy_forces(pos)
         fm = _fmax(F)
         it = 0
+        fbest, since = fm, 0  # the smallest max|F| so far, and the steps since it last halved
         while fm > ftol and it < maxiter:
             it += 1
             mu = max(self.floor, fm, self.mu_tr)
             H = self.hessian(geo)
-            if not self._factor(H, mu):
+            factored = self._factor(H, mu)
+            stalled = since >= REG_STALL
+            for _ in range(self.escalations if not factored and stalled else 0):
+                mu *= 10.0  # Levenberg-Marquardt: a larger shift of the true Hessian
+                self.stats["shift_escalations"] += 1
+                if self._factor(H, mu):
+                    factored = True
+                    break
+            if not factored:
+                mu = max(self.floor, fm, self.mu_tr)
                 self.stats["gauss_newton_steps"] += 1
                 if not self._factor(self.hessian(geo, gauss_newton=True), mu):
                     break
@@ -981,6 +1005,10 @@ class _RegNewton:
                 break
             alpha, E, F, geo, pos = best[0], best[1], best[2], best[3], best[4]
             fm = _fmax(F)
+            if fm <= 0.5 * fbest:
+                fbest, since = fm, 0
+            else:
+                since += 1
             if alpha < 0.1 * amax:
                 self.mu_tr = max(10.0 * mu, 1e-12)
             elif alpha >= 0.5 * amax:

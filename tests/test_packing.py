@@ -332,3 +332,30 @@ def test_build_bonds_refuses_a_meaningless_cutoff(cutoff):
 
     with pytest.raises(InputError, match="cutoff"):
         build_bonds(np.array([[0.0, 0.0], [1.0, 0.0]]), np.ones(2), Box([5.0, 5.0]), cutoff=cutoff)
+
+
+def _reg_newton_run(monkeypatch, stall, escalations=None, seed=0):
+    """The staged path's regularised Newton from random positions of 64 disks at phi = 0.88."""
+    import agf_net.packing as pk
+
+    monkeypatch.setattr(pk, "REG_STALL", stall)
+    diam = pk.bidisperse_diameters(64)
+    L = pk.box_length(diam, 0.88)
+    pos = np.random.default_rng(seed).random((64, 2)) * L
+    rn = pk._RegNewton(pk._Disks(diam, L), 1e-10, escalations=escalations)
+    out = rn.minimize(pos, 1e-12, 300)
+    return out, rn.stats
+
+
+def test_reg_newton_raises_the_shift_instead_of_gauss_newton_once_stalled(monkeypatch):
+    """Where H + mu I is indefinite, Gauss-Newton steps (the prestress dropped) serve until
+    max|F| stops halving; then the shift is raised 10x at a time (Levenberg-Marquardt on the
+    true Hessian).  Never stalled: the same steps as without escalations, bit for bit."""
+    (pos0, E0, f0, it0, conv0), s0 = _reg_newton_run(monkeypatch, 10, escalations=0)
+    (pos1, E1, f1, it1, conv1), s1 = _reg_newton_run(monkeypatch, 10 ** 9)
+    assert conv0 and s0["gauss_newton_steps"] > 0 and s0["shift_escalations"] == 0
+    assert np.array_equal(pos1, pos0) and it1 == it0 and s1 == s0
+    (pos2, E2, f2, it2, conv2), s2 = _reg_newton_run(monkeypatch, 0)  # escalate at once
+    assert conv2 and f2 <= 1e-12
+    assert s2["shift_escalations"] > 0 and s2["gauss_newton_steps"] == 0
+    assert s2["failed_factorizations"] == s2["shift_escalations"]  # each failure led to a raise
