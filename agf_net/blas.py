@@ -53,9 +53,12 @@ def _openblas_libraries() -> tuple:
     return tuple(libs)
 
 
-def _openblas_paths() -> list:
-    """File paths of the OpenBLAS copies bundled with the NumPy and SciPy wheels."""
-    return [path for _, _, path in _openblas_libraries()]
+@functools.lru_cache(maxsize=1)
+def _openblas_paths() -> frozenset:
+    """Resolved file paths of the OpenBLAS copies bundled with the NumPy and SciPy wheels."""
+    import os
+
+    return frozenset(os.path.realpath(path) for _, _, path in _openblas_libraries())
 
 
 def _symbol(lib, *names):
@@ -135,7 +138,8 @@ def _limit_to_one():
     The OpenBLAS copies of the NumPy and SciPy wheels are set through their own functions:
     threadpoolctl 3.8 lets only one live Python thread (the first to set a count) change
     OpenBLAS's, so a block entered from another thread (a sweep's worker thread, say) did not
-    get one thread through it.  threadpoolctl serves the other BLAS libraries it sees.
+    get one thread through it.  threadpoolctl serves the other BLAS libraries it sees (for
+    them its restriction remains).
     """
     handles = _openblas_handles()
     old = [int(get()) for get, _ in handles]
@@ -157,9 +161,8 @@ def _limit_others_to_one():
         return lambda: None
     import os
 
-    bundled = {os.path.realpath(path) for path in _openblas_paths()}
     others = [lib.filepath for lib in controller.lib_controllers
-              if lib.user_api == "blas" and os.path.realpath(lib.filepath) not in bundled]
+              if lib.user_api == "blas" and os.path.realpath(lib.filepath) not in _openblas_paths()]
     if not others:
         return lambda: None
     return controller.select(filepath=others).limit(limits=1).restore_original_limits

@@ -221,7 +221,7 @@ class _FakeController:
 
 
 def test_threadpoolctl_sets_only_the_other_blas_libraries(two_threads, monkeypatch):
-    fake = _FakeController(blas._openblas_paths() + ["/usr/lib/libopenblas.so.0"])
+    fake = _FakeController(sorted(blas._openblas_paths()) + ["/usr/lib/libopenblas.so.0"])
     monkeypatch.setattr(blas, "_threadpool_controller", lambda: fake)
     with blas.single_threaded():
         assert set(_threads()) == {1}  # the wheels' copies through their own functions
@@ -229,7 +229,7 @@ def test_threadpoolctl_sets_only_the_other_blas_libraries(two_threads, monkeypat
         assert fake.restored == 0
     assert fake.restored == 1
     assert set(_threads()) == {2}
-    only_bundled = _FakeController(blas._openblas_paths())
+    only_bundled = _FakeController(sorted(blas._openblas_paths()))
     monkeypatch.setattr(blas, "_threadpool_controller", lambda: only_bundled)
     with blas.single_threaded():
         assert set(_threads()) == {1}
