@@ -941,7 +941,7 @@ class _RegNewton:
         fbest, since = fm, 0  # the smallest max|F| so far, and the steps since it last halved
         while fm > ftol and it < maxiter:
             it += 1
-            mu = max(self.floor, fm, self.mu_tr)
+            mu = mu0 = max(self.floor, fm, self.mu_tr)
             H = self.hessian(geo)
             factored = self._factor(H, mu)
             stalled = since >= REG_STALL
@@ -952,7 +952,7 @@ class _RegNewton:
                     factored = True
                     break
             if not factored:
-                mu = max(self.floor, fm, self.mu_tr)
+                mu = mu0
                 self.stats["gauss_newton_steps"] += 1
                 if not self._factor(self.hessian(geo, gauss_newton=True), mu):
                     break
