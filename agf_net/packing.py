@@ -126,8 +126,9 @@ the quench and the minimisers:
   max|F|, mu_tr)`` with a Levenberg-Marquardt trust term; Gauss-Newton Hessian
   when ``H + mu I`` is indefinite, unless max|F| has not halved for ``REG_STALL = 10``
   steps: then ``mu`` is raised 10x at a time, up to ``REG_ESCALATIONS = 6`` times,
-  first; secant line search on ``dE/dalpha`` with
-  force-based acceptance inside the energy's round-off) to ``1e-6 sqrt(2 e)``
+  first; in the end game, ``max|F| <= REG_NEAR_FROM ftol``, pairs within
+  ``REG_NEAR_GAP max|F|`` of contact are springs of the step's Hessian; secant line search on
+  ``dE/dalpha`` with force-based acceptance inside the energy's round-off) to ``1e-6 sqrt(2 e)``
   (to ``ftol`` near the window), at most 150 steps; (4) near the window (``E/N <= 10 e_high``) :func:`polish`,
   which certifies as in the legacy path.  A trial that does not reach its
   tolerance still serves as the start of the next one.  Every trial is relaxed
@@ -848,6 +849,8 @@ def _lbfgs(disks, pos, ftol, maxiter, m=10, max_step=0.1):
 
 REG_ESCALATIONS = 6  # _RegNewton: 10x raises of the shift tried before a Gauss-Newton step ...
 REG_STALL = 10  # ... once max|F| has not halved for this many steps
+REG_NEAR_FROM = 1e4  # _RegNewton's end game: from max|F| <= REG_NEAR_FROM * ftol (0: never) ...
+REG_NEAR_GAP = 100.0  # ... pairs within REG_NEAR_GAP * max|F| of contact are springs of its Hessian
 
 
 class _RegNewton:
@@ -871,6 +874,19 @@ class _RegNewton:
     energy (Armijo) or, within the energy's round-off, on the decrease of ``sum |F|^2``.
     The Hessian pattern (contacts plus pairs within ``margin`` of contact) and so
     CHOLMOD's symbolic analysis are kept while no new contact appears outside it.
+
+    End game (``near_below``, from ``max|F| <= REG_NEAR_FROM * ftol`` in the staged trials).
+    Near a minimum, rattlers rest against their neighbours at gaps of round-off size
+    (1e-15-1e-12), outside the contact Hessian.  A Newton step moves backbone disks by up to
+    ``~50 max|F|`` (its soft modes), into those rattlers: at N = 50,000, E/N = 7e-6 and
+    max|F| = 4.5e-12 one full step changed 324 contacts and raised max|F| to 1e-10.  The line
+    search then keeps a short step, ``mu_tr`` goes up, and max|F| crawls (45 steps from 8.6e-10
+    to 4.5e-12, twenty-third session).  There the Hessian also gets the pairs within
+    ``REG_NEAR_GAP * max|F|`` of contact as springs along their normal (``V''``, no transverse
+    term: no force), so the step carries a touching rattler along: from the same 8.6e-10, a
+    fresh solver took 25 steps to ``ftol`` without them and one with them.  The forces, and so
+    the fixed point, are the true ones; only the steps change.  Not from the start: at ``max|F| ~ 1e-2`` that range is a diameter and the model
+    stalls (tests).
     """
 
     def __init__(self, disks, shift_floor=1e-10, margin=0.05, max_step=0.1, escalations=None):
@@ -905,13 +921,17 @@ class _RegNewton:
             slot = np.searchsorted(self.pkeys, keys)
         return slot
 
-    def hessian(self, geo, gauss_newton=False):
+    def hessian(self, geo, gauss_newton=False, near=0.0):
+        """The Hessian of the contacts; with ``near > 0`` also of the pairs within ``near`` of
+        contact, as springs along their normal (``V''``, no transverse term): the end game's model."""
         dx, dy, r, on = geo
         s = self.disks
-        c = np.flatnonzero(on)
+        c = np.flatnonzero(on if near <= 0 else on | (r < s.dij + near))
         slot = self._slots(s.i[c] * s.n + s.j[c], r)
         d, rc, cx, cy = s.dij[c], r[c], dx[c], dy[c]
         t = np.zeros_like(rc) if gauss_newton else -(1.0 - rc / d) / (d * rc)
+        if near > 0 and not gauss_newton:
+            t = np.where(on[c], t, 0.0)  # a pair not yet in contact carries no force
         a = (1.0 / (d * d) - t) / (rc * rc)
         K = np.zeros((self.pat.n_pairs, 2, 2))
         kxy = a * cx * cy
@@ -930,8 +950,12 @@ class _RegNewton:
             self.stats["failed_factorizations"] += 1
             return False
 
-    def minimize(self, pos, ftol, maxiter=100):
-        """Returns ``(pos, E, max|F|, iterations, converged)``."""
+    def minimize(self, pos, ftol, maxiter=100, near_below=0.0):
+        """Returns ``(pos, E, max|F|, iterations, converged)``.
+
+        Steps taken at ``max|F| <= near_below`` (the end game) use the Hessian with the pairs
+        within ``REG_NEAR_GAP * max|F|`` of contact (:meth:`hessian`, ``near``).
+        """
         s = self.disks
         n = s.n
         pos = pos.copy()
@@ -942,7 +966,8 @@ class _RegNewton:
         while fm > ftol and it < maxiter:
             it += 1
             mu = mu0 = max(self.floor, fm, self.mu_tr)
-            H = self.hessian(geo)
+            near = REG_NEAR_GAP * fm if fm <= near_below else 0.0
+            H = self.hessian(geo, near=near)
             factored = self._factor(H, mu)
             stalled = since >= REG_STALL
             for _ in range(self.escalations if not factored and stalled else 0):
@@ -954,7 +979,7 @@ class _RegNewton:
             if not factored:
                 mu = mu0
                 self.stats["gauss_newton_steps"] += 1
-                if not self._factor(self.hessian(geo, gauss_newton=True), mu):
+                if not self._factor(self.hessian(geo, gauss_newton=True, near=near), mu):
                     break
             p = self.lin.solve(F.ravel()).reshape(n, 2)
             slope = -float(np.sum(F * p))
@@ -1058,7 +1083,7 @@ def _staged_newton(out, rn, disks, pos, tol, ftol, opts, t0, final):
     (near the window, ``final``, or when Newton converged)."""
     box, L, diam = out["box"], out["L"], disks.diam
     stable = False
-    pos, E, fm, its, conv = rn.minimize(pos, tol, opts["newton_maxiter"])
+    pos, E, fm, its, conv = rn.minimize(pos, tol, opts["newton_maxiter"], near_below=REG_NEAR_FROM * ftol)
     out["newton_iterations"] = its
     if final or conv:
         net = Network(box.wrap(pos), diam, np.zeros((0, 2), np.int64), box)

@@ -1,4 +1,5 @@
 """Jammed packings (agf_net.packing): reproducibility, energy window, force balance, stability."""
+import math
 import sys
 import time
 from pathlib import Path
@@ -359,3 +360,57 @@ def test_reg_newton_raises_the_shift_instead_of_gauss_newton_once_stalled(monkey
     assert conv2 and f2 <= 1e-12
     assert s2["shift_escalations"] > 0 and s2["gauss_newton_steps"] == 0
     assert s2["failed_factorizations"] == s2["shift_escalations"]  # each failure led to a raise
+
+
+def test_reg_newton_end_game_hessian_adds_near_pairs_as_normal_springs():
+    """``hessian(geo, near=delta)``: the contacts' Hessian plus, for each pair within ``delta``
+    of contact, the spring ``V'' n n^T`` (``V'' = 1/d_ij^2``) along its normal, no transverse
+    term (it carries no force); a pair farther than ``delta`` is left out.  Built by hand: disks
+    0 and 1 overlap, disk 2 is 1e-9 from touching disk 1 at an angle, disk 3 far away."""
+    import agf_net.packing as pk
+
+    diam = np.array([1.0, 1.0, 1.4, 1.0])
+    L = 20.0
+    a = 0.7
+    d12 = 0.5 * (diam[1] + diam[2]) + 1e-9
+    pos = np.array([[5.0, 5.0], [5.99, 5.0],
+                    [5.99 + d12 * math.cos(a), 5.0 + d12 * math.sin(a)], [15.0, 15.0]])
+    rn = pk._RegNewton(pk._Disks(diam, L), 1e-10)
+    geo = rn.disks.energy_forces(pos)[2]
+    dense = {}
+    for near in (0.0, 1e-10, 1e-6):
+        H = rn.hessian(geo, near=near).toarray()
+        dense[near] = np.tril(H) + np.tril(H, -1).T  # the matrix from its stored lower triangle
+    assert np.array_equal(dense[1e-10], dense[0.0])  # the gap (1e-9) is beyond 1e-10
+    n = np.array([math.cos(a), math.sin(a)])
+    k = np.outer(n, n) / (0.5 * (diam[1] + diam[2])) ** 2
+    expected = np.zeros((8, 8))
+    for (p, q), sign in {(1, 1): 1, (2, 2): 1, (1, 2): -1, (2, 1): -1}.items():
+        expected[2 * p:2 * p + 2, 2 * q:2 * q + 2] = sign * k
+    assert np.allclose(dense[1e-6] - dense[0.0], expected, rtol=1e-12, atol=1e-15)
+    assert np.count_nonzero(dense[0.0][:4, :4]) and not np.any(dense[0.0][4:6])  # 0-1 in, 2 out
+
+
+def test_reg_newton_end_game_keeps_the_minimum(monkeypatch):
+    """The end game's model Hessian changes the steps, not their fixed point: from random
+    positions (64 disks, phi = 0.88) with the near pairs in the Hessian of every step from
+    ``max|F| <= 1e-4`` on, Newton still ends at ``max|F| <= 1e-12`` at a minimum of the true
+    energy (dense eigenvalues of its Hessian: none below -1e-9).  (From the start on, pairs
+    within ``100 max|F|`` -- a diameter -- would stiffen the model so much that it stalls at
+    ``max|F| ~ 3e-3``: the rule is for the end game only.)"""
+    import agf_net.packing as pk
+
+    diam = pk.bidisperse_diameters(64)
+    L = pk.box_length(diam, 0.88)
+    pos = np.random.default_rng(3).random((64, 2)) * L
+    rn = pk._RegNewton(pk._Disks(diam, L), 1e-10)
+    calls = []  # near of every Hessian
+    hessian = rn.hessian
+    monkeypatch.setattr(rn, "hessian", lambda geo, gauss_newton=False, near=0.0:
+                        calls.append(near) or hessian(geo, gauss_newton, near))
+    pos1, E1, f1, it1, conv1 = rn.minimize(pos, 1e-12, 300, near_below=1e-4)
+    assert conv1 and f1 <= 1e-12 and calls[0] == 0 and max(calls) > 0
+    box = Box([L, L], (True, True))
+    net = Network(box.wrap(pos1), diam, np.zeros((0, 2), np.int64), box)
+    lam = np.linalg.eigvalsh(mech.hessian(net).toarray())
+    assert lam[0] > -1e-9 and np.count_nonzero(lam > 1e-9) > 0
