@@ -885,8 +885,9 @@ class _RegNewton:
     ``REG_NEAR_GAP * max|F|`` of contact as springs along their normal (``V''``, no transverse
     term: no force), so the step carries a touching rattler along: from the same 8.6e-10, a
     fresh solver took 25 steps to ``ftol`` without them and one with them.  The forces, and so
-    the fixed point, are the true ones; only the steps change.  Not from the start: at ``max|F| ~ 1e-2`` that range is a diameter and the model
-    stalls (tests).
+    the fixed point, are the true ones; only the steps change (``stats["end_game_steps"]``
+    counts them).  Not from the start: at ``max|F| ~ 1e-2`` that range is a diameter, and the
+    model stalls (tests).
     """
 
     def __init__(self, disks, shift_floor=1e-10, margin=0.05, max_step=0.1, escalations=None):
@@ -901,7 +902,7 @@ class _RegNewton:
         self.key = 0
         self.mu_tr = 0.0
         self.stats = {"factorizations": 0, "failed_factorizations": 0, "shift_escalations": 0, "gauss_newton_steps": 0,
-                      "patterns": 0, "iterations": 0, "force_evaluations": 0}
+                      "end_game_steps": 0, "patterns": 0, "iterations": 0, "force_evaluations": 0}
 
     def _slots(self, keys, r):
         s = self.disks
@@ -967,6 +968,7 @@ class _RegNewton:
             it += 1
             mu = mu0 = max(self.floor, fm, self.mu_tr)
             near = REG_NEAR_GAP * fm if fm <= near_below else 0.0
+            self.stats["end_game_steps"] += near > 0
             H = self.hessian(geo, near=near)
             factored = self._factor(H, mu)
             stalled = since >= REG_STALL

@@ -410,6 +410,7 @@ def test_reg_newton_end_game_keeps_the_minimum(monkeypatch):
                         calls.append(near) or hessian(geo, gauss_newton, near))
     pos1, E1, f1, it1, conv1 = rn.minimize(pos, 1e-12, 300, near_below=1e-4)
     assert conv1 and f1 <= 1e-12 and calls[0] == 0 and max(calls) > 0
+    assert 0 < rn.stats["end_game_steps"] < it1
     box = Box([L, L], (True, True))
     net = Network(box.wrap(pos1), diam, np.zeros((0, 2), np.int64), box)
     lam = np.linalg.eigvalsh(mech.hessian(net).toarray())
