@@ -472,9 +472,19 @@ class LammpsSolver:
         return res
 
 
-def max_displacement(a, b, box) -> float:
-    """max_i |a_i - b_i| after removing the mean displacement (translation zero modes)."""
+def max_displacement(a, b, box, rigid=None) -> float:
+    """max_i |a_i - b_i| after removing the mean displacement (translation zero modes).
+
+    With ``rigid`` ((N,) bool, e.g. ``~agf_net.check.mechanism_disks(...)``) the mean and the
+    maximum are taken over those disks only, as ``agf-net check``'s ``max_displacement_rigid``:
+    a disk that turns freely about its one bond moves the plain mean by its displacement / N
+    (0.2 / 512 = 4e-4 on every disk at one step of the benchmark).
+    """
     d = box.minimum_image(np.asarray(a) - np.asarray(b))
+    if rigid is not None:
+        d = d[np.asarray(rigid, dtype=bool)]
+    if not len(d):
+        return 0.0
     d -= d.mean(axis=0)
     return float(np.sqrt(np.max(np.einsum("ij,ij->i", d, d))))
 
@@ -553,6 +563,7 @@ def tune(net, picks, style="fire", trials=None, ftol=1e-12):
 
 
 def bench(repeats: int = 7, ftol: float = 1e-12):
+    from agf_net.check import mechanism_disks
     from agf_net.network import ACTIVE, constrict
     from agf_net.solvers.newton import NewtonSolver
 
@@ -592,18 +603,23 @@ def bench(repeats: int = 7, ftol: float = 1e-12):
             t_newton = time.perf_counter() - t0
             assert res.converged, res.message
             newton_pos = res.network.pos
+            # disks of mechanisms (e.g. one bond, free to turn) end where each minimiser's path meets
+            # their family of equilibria; the rest must agree (untimed: a dense eigendecomposition)
+            rigid = ~mechanism_disks(res.network, force=res.max_force)
             row.update({
                 "fire_ms": 1e3 * rf["seconds"], "fire_iterations": rf["iterations"],
                 "fire_restarts": rf["restarts"], "cg_restarts": rc["restarts"],
                 "fire_force_evaluations": rf["force_evaluations"], "fire_stop": rf["stop"],
                 "fire_max_force": rf["max_force"], "fire_max_force_lammps": rf["max_force_lammps"],
                 "fire_max_disp": max_displacement(rf["pos"], newton_pos, c.box),
+                "fire_max_disp_rigid": max_displacement(rf["pos"], newton_pos, c.box, rigid),
                 "cg_ms": 1e3 * rc["seconds"], "cg_iterations": rc["iterations"],
                 "cg_force_evaluations": rc["force_evaluations"], "cg_stop": rc["stop"],
                 "cg_max_force": rc["max_force"], "cg_max_force_lammps": rc["max_force_lammps"],
                 "cg_max_disp": max_displacement(rc["pos"], newton_pos, c.box),
+                "cg_max_disp_rigid": max_displacement(rc["pos"], newton_pos, c.box, rigid),
                 "newton_ms": 1e3 * t_newton, "newton_iterations": res.iterations,
-                "newton_max_force": res.max_force,
+                "newton_max_force": res.max_force, "mechanism_disks": int(np.count_nonzero(~rigid)),
                 "fire_over_newton": rf["seconds"] / t_newton,
             })
             rows.append(row)
@@ -621,7 +637,8 @@ def bench(repeats: int = 7, ftol: float = 1e-12):
 def summarize(rows):
     med = {k: statistics.median(r[k] for r in rows) for k in rows[0]
            if isinstance(rows[0][k], (int, float)) and k not in ("step", "disk")}
-    mx = {k: max(r[k] for r in rows) for k in rows[0] if k.endswith(("max_force", "max_force_lammps", "max_disp"))}
+    mx = {k: max(r[k] for r in rows) for k in rows[0]
+          if k.endswith(("max_force", "max_force_lammps", "max_disp", "max_disp_rigid", "mechanism_disks"))}
     return med, mx
 
 
@@ -663,14 +680,17 @@ def main(argv=None):
     mn = {k: min(r[k] for r in rows) for k in ("fire_ms", "cg_ms", "newton_ms")}
     print(f"\nN=512, {len(rows)} constrictions (factor 0.6), ftol 1e-12; medians (max for max|F|, disp):")
     print(f"{'method':>14s} {'median ms':>10s} {'min ms':>8s} {'iterations':>11s} {'f-evals':>8s} "
-          f"{'us/f-eval':>9s} {'max|F| agf':>11s} {'max|F| lmp':>11s} {'max disp':>10s}")
+          f"{'us/f-eval':>9s} {'max|F| agf':>11s} {'max|F| lmp':>11s} {'max disp':>10s} {'rigid disp':>10s}")
     for m, label in (("fire", "LAMMPS FIRE"), ("cg", "LAMMPS CG")):
         per = 1e3 * statistics.median(r[m + "_ms"] / r[m + "_force_evaluations"] for r in rows)
         print(f"{label:>14s} {med[m + '_ms']:10.2f} {mn[m + '_ms']:8.2f} {med[m + '_iterations']:11.0f} "
               f"{med[m + '_force_evaluations']:8.0f} {per:9.1f} {mx[m + '_max_force']:11.2e} "
-              f"{mx[m + '_max_force_lammps']:11.2e} {mx[m + '_max_disp']:10.2e}")
+              f"{mx[m + '_max_force_lammps']:11.2e} {mx[m + '_max_disp']:10.2e} {mx[m + '_max_disp_rigid']:10.2e}")
     print(f"{'agf-net Newton':>14s} {med['newton_ms']:10.2f} {mn['newton_ms']:8.2f} {med['newton_iterations']:11.0f} "
           f"{'':>8s} {'':>9s} {mx['newton_max_force']:11.2e} {'':>11s} {'(ref)':>10s}")
+    print(f"max disp: largest disk displacement from Newton's equilibrium (mean removed); rigid disp: the "
+          f"same without the disks of mechanisms (at most {mx['mechanism_disks']} per equilibrium), "
+          "as agf-net check's max_displacement_rigid")
     print(f"FIRE / Newton time ratio (median of per-step ratios): {med['fire_over_newton']:.1f}; "
           f"CG / Newton: {med['cg_ms'] / med['newton_ms']:.1f}")
     print(f"update between equilibria (excluded): FIRE system {med['fire_update_ms']:.2f} ms, "
