@@ -14,6 +14,7 @@ import math
 import numpy as np
 import scipy.sparse as sp
 
+from . import kernels
 from . import pair as pairlaw
 from .errors import InputError
 from .network import Network, checked_positions, pairs_within
@@ -58,6 +59,7 @@ class PairList:
         self._half = 0.5 * float(periodic.min()) if periodic.size else math.inf  # the box does not change
         self._max_diam = float(net.diam.max())
         self._bkey = None
+        self._box_args = None  # the box as the compiled kernels take it (agf_net.kernels.box_args)
         self.rebuild(net.pos)
 
     def rebuild(self, pos: np.ndarray) -> None:
@@ -199,7 +201,12 @@ def energy(pos, net: Network, plist: PairList) -> float:
 
 
 def energy_forces(pos, net: Network, plist: PairList):
-    """Energy and forces ``(N, 2)``; forces obey Newton's third law pair by pair."""
+    """Energy and forces ``(N, 2)``; forces obey Newton's third law pair by pair.
+
+    Runs the compiled kernel (:mod:`agf_net.kernels`, the same bits) where it is built."""
+    if kernels.native is not None and len(plist.i) and len(pos) == plist.n \
+            and plist.scatter.indices.dtype == np.int32:
+        return _energy_forces_compiled(pos, net, plist)
     dr, r, dij, on = _geometry(pos, net, plist)
     # evaluated on every candidate pair and masked (no compaction of the pair arrays); pairs
     # that do not interact contribute exact zeros, so the sums are those over interacting pairs
@@ -209,6 +216,25 @@ def energy_forces(pos, net: Network, plist: PairList):
     # force on i of each pair (dE/dx_i = -de * n), summed onto the disks by one sparse product
     forces = csr_matvecs(plist.scatter, coef[:, None] * dr)
     total = float(np.sum(e[on]))
+    if net.has_tethers:
+        u = _tether_disp(pos, net)
+        total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
+        forces -= net.tether_k[:, None] * u
+    return total, forces
+
+
+def _energy_forces_compiled(pos, net: Network, plist: PairList):
+    """:func:`energy_forces` by :func:`agf_net.kernels.pair_forces`, which also fills the
+    geometry cache of :func:`_geometry` (and the coefficients of :func:`_pair_coefficient`)."""
+    arr = pos if isinstance(pos, np.ndarray) and pos.dtype == np.float64 and pos.flags.c_contiguous \
+        else np.ascontiguousarray(pos, dtype=np.float64)
+    dij = _contact_distance(net, plist)
+    if plist._box_args is None:
+        plist._box_args = kernels.box_args(net.box)
+    dr, r, on, coef, e, forces = kernels.pair_forces(arr, plist.i, plist.j, plist.bonded, dij,
+                                                     plist._box_args, plist.scatter)
+    plist._geom = ((id(pos), id(net.diam), plist.epoch), pos, net.diam, (dr, r, dij, on), {"coef": coef})
+    total = float(np.sum(e))
     if net.has_tethers:
         u = _tether_disp(pos, net)
         total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
@@ -477,8 +503,8 @@ class PatternAssembler:
         comp[off_dst] = off_src & 3
         self._cols = 4 * self._pp + np.repeat(comp, count)
         aa = (ab == 0) | (ab == 3)
-        self._extra_dst = pattern._diag_dst[aa]
-        self._extra_src = (2 * q + (ab == 3))[aa]
+        self._extra_dst = np.ascontiguousarray(pattern._diag_dst[aa], dtype=np.int64)
+        self._extra_src = np.ascontiguousarray((2 * q + (ab == 3))[aa], dtype=np.int64)
         self.bind(plist)
 
     def bind(self, plist: PairList) -> None:
@@ -505,6 +531,22 @@ class PatternAssembler:
             cols[c::4] = src4 + c
         self._M = RawCSR(vals, cols[self._cols], self._indptr, (self.pattern.nnz, 4 * max(len(keys), 1)))
         self.epoch = plist.epoch
+
+    def assemble_at(self, pos, net: Network, plist: PairList,
+                    diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
+        """The pattern's matrix (written in place) at ``pos``: :meth:`assemble` of
+        :func:`pair_stiffness`, or the same bits by the compiled kernel
+        (:func:`agf_net.kernels.hessian_data`) where it is built."""
+        if kernels.native is None or not len(plist.i) or plist.epoch != self.epoch:
+            return self.assemble(pair_stiffness(pos, net, plist), diag_extra)
+        dr, r, dij, on = _geometry(pos, net, plist)
+        coef = _pair_coefficient(pos, net, plist)
+        mat = self.pattern._matrix
+        out = np.empty(self.pattern.nnz) if mat is None else mat.data
+        kernels.hessian_data(dr, r, on, coef, _curvature(net, plist), self._M, out,
+                             None if diag_extra is None else np.ascontiguousarray(diag_extra, dtype=np.float64),
+                             self._extra_dst, self._extra_src)
+        return self.pattern.store(out) if mat is None else mat
 
     def assemble(self, K: np.ndarray, diag_extra: np.ndarray | None = None) -> sp.csc_matrix:
         """The pattern's matrix (written in place) from the list's blocks ``K`` (P, 2, 2)."""

@@ -122,6 +122,7 @@ import time
 
 import numpy as np
 
+from .. import kernels
 from .. import mechanics as mech
 from ..network import Network
 from .linalg import NotPositiveDefinite, SPDSolver, lower_symmetric_matvec
@@ -350,7 +351,6 @@ class NewtonSolver:
         The pattern (and CHOLMOD's symbolic analysis) changes only when a new
         non-bonded contact appears, not when the candidate list is rebuilt.
         """
-        K = mech.pair_stiffness(pos, net, plist)
         on = mech._geometry(pos, net, plist)[3]
         pat = self._pattern
         asm = self._assembler
@@ -382,7 +382,7 @@ class NewtonSolver:
         fl = floppy_diagonal(pos, net, plist) if self.floppy_shift else None
         if fl is not None:
             extra = fl if extra is None else extra + fl
-        H = asm.assemble(K, extra)
+        H = asm.assemble_at(pos, net, plist, extra)
         self._assembled_at = pos
         self._assembled_floppy = fl
         return H, pat
@@ -509,6 +509,7 @@ class NewtonSolver:
         else:
             def mv(x):
                 return H @ x
+        update = None if kernels.native is None else kernels.native.cg_update
         r = -g
         rn_prev = rn = math.sqrt(float(r @ r))
         tol = eta * rn
@@ -524,9 +525,12 @@ class NewtonSolver:
             a = rz / pAp
             if x is None:
                 x = a * p  # x_0 = 0
+                r -= a * Ap
+            elif update is not None:
+                update(x, r, p, Ap, a)  # x += a p; r -= a Ap (the same bits, one call)
             else:
                 x += a * p
-            r -= a * Ap
+                r -= a * Ap
             rn = math.sqrt(float(r @ r))
             if rn <= tol:
                 return x, k

@@ -1,0 +1,251 @@
+/* Compiled pair kernels of agf-net (optional; agf_net/kernels.py loads them, NumPy otherwise).
+ *
+ * The same arithmetic as the NumPy kernels of agf_net/mechanics.py, operation by operation and
+ * in the same order, so that both give the same bits:
+ *   - pair vectors dr = x_j - x_i, minimum image  dr -= L * rint(dr * (1/L))  (Box.minimum_image),
+ *   - r = hypot(dx, dy)  (np.hypot calls the C library's hypot),
+ *   - the harmonic law  x = 1 - r/d,  e = (0.5 x) x,  de = (-1 x) / d  (agf_net/pair.py),
+ *   - force coefficient  coef = de / r  where the pair interacts, else 0,
+ *   - forces summed per disk in the order of the pair list's scatter matrix (CSR, entries
+ *     +-1, as SciPy's csr_matvecs sums them: y += a * x, row by row, in stored order),
+ *   - stiffness blocks K = a n n^T-style entries  a dx dx + t, (a dx) dy, a dy dy + t  with
+ *     a = (V'' - t) / (r r), and the Hessian's data as the product M @ K.ravel() of the
+ *     pattern assembler's CSR matrix (SciPy's csr_matvec: sum = 0; sum += Ax * x).
+ * Built with -ffp-contract=off (no fused multiply-adds), like the NumPy loops it mirrors.
+ *
+ * Only the buffer protocol is used (no NumPy C API): arguments are contiguous buffers whose
+ * dtypes and lengths the Python caller guarantees (agf_net/kernels.py checks them once).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <stdint.h>
+
+typedef struct { Py_buffer b[24]; int n; } Bufs;
+
+static int get(Bufs *s, PyObject *o, int writable, void **ptr)
+{
+    if (PyObject_GetBuffer(o, &s->b[s->n], writable ? PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS : PyBUF_C_CONTIGUOUS) < 0)
+        return -1;
+    *ptr = s->b[s->n].buf;
+    s->n++;
+    return 0;
+}
+
+static void release(Bufs *s)
+{
+    for (int k = 0; k < s->n; k++) PyBuffer_Release(&s->b[k]);
+    s->n = 0;
+}
+
+/* pair_forces(pos, i, j, bonded, dij, box, scatter_indptr, scatter_indices, scatter_data,
+ *             dr, r, on, coef, e_on, forces) -> number of interacting pairs
+ *
+ * pos (N,2) f8; i, j (P,) i8; bonded (P,) bool; dij (P,) f8; box = (Lx, 1/Lx, px, Ly, 1/Ly, py)
+ * scatter: the (N, P) CSR of mechanics._scatter_matrix (int32 indptr/indices, f8 data);
+ * outputs: dr (P,2), r (P,), on (P,) bool, coef (P,), e_on (P,) (energies of the interacting
+ * pairs, compacted in pair order: their sum is taken by NumPy), forces (N,2).
+ */
+static PyObject *pair_forces(PyObject *self, PyObject *args)
+{
+    PyObject *o[14];
+    double Lx, iLx, Ly, iLy;
+    int px, py;
+    if (!PyArg_ParseTuple(args, "OOOOO(ddiddi)OOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4],
+                          &Lx, &iLx, &px, &Ly, &iLy, &py,
+                          &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13]))
+        return NULL;
+    Bufs s = {.n = 0};
+    const double *pos, *dij, *sdata;
+    const int64_t *pi, *pj;
+    const unsigned char *bonded;
+    const int32_t *sptr, *sidx;
+    double *dr, *r, *coef, *e_on, *forces;
+    unsigned char *on;
+    if (get(&s, o[0], 0, (void **)&pos) || get(&s, o[1], 0, (void **)&pi) || get(&s, o[2], 0, (void **)&pj)
+        || get(&s, o[3], 0, (void **)&bonded) || get(&s, o[4], 0, (void **)&dij)
+        || get(&s, o[5], 0, (void **)&sptr) || get(&s, o[6], 0, (void **)&sidx) || get(&s, o[7], 0, (void **)&sdata)
+        || get(&s, o[8], 1, (void **)&dr) || get(&s, o[9], 1, (void **)&r) || get(&s, o[10], 1, (void **)&on)
+        || get(&s, o[11], 1, (void **)&coef) || get(&s, o[12], 1, (void **)&e_on)
+        || get(&s, o[13], 1, (void **)&forces)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t P = s.b[4].len / (Py_ssize_t)sizeof(double);
+    const Py_ssize_t N = s.b[5].len / (Py_ssize_t)sizeof(int32_t) - 1;
+    Py_ssize_t m = 0;
+    for (Py_ssize_t p = 0; p < P; p++) {
+        const int64_t a = pi[p], b = pj[p];
+        double dx = pos[2 * b] - pos[2 * a];
+        double dy = pos[2 * b + 1] - pos[2 * a + 1];
+        if (px) dx -= Lx * rint(dx * iLx);
+        if (py) dy -= Ly * rint(dy * iLy);
+        dr[2 * p] = dx;
+        dr[2 * p + 1] = dy;
+        const double rp = hypot(dx, dy);
+        r[p] = rp;
+        const double d = dij[p];
+        const int act = bonded[p] || rp < d;
+        on[p] = (unsigned char)act;
+        if (act) {
+            const double x = 1.0 - rp / d;
+            e_on[m++] = 0.5 * x * x;
+            coef[p] = (-1.0 * x / d) / rp;
+        } else {
+            coef[p] = 0.0;
+        }
+    }
+    for (Py_ssize_t q = 0; q < N; q++) {
+        double fx = 0.0, fy = 0.0;
+        for (int32_t k = sptr[q]; k < sptr[q + 1]; k++) {
+            const int32_t p = sidx[k];
+            const double w = sdata[k];
+            fx += w * (coef[p] * dr[2 * p]);
+            fy += w * (coef[p] * dr[2 * p + 1]);
+        }
+        forces[2 * q] = fx;
+        forces[2 * q + 1] = fy;
+    }
+    release(&s);
+    return PyLong_FromSsize_t(m);
+}
+
+/* hessian_data(dr, r, on, coef, d2e, M_indptr, M_indices, M_data, K, data, idx64,
+ *              extra, extra_dst, extra_src) -> None
+ *
+ * K (4P,) scratch: the stiffness blocks of mechanics.pair_stiffness, row-major 2x2 per pair;
+ * data (nnz,): written with M @ K (M: the PatternAssembler's CSR; its indptr and indices are
+ * both int32, or both int64 when idx64); then, unless extra is None,
+ * data[extra_dst] += extra[extra_src] (int64 index arrays, distinct destinations).
+ */
+static PyObject *hessian_data(PyObject *self, PyObject *args)
+{
+    PyObject *o[13];
+    int idx64;
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOpOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5], &o[6], &o[7],
+                          &o[8], &o[9], &idx64, &o[10], &o[11], &o[12]))
+        return NULL;
+    Bufs s = {.n = 0};
+    const double *dr, *r, *coef, *d2e, *mdata;
+    const unsigned char *on;
+    const void *mptr, *midx;
+    double *K, *data;
+    if (get(&s, o[0], 0, (void **)&dr) || get(&s, o[1], 0, (void **)&r) || get(&s, o[2], 0, (void **)&on)
+        || get(&s, o[3], 0, (void **)&coef) || get(&s, o[4], 0, (void **)&d2e)
+        || get(&s, o[5], 0, (void **)&mptr) || get(&s, o[6], 0, (void **)&midx)
+        || get(&s, o[7], 0, (void **)&mdata) || get(&s, o[8], 1, (void **)&K) || get(&s, o[9], 1, (void **)&data)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t P = s.b[1].len / (Py_ssize_t)sizeof(double);
+    const Py_ssize_t nnz = s.b[9].len / (Py_ssize_t)sizeof(double);
+    for (Py_ssize_t p = 0; p < P; p++) {
+        const double t = coef[p];
+        double a = 0.0;
+        if (on[p]) a = (d2e[p] - t) / (r[p] * r[p]);
+        const double dx = dr[2 * p], dy = dr[2 * p + 1];
+        const double kxy = a * dx * dy;
+        K[4 * p] = a * (dx * dx) + t;
+        K[4 * p + 1] = kxy;
+        K[4 * p + 2] = kxy;
+        K[4 * p + 3] = a * (dy * dy) + t;
+    }
+    if (idx64) {
+        const int64_t *ip = (const int64_t *)mptr, *ix = (const int64_t *)midx;
+        for (Py_ssize_t q = 0; q < nnz; q++) {
+            double sum = 0.0;
+            for (int64_t k = ip[q]; k < ip[q + 1]; k++) sum += mdata[k] * K[ix[k]];
+            data[q] = sum;
+        }
+    } else {
+        const int32_t *ip = (const int32_t *)mptr, *ix = (const int32_t *)midx;
+        for (Py_ssize_t q = 0; q < nnz; q++) {
+            double sum = 0.0;
+            for (int32_t k = ip[q]; k < ip[q + 1]; k++) sum += mdata[k] * K[ix[k]];
+            data[q] = sum;
+        }
+    }
+    if (o[10] != Py_None) {
+        const double *extra;
+        const int64_t *dst, *src;
+        if (get(&s, o[10], 0, (void **)&extra) || get(&s, o[11], 0, (void **)&dst) || get(&s, o[12], 0, (void **)&src)) {
+            release(&s);
+            return NULL;
+        }
+        const Py_ssize_t ne = s.b[s.n - 2].len / (Py_ssize_t)sizeof(int64_t);
+        for (Py_ssize_t k = 0; k < ne; k++) data[dst[k]] += extra[src[k]];
+    }
+    release(&s);
+    Py_RETURN_NONE;
+}
+
+/* sym_matvec(indptr, indices, data, diag, x, y) -> None
+ *
+ * y = A x for the symmetric A whose lower triangle (sorted CSC, int32 indices, each column
+ * starting at its diagonal) is given: as solvers.linalg.lower_symmetric_matvec computes it,
+ * y = 0; y += L x (SciPy's csc_matvec); y += L^T x (csr_matvec on the same arrays); y -= diag * x.
+ */
+static PyObject *sym_matvec(PyObject *self, PyObject *args)
+{
+    PyObject *o[6];
+    if (!PyArg_ParseTuple(args, "OOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5]))
+        return NULL;
+    Bufs s = {.n = 0};
+    const int32_t *ip, *ix;
+    const double *a, *d, *x;
+    double *y;
+    if (get(&s, o[0], 0, (void **)&ip) || get(&s, o[1], 0, (void **)&ix) || get(&s, o[2], 0, (void **)&a)
+        || get(&s, o[3], 0, (void **)&d) || get(&s, o[4], 0, (void **)&x) || get(&s, o[5], 1, (void **)&y)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t n = s.b[3].len / (Py_ssize_t)sizeof(double);
+    for (Py_ssize_t i = 0; i < n; i++) y[i] = 0.0;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const double xj = x[j];
+        for (int32_t k = ip[j]; k < ip[j + 1]; k++) y[ix[k]] += a[k] * xj;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double sum = y[i];
+        for (int32_t k = ip[i]; k < ip[i + 1]; k++) sum += a[k] * x[ix[k]];
+        y[i] = sum - d[i] * x[i];
+    }
+    release(&s);
+    Py_RETURN_NONE;
+}
+
+/* cg_update(x, r, p, Ap, alpha) -> None:  x += alpha p;  r -= alpha Ap  (NumPy's bits) */
+static PyObject *cg_update(PyObject *self, PyObject *args)
+{
+    PyObject *o[4];
+    double alpha;
+    if (!PyArg_ParseTuple(args, "OOOOd", &o[0], &o[1], &o[2], &o[3], &alpha))
+        return NULL;
+    Bufs s = {.n = 0};
+    double *x, *r;
+    const double *p, *Ap;
+    if (get(&s, o[0], 1, (void **)&x) || get(&s, o[1], 1, (void **)&r) || get(&s, o[2], 0, (void **)&p)
+        || get(&s, o[3], 0, (void **)&Ap)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t n = s.b[0].len / (Py_ssize_t)sizeof(double);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        x[i] += alpha * p[i];
+        r[i] -= alpha * Ap[i];
+    }
+    release(&s);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef methods[] = {
+    {"pair_forces", pair_forces, METH_VARARGS, "Pair geometry, energies and forces (see agf_net/kernels.py)."},
+    {"hessian_data", hessian_data, METH_VARARGS, "Stiffness blocks and the Hessian's CSC data (see agf_net/kernels.py)."},
+    {"sym_matvec", sym_matvec, METH_VARARGS, "Product with a symmetric matrix stored as its lower triangle."},
+    {"cg_update", cg_update, METH_VARARGS, "x += alpha p; r -= alpha Ap."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }

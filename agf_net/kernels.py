@@ -1,0 +1,104 @@
+"""Compiled pair kernels (optional): the same bits as the NumPy kernels, without their call overhead.
+
+At N = 512 one evaluation of energy and forces is some twenty NumPy calls on arrays of ~2000
+pairs, and the Newton loop makes about six of them and five Hessian assemblies per equilibrium:
+most of that time is NumPy's per-call overhead and the temporaries, not arithmetic.
+``agf_net/_kernels.c`` (built by ``pip install`` when a C compiler and Python's headers are
+there; ``scripts/install.sh`` installs both) does the same arithmetic in one pass per kernel,
+operation by operation in NumPy's order and without fused multiply-adds, so that the results
+are identical to the last bit (``tests/test_kernels.py``): a run gives the same events and
+states with and without it.
+
+* :func:`pair_forces` -- pair vectors, distances, the interacting mask, the force coefficients
+  ``V'/r``, the energies of the interacting pairs and the forces on the disks
+  (:func:`agf_net.mechanics.energy_forces`);
+* :func:`hessian_data` -- the 2x2 stiffness blocks and the Hessian's CSC data through the
+  pattern assembler's matrix (:meth:`agf_net.mechanics.PatternAssembler.assemble_at`);
+* :func:`sym_matvec` and ``native.cg_update`` -- the product with the lower-triangle Hessian and
+  the vector updates of the Newton solver's preconditioned CG.
+
+Without the extension (or with ``AGF_NET_KERNELS=numpy`` in the environment) :data:`native`
+is None and agf-net runs the NumPy kernels.  Measured on N = 512 equilibria:
+``validation/bench_equilibrium.py`` (both columns in one run).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+if os.environ.get("AGF_NET_KERNELS", "").strip().lower() == "numpy":
+    native = None
+else:
+    try:
+        from . import _kernels as native
+    except ImportError:  # not built (no compiler at install time): the NumPy kernels
+        native = None
+
+
+def backend() -> str:
+    """``"compiled"`` or ``"numpy"``: which pair kernels this process uses."""
+    return "numpy" if native is None else "compiled"
+
+
+def box_args(box) -> tuple:
+    """``(Lx, 1/Lx, px, Ly, 1/Ly, py)`` of a :class:`~agf_net.box.Box` for the kernels (the
+    reciprocal computed as :meth:`Box.minimum_image` computes it)."""
+    out = []
+    for k in range(2):
+        L = box.lengths[k]
+        out += [float(L), float(1.0 / L), int(bool(box.periodic[k]))]
+    return tuple(out)
+
+
+def pair_forces(pos, i, j, bonded, dij, box, scatter):
+    """Geometry, interacting pairs' energies and forces of a pair list in one pass.
+
+    Parameters
+    ----------
+    pos : (N, 2) float64, C-contiguous
+    i, j : (P,) int64
+    bonded : (P,) bool
+    dij : (P,) float64
+    box : tuple from :func:`box_args`
+    scatter : RawCSR (N, P) with int32 indices (``PairList.scatter``)
+
+    Returns
+    -------
+    dr (P, 2), r (P,), on (P,) bool, coef (P,), e_on (m,), forces (N, 2)
+        ``e_on`` holds the energies of the ``m`` interacting pairs in pair order.
+    """
+    P, N = len(i), len(pos)
+    dr = np.empty((P, 2))
+    r = np.empty(P)
+    on = np.empty(P, dtype=bool)
+    coef = np.empty(P)
+    e = np.empty(P)
+    forces = np.empty((N, 2))
+    m = native.pair_forces(pos, i, j, bonded, dij, box, scatter.indptr, scatter.indices, scatter.data,
+                           dr, r, on, coef, e, forces)
+    return dr, r, on, coef, e[:m], forces
+
+
+def hessian_data(dr, r, on, coef, d2e, M, out, extra=None, extra_dst=None, extra_src=None):
+    """Write the Hessian data ``M @ K.ravel()`` into ``out`` (nnz,), ``K`` the pairs' 2x2
+    stiffness blocks (:func:`agf_net.mechanics.pair_stiffness`), then add
+    ``extra[extra_src]`` at ``extra_dst`` (distinct slots; int64) unless ``extra`` is None.
+    ``M`` is a RawCSR whose ``indptr`` and ``indices`` have the same integer type."""
+    K = np.empty(4 * len(r))
+    native.hessian_data(dr, r, on, coef, d2e, M.indptr, M.indices, M.data, K, out,
+                        M.indices.dtype == np.int64, extra, extra_dst, extra_src)
+    return out
+
+
+def sym_matvec(indptr, indices, data, diag):
+    """``x -> A x`` for the symmetric ``A`` whose lower triangle (sorted CSC, int32) is given:
+    the bits of :func:`agf_net.spkernels.lower_symmetric_matvec` in one call."""
+    n = len(diag)
+    f = native.sym_matvec
+
+    def mv(x):
+        y = np.empty(n)
+        f(indptr, indices, data, diag, x, y)
+        return y
+    return mv

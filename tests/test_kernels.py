@@ -1,0 +1,171 @@
+"""The compiled pair kernels (agf_net/_kernels.c) give the bits of the NumPy kernels."""
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from conftest import random_network
+
+from agf_net import kernels
+from agf_net import mechanics as mech
+from agf_net.box import Box
+from agf_net.network import Network, constrict
+from agf_net.solvers import newton
+from agf_net.solvers.newton import NewtonSolver
+from agf_net.spkernels import lower_symmetric_matvec
+
+compiled = pytest.mark.skipif(kernels.native is None, reason="agf_net._kernels is not built")
+
+
+def test_compiled_kernels_are_built_in_ci():
+    if os.environ.get("CI"):
+        assert kernels.native is not None, "CI must exercise the compiled kernels (pip install builds them)"
+    assert kernels.backend() == ("numpy" if kernels.native is None else "compiled")
+
+
+def _networks():
+    yield "periodic x", random_network(14, seed=1, overlap_frac=0.5)
+    yield "periodic xy", random_network(14, seed=2, periodic=(True, True), overlap_frac=0.7)
+    yield "free", random_network(12, seed=3, periodic=(False, False), overlap_frac=0.3)
+    net = random_network(16, seed=4, overlap_frac=0.6)
+    yield "tethered", replace(net, tether_anchor=net.pos + 0.05, tether_k=np.linspace(0.0, 1.0, net.n))
+
+
+def _both(fn, monkeypatch):
+    """``fn()`` with the compiled kernels, then with the NumPy ones."""
+    a = fn()
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "native", None)
+        b = fn()
+    return a, b
+
+
+@compiled
+@pytest.mark.parametrize("name,net", list(_networks()), ids=[n for n, _ in _networks()])
+def test_energy_forces_and_geometry_are_bit_identical(name, net, monkeypatch):
+    rng = np.random.default_rng(0)
+    for scale in (0.0, 0.05, 0.3):
+        pos = net.pos + rng.normal(0.0, scale, net.pos.shape)
+
+        def ev():
+            plist = mech.PairList(net)
+            E, F = mech.energy_forces(pos, net, plist)
+            dr, r, dij, on = mech._geometry(pos, net, plist)
+            coef = mech._pair_coefficient(pos, net, plist)
+            return E, F, dr, r, on, coef
+
+        a, b = _both(ev, monkeypatch)
+        assert a[0] == b[0], (name, scale)
+        for x, y in zip(a[1:], b[1:]):
+            assert x.dtype == y.dtype and x.shape == y.shape
+            assert x.tobytes() == y.tobytes(), (name, scale)
+
+
+@compiled
+def test_energy_forces_of_a_non_contiguous_or_non_finite_state(monkeypatch):
+    net = random_network(14, seed=5, overlap_frac=0.8)
+    plist = mech.PairList(net)
+    fortran = np.asfortranarray(net.pos + 0.01)
+    a, b = _both(lambda: mech.energy_forces(fortran, net, plist), monkeypatch)
+    assert a[0] == b[0] and a[1].tobytes() == b[1].tobytes()
+    bad = net.pos.copy()
+    bad[3] = np.nan
+    with np.errstate(invalid="ignore"):
+        a, b = _both(lambda: mech.energy_forces(bad, net, plist), monkeypatch)
+    assert np.isnan(a[0]) and np.isnan(b[0])
+    assert np.array_equal(np.isnan(a[1]), np.isnan(b[1]))
+    assert np.array_equal(a[1], b[1], equal_nan=True)
+
+
+@compiled
+@pytest.mark.parametrize("name,net", list(_networks()), ids=[n for n, _ in _networks()])
+def test_hessian_data_is_bit_identical(name, net, monkeypatch):
+    """The Newton solver's assembled (pinned, lower, padded) Hessian, with the local shift of
+    dangling disks and tethers on its diagonal, and its product with a vector."""
+    pos = net.pos + np.random.default_rng(1).normal(0.0, 0.05, net.pos.shape)
+
+    def assemble():
+        s = NewtonSolver()
+        plist = s._pair_list(net)
+        fixed = s._fixed_dofs(net, pos, plist)
+        mech.energy_forces(pos, net, plist)
+        H, _ = s._hessian(pos, net, plist, fixed)
+        x = np.random.default_rng(2).normal(size=H.shape[0])
+        return H.data.copy(), H.indices.copy(), lower_symmetric_matvec(H)(x), s._assembled_floppy
+
+    a, b = _both(assemble, monkeypatch)
+    assert a[0].tobytes() == b[0].tobytes() and np.array_equal(a[1], b[1])
+    assert a[2].tobytes() == b[2].tobytes()
+    assert (a[3] is None) == (b[3] is None)
+
+
+@compiled
+def test_hessian_matches_finite_differences_of_compiled_forces():
+    """An independent check of the compiled path: its Hessian against central differences of its
+    own forces (including overlapping non-bonded pairs and pairs through the periodic boundary)."""
+    net = random_network(12, seed=6, overlap_frac=0.9)
+    pos = net.pos + np.random.default_rng(3).normal(0.0, 0.03, net.pos.shape)
+    s = NewtonSolver(floppy_shift=False)
+    plist = s._pair_list(net)
+    mech.energy_forces(pos, net, plist)
+    H, pat = s._hessian(pos, net, plist, ())
+    A = H.toarray()
+    A = A + np.tril(A, -1).T
+    h = 1e-6
+    for k in range(2 * net.n):
+        e = np.zeros(2 * net.n)
+        e[k] = h
+        fp = mech.energy_forces(pos + e.reshape(-1, 2), net, plist)[1].ravel()
+        fm = mech.energy_forces(pos - e.reshape(-1, 2), net, plist)[1].ravel()
+        np.testing.assert_allclose(-(fp - fm) / (2 * h), A[:, k], atol=1e-7)
+
+
+@compiled
+def test_cg_update_is_numpy_arithmetic():
+    rng = np.random.default_rng(4)
+    x, r, p, Ap = (rng.normal(size=37) for _ in range(4))
+    x2, r2 = x.copy(), r.copy()
+    kernels.native.cg_update(x2, r2, p, Ap, 0.37)
+    x += 0.37 * p
+    r -= 0.37 * Ap
+    assert x.tobytes() == x2.tobytes() and r.tobytes() == r2.tobytes()
+
+
+@compiled
+def test_constriction_sequence_is_bit_identical(net64, monkeypatch):
+    """Relax, then constrict five disks one after another: the same positions to the last bit."""
+    def sequence():
+        s = NewtonSolver()
+        res = s.minimize(net64)
+        out = [res.network.pos.tobytes()]
+        for i in (3, 17, 29, 40, 51):
+            res = s.minimize(constrict(res.network, [i], 0.6))
+            assert res.converged, res.message
+            out.append(res.network.pos.tobytes())
+        return out, res.stats["krylov_iterations"]
+
+    a, b = _both(sequence, monkeypatch)
+    assert a == b
+
+
+@compiled
+def test_empty_pair_list_takes_the_numpy_path():
+    box = Box([10.0, 10.0], [True, False])
+    net = Network([[1.0, 1.0], [6.0, 5.0]], [1.0, 1.0], np.zeros((0, 2), np.int64), box)
+    plist = mech.PairList(net)
+    E, F = mech.energy_forces(net.pos, net, plist)
+    assert E == 0.0 and not F.any()
+
+
+def test_numpy_kernels_when_asked_for():
+    """``AGF_NET_KERNELS=numpy`` (or no extension) runs the NumPy kernels, which converge too."""
+    code = ("import numpy as np; from agf_net import kernels; assert kernels.native is None;"
+            "from conftest import random_network; from agf_net import relax;"
+            "r = relax(random_network(20, seed=7, L=(6.0, 6.0), overlap_frac=0.8));"
+            "assert r.converged, r.message; print(kernels.backend())")
+    env = dict(os.environ, AGF_NET_KERNELS="numpy")
+    out = subprocess.run([sys.executable, "-c", code], cwd=os.path.dirname(__file__), env=env,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "numpy", out.stderr[-2000:]
