@@ -20,6 +20,7 @@
 #include <Python.h>
 #include <math.h>
 #include <stdint.h>
+#include <stdlib.h>
 
 typedef struct { Py_buffer b[24]; int n; } Bufs;
 
@@ -238,7 +239,205 @@ static PyObject *cg_update(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* cg_direction(p, z, beta) -> None:  p *= beta;  p += z  (NumPy's bits) */
+static PyObject *cg_direction(PyObject *self, PyObject *args)
+{
+    PyObject *o[2];
+    double beta;
+    if (!PyArg_ParseTuple(args, "OOd", &o[0], &o[1], &beta))
+        return NULL;
+    Bufs s = {.n = 0};
+    double *p;
+    const double *z;
+    if (get(&s, o[0], 1, (void **)&p) || get(&s, o[1], 0, (void **)&z)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t n = s.b[0].len / (Py_ssize_t)sizeof(double);
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double t = p[i] * beta;
+        p[i] = t + z[i];
+    }
+    release(&s);
+    Py_RETURN_NONE;
+}
+
+/* half_top_two(pos, ref) -> float: half the sum of the two largest |pos_i - ref_i| (the bits of
+ * PairList.update's einsum, partition and square roots; NaN if any displacement is NaN). */
+static PyObject *half_top_two(PyObject *self, PyObject *args)
+{
+    PyObject *o[2];
+    if (!PyArg_ParseTuple(args, "OO", &o[0], &o[1]))
+        return NULL;
+    Bufs s = {.n = 0};
+    const double *a, *b;
+    if (get(&s, o[0], 0, (void **)&a) || get(&s, o[1], 0, (void **)&b)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t N = s.b[0].len / (Py_ssize_t)(2 * sizeof(double));
+    double t1 = -INFINITY, t2 = -INFINITY;  /* largest, second largest */
+    int nan = 0;
+    for (Py_ssize_t i = 0; i < N; i++) {
+        const double dx = a[2 * i] - b[2 * i], dy = a[2 * i + 1] - b[2 * i + 1];
+        const double q = dx * dx + dy * dy;
+        if (q != q) nan = 1;
+        else if (q > t1) { t2 = t1; t1 = q; }
+        else if (q > t2) t2 = q;
+    }
+    release(&s);
+    return PyFloat_FromDouble(nan ? NAN : 0.5 * (pow(t2, 0.5) + pow(t1, 0.5)));  /* ** 0.5 in Python is pow */
+}
+
+/* Cell index of coordinate x along one axis (see pairs_within). */
+static inline Py_ssize_t cell_of(double x, double lo, double size, Py_ssize_t nc)
+{
+    Py_ssize_t c = (Py_ssize_t)((x - lo) / size);
+    return c < 0 ? 0 : (c >= nc ? nc - 1 : c);
+}
+
+/* pairs_within(pos, (Lx, px, Ly, py), rmax, out) -> count
+ *
+ * All pairs i < j with minimum-image distance squared <= rmax^2, in lexicographic (i, j) order,
+ * written to out ((cap, 2) int64) while they fit; returns their number (the caller calls again
+ * with room for all when it exceeds cap), or -1 for positions that are not all finite.  Cell
+ * list: cells of side >= rmax (periodic axes: the box split into floor(L / rmax) cells over the
+ * wrapped coordinates; free axes: the positions' range, at most about 2 N cells in all), each
+ * disk against the distinct cells among the 3 x 3 around its own.
+ */
+static PyObject *pairs_within(PyObject *self, PyObject *args)
+{
+    PyObject *opos, *oout;
+    double L[2], rmax;
+    int per[2];
+    if (!PyArg_ParseTuple(args, "O(didi)dO", &opos, &L[0], &per[0], &L[1], &per[1], &rmax, &oout))
+        return NULL;
+    Bufs s = {.n = 0};
+    const double *pos;
+    int64_t *out;
+    if (get(&s, opos, 0, (void **)&pos) || get(&s, oout, 1, (void **)&out)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t N = s.b[0].len / (Py_ssize_t)(2 * sizeof(double));
+    const Py_ssize_t cap = s.b[1].len / (Py_ssize_t)(2 * sizeof(int64_t));
+    double lo[2], span[2], size[2];
+    Py_ssize_t nc[2];
+    for (int k = 0; k < 2; k++) {
+        double mn = INFINITY, mx = -INFINITY;
+        for (Py_ssize_t i = 0; i < N; i++) {
+            const double x = pos[2 * i + k];
+            if (!isfinite(x)) {
+                release(&s);
+                return PyLong_FromLong(-1);
+            }
+            mn = x < mn ? x : mn;
+            mx = x > mx ? x : mx;
+        }
+        lo[k] = per[k] || !N ? 0.0 : mn;
+        span[k] = per[k] ? L[k] : (N ? mx - mn : 0.0);
+        double c = rmax > 0 ? floor(span[k] / rmax) : 1.0;
+        nc[k] = c < 1.0 ? 1 : (c > (double)(2 * N + 16) ? 2 * N + 16 : (Py_ssize_t)c);
+    }
+    while (nc[0] * nc[1] > 2 * N + 16) {  /* a sparse, spread-out set: coarser cells (still >= rmax) */
+        const int k = nc[0] >= nc[1] ? 0 : 1;
+        nc[k] = (nc[k] + 1) / 2;
+    }
+    for (int k = 0; k < 2; k++) size[k] = span[k] > 0 ? span[k] / (double)nc[k] : 1.0;
+    const Py_ssize_t ncell = nc[0] * nc[1];
+    Py_ssize_t *start = calloc((size_t)ncell + 1, sizeof(Py_ssize_t));
+    Py_ssize_t *item = malloc(sizeof(Py_ssize_t) * (size_t)(N ? N : 1));
+    Py_ssize_t *cell = malloc(sizeof(Py_ssize_t) * (size_t)(N ? N : 1));
+    double *w = malloc(sizeof(double) * (size_t)(N ? 2 * N : 1));
+    int64_t *buf = malloc(sizeof(int64_t) * (size_t)(N ? N : 1));
+    if (!start || !item || !cell || !w || !buf) {
+        free(start); free(item); free(cell); free(w); free(buf);
+        release(&s);
+        return PyErr_NoMemory();
+    }
+    for (Py_ssize_t i = 0; i < N; i++) {
+        for (int k = 0; k < 2; k++) {
+            double x = pos[2 * i + k];
+            if (per[k]) {  /* wrapped into [0, L) */
+                x -= L[k] * floor(x / L[k]);
+                if (x >= L[k] || x < 0.0) x = 0.0;
+            }
+            w[2 * i + k] = x;
+        }
+        cell[i] = cell_of(w[2 * i], lo[0], size[0], nc[0]) * nc[1] + cell_of(w[2 * i + 1], lo[1], size[1], nc[1]);
+        start[cell[i] + 1]++;
+    }
+    for (Py_ssize_t c = 0; c < ncell; c++) start[c + 1] += start[c];
+    {
+        Py_ssize_t *fill = malloc(sizeof(Py_ssize_t) * (size_t)(ncell ? ncell : 1));
+        if (!fill) {
+            free(start); free(item); free(cell); free(w); free(buf);
+            release(&s);
+            return PyErr_NoMemory();
+        }
+        for (Py_ssize_t c = 0; c < ncell; c++) fill[c] = start[c];
+        for (Py_ssize_t i = 0; i < N; i++) item[fill[cell[i]]++] = i;
+        free(fill);
+    }
+    const double r2 = rmax * rmax;
+    Py_ssize_t count = 0;
+    for (Py_ssize_t i = 0; i < N; i++) {
+        const Py_ssize_t cx = cell[i] / nc[1], cy = cell[i] % nc[1];
+        Py_ssize_t nx[3], ny[3];
+        int kx = 0, ky = 0;
+        for (int d = -1; d <= 1; d++) {  /* the distinct neighbour cells along each axis */
+            Py_ssize_t c = cx + d;
+            if (per[0]) c = (c % nc[0] + nc[0]) % nc[0];
+            else if (c < 0 || c >= nc[0]) continue;
+            int dup = 0;
+            for (int q = 0; q < kx; q++) dup |= nx[q] == c;
+            if (!dup) nx[kx++] = c;
+        }
+        for (int d = -1; d <= 1; d++) {
+            Py_ssize_t c = cy + d;
+            if (per[1]) c = (c % nc[1] + nc[1]) % nc[1];
+            else if (c < 0 || c >= nc[1]) continue;
+            int dup = 0;
+            for (int q = 0; q < ky; q++) dup |= ny[q] == c;
+            if (!dup) ny[ky++] = c;
+        }
+        Py_ssize_t m = 0;
+        for (int a = 0; a < kx; a++)
+            for (int b = 0; b < ky; b++) {
+                const Py_ssize_t c = nx[a] * nc[1] + ny[b];
+                for (Py_ssize_t t = start[c]; t < start[c + 1]; t++) {
+                    const Py_ssize_t j = item[t];
+                    if (j <= i) continue;
+                    double dx = w[2 * j] - w[2 * i], dy = w[2 * j + 1] - w[2 * i + 1];
+                    if (per[0]) dx -= L[0] * rint(dx / L[0]);
+                    if (per[1]) dy -= L[1] * rint(dy / L[1]);
+                    if (dx * dx + dy * dy <= r2) buf[m++] = j;
+                }
+            }
+        for (Py_ssize_t a = 1; a < m; a++) {  /* insertion sort: a handful of partners */
+            const int64_t v = buf[a];
+            Py_ssize_t b = a - 1;
+            while (b >= 0 && buf[b] > v) {
+                buf[b + 1] = buf[b];
+                b--;
+            }
+            buf[b + 1] = v;
+        }
+        for (Py_ssize_t a = 0; a < m; a++, count++)
+            if (count < cap) {
+                out[2 * count] = i;
+                out[2 * count + 1] = buf[a];
+            }
+    }
+    free(start); free(item); free(cell); free(w); free(buf);
+    release(&s);
+    return PyLong_FromSsize_t(count);
+}
+
 static PyMethodDef methods[] = {
+    {"pairs_within", pairs_within, METH_VARARGS, "Pairs within a distance (cell list)."},
+    {"cg_direction", cg_direction, METH_VARARGS, "p = z + beta p, in place."},
+    {"half_top_two", half_top_two, METH_VARARGS, "Half the sum of the two largest displacements."},
     {"pair_forces", pair_forces, METH_VARARGS, "Pair geometry, energies and forces (see agf_net/kernels.py)."},
     {"hessian_data", hessian_data, METH_VARARGS, "Stiffness blocks and the Hessian's CSC data (see agf_net/kernels.py)."},
     {"sym_matvec", sym_matvec, METH_VARARGS, "Product with a symmetric matrix stored as its lower triangle."},

@@ -15,7 +15,10 @@ states with and without it.
 * :func:`hessian_data` -- the 2x2 stiffness blocks and the Hessian's CSC data through the
   pattern assembler's matrix (:meth:`agf_net.mechanics.PatternAssembler.assemble_at`);
 * :func:`sym_matvec` and ``native.cg_update`` -- the product with the lower-triangle Hessian and
-  the vector updates of the Newton solver's preconditioned CG.
+  the vector updates of the Newton solver's preconditioned CG;
+* :func:`pairs_within` -- the candidate pairs of a pair list by a cell list instead of SciPy's
+  k-d tree (the same pairs, in the same order, except for pairs at the range within round-off,
+  which do not interact: the range exceeds every contact distance by the skin).
 
 Without the extension (or with ``AGF_NET_KERNELS=numpy`` in the environment) :data:`native`
 is None and agf-net runs the NumPy kernels.  Measured on N = 512 equilibria:
@@ -102,3 +105,19 @@ def sym_matvec(indptr, indices, data, diag):
         f(indptr, indices, data, diag, x, y)
         return y
     return mv
+
+
+def pairs_within(pos, box, rmax: float):
+    """All pairs ``i < j`` within ``rmax`` (minimum image), ``(P, 2)`` int64 in lexicographic
+    order, by a cell list; None for positions that are not all finite (the caller's k-d tree
+    decides what to do with them).  ``box`` is a :class:`~agf_net.box.Box`."""
+    pos = np.ascontiguousarray(pos, dtype=np.float64)
+    geo = (float(box.lengths[0]), int(bool(box.periodic[0])), float(box.lengths[1]), int(bool(box.periodic[1])))
+    out = np.empty((8 * len(pos) + 16, 2), dtype=np.int64)
+    m = native.pairs_within(pos, geo, float(rmax), out)
+    if m < 0:
+        return None
+    if m > len(out):
+        out = np.empty((m, 2), dtype=np.int64)
+        native.pairs_within(pos, geo, float(rmax), out)
+    return out[:m].copy() if m < len(out) // 2 else out[:m]

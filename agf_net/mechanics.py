@@ -97,8 +97,10 @@ class PairList:
         grew = diam is not None and float(diam.max()) > self._max_diam
         if grew:
             self._max_diam = float(diam.max())
-        disp = pos - self.ref_pos
-        if len(disp) >= 2:
+        arr = pos if isinstance(pos, np.ndarray) and pos.dtype == np.float64 and pos.flags.c_contiguous else None
+        if kernels.native is not None and self.n >= 2 and arr is not None and arr.shape == self.ref_pos.shape:
+            m = kernels.native.half_top_two(arr, self.ref_pos)  # the same bits in one pass
+        elif len(disp := pos - self.ref_pos) >= 2:
             sq = np.einsum("ij,ij->i", disp, disp)
             top = np.partition(sq, len(sq) - 2)[-2:]  # the two largest squared displacements
             m = 0.5 * (float(top[0]) ** 0.5 + float(top[1]) ** 0.5)

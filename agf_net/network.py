@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import kernels
 from .box import Box
 from .errors import InputError
 
@@ -235,11 +236,16 @@ def validate(net: Network) -> None:
 def pairs_within(pos: np.ndarray, box: Box, rmax: float) -> np.ndarray:
     """All pairs ``i < j`` with minimum-image distance below ``rmax``: (P, 2) int64.
 
-    Complexity O(N log N) with a k-d tree; periodic directions handled by the box.
+    Complexity O(N) with the compiled cell list (:func:`agf_net.kernels.pairs_within`), else
+    O(N log N) with SciPy's k-d tree; periodic directions handled by the box.
     """
-    wrapped, boxsize = box.kdtree_boxsize(pos)
     if np.any(rmax >= 0.5 * box.lengths[box.periodic]):
         raise InputError(f"interaction range {rmax:.3g} exceeds half the periodic box")
+    if kernels.native is not None and len(pos):
+        pairs = kernels.pairs_within(pos, box, rmax)  # a cell list, compiled
+        if pairs is not None:
+            return pairs
+    wrapped, boxsize = box.kdtree_boxsize(pos)
     tree = cKDTree(wrapped, boxsize=boxsize)
     pairs = tree.query_pairs(rmax, output_type="ndarray").astype(np.int64)
     if pairs.size == 0:

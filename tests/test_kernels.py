@@ -169,3 +169,71 @@ def test_numpy_kernels_when_asked_for():
     out = subprocess.run([sys.executable, "-c", code], cwd=os.path.dirname(__file__), env=env,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "numpy", out.stderr[-2000:]
+
+
+@compiled
+def test_cg_direction_is_numpy_arithmetic():
+    rng = np.random.default_rng(8)
+    p, z = rng.normal(size=41), rng.normal(size=41)
+    q = p.copy()
+    kernels.native.cg_direction(q, z, -0.61)
+    p *= -0.61
+    p += z
+    assert p.tobytes() == q.tobytes()
+
+
+@compiled
+def test_pair_list_check_is_bit_identical(monkeypatch):
+    """PairList.update's bound (half the sum of the two largest displacements), NaN included."""
+    net = random_network(30, seed=9, L=(8.0, 8.0))
+    rng = np.random.default_rng(10)
+    for scale in (1e-9, 1e-3, 0.05, 0.2):
+        pos = net.pos + rng.normal(0.0, scale, net.pos.shape)
+
+        def bound():
+            plist = mech.PairList(net, skin=0.6)
+            return plist.update(pos), plist.max_disp
+
+        a, b = _both(bound, monkeypatch)
+        assert a == b
+    pos = net.pos.copy()
+    pos[4, 1] = np.nan
+
+    def nan_bound():
+        plist = mech.PairList(net, skin=0.6)
+        return plist.update(pos), plist.max_disp
+
+    a, b = _both(nan_bound, monkeypatch)
+    assert a[0] == b[0] and np.isnan(a[1]) and np.isnan(b[1])
+
+
+@compiled
+def test_cell_list_pairs_match_the_kd_tree(monkeypatch):
+    """pairs_within by the compiled cell list and by SciPy's k-d tree: the same pairs in the same
+    order, periodic in x, y, both or neither, positions outside the box, clustered or spread out,
+    ranges up to nearly half the box."""
+    from agf_net.network import pairs_within
+
+    rng = np.random.default_rng(11)
+    for trial in range(400):
+        n = int(rng.integers(0, 80))
+        L = rng.uniform(2.0, 12.0, 2)
+        per = rng.random(2) < 0.6
+        box = Box(L, per)
+        pos = rng.uniform(-3.0, 15.0, (n, 2)) * (1.0 if trial % 3 else 0.2)
+        if trial % 7 == 0 and n:
+            pos[0] = (1e4, -1e4)  # a far outlier along the free direction(s)
+        lim = 0.5 * L[per].min() if per.any() else 5.0
+        rmax = rng.uniform(0.05, 0.999) * lim
+        a, b = _both(lambda: pairs_within(pos, box, rmax), monkeypatch)
+        assert a.dtype == b.dtype == np.int64 and a.shape == b.shape and np.array_equal(a, b), trial
+
+
+@compiled
+def test_cell_list_leaves_non_finite_positions_to_the_kd_tree():
+    from agf_net.network import pairs_within
+
+    pos = np.array([[0.0, 0.0], [0.5, 0.0], [np.inf, 1.0]])
+    assert kernels.pairs_within(pos, Box([10.0, 10.0], [True, False]), 1.0) is None
+    with pytest.raises(ValueError), np.errstate(invalid="ignore"):
+        pairs_within(pos, Box([10.0, 10.0], [True, False]), 1.0)  # as SciPy's k-d tree has it

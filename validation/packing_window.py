@@ -141,6 +141,7 @@ def plot(rows: list[dict], path: Path) -> None:
              if r["cumulative_seconds"] != ""]
         if t:
             te, tt, tc = map(np.array, zip(*t))
+            tt = np.maximum(tt, 0.1 / 60)  # seconds are kept to 0.1 s: a 0.0 is drawn at 0.1 s
             ax1.plot(te, tt, "-", color=color, lw=1, label=label)
             ax1.plot(te[tc], tt[tc], "o", color=color)
             ax1.plot(te[~tc], tt[~tc], "o", mfc="none", color=color)

@@ -510,6 +510,7 @@ class NewtonSolver:
             def mv(x):
                 return H @ x
         update = None if kernels.native is None else kernels.native.cg_update
+        direction = None if kernels.native is None else kernels.native.cg_direction
         r = -g
         rn_prev = rn = math.sqrt(float(r @ r))
         tol = eta * rn
@@ -542,8 +543,11 @@ class NewtonSolver:
             rn_prev = rn
             z = self.linear.solve(r)
             rz_new = float(r @ z)
-            p *= rz_new / rz  # p = z + beta p, in place (p is CG's own array)
-            p += z
+            if direction is not None:
+                direction(p, z, rz_new / rz)  # the same bits, one call
+            else:
+                p *= rz_new / rz  # p = z + beta p, in place (p is CG's own array)
+                p += z
             rz = rz_new
         return None, k  # not at tol: the caller factorises H
 
