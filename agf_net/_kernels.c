@@ -180,12 +180,25 @@ static PyObject *hessian_data(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* sym_matvec(indptr, indices, data, diag, x, y) -> None
- *
- * y = A x for the symmetric A whose lower triangle (sorted CSC, int32 indices, each column
- * starting at its diagonal) is given: as solvers.linalg.lower_symmetric_matvec computes it,
- * y = 0; y += L x (SciPy's csc_matvec); y += L^T x (csr_matvec on the same arrays); y -= diag * x.
- */
+/* y = A x for the symmetric A whose lower triangle (sorted CSC, int32 indices, each column
+ * starting at its diagonal d) is given: as solvers.linalg.lower_symmetric_matvec computes it,
+ * y = 0; y += L x (SciPy's csc_matvec); y += L^T x (csr_matvec on the same arrays); y -= d * x. */
+static void lower_matvec(const int32_t *ip, const int32_t *ix, const double *a, const double *d,
+                         const double *x, double *y, Py_ssize_t n)
+{
+    for (Py_ssize_t i = 0; i < n; i++) y[i] = 0.0;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        const double xj = x[j];
+        for (int32_t k = ip[j]; k < ip[j + 1]; k++) y[ix[k]] += a[k] * xj;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double sum = y[i];
+        for (int32_t k = ip[i]; k < ip[i + 1]; k++) sum += a[k] * x[ix[k]];
+        y[i] = sum - d[i] * x[i];
+    }
+}
+
+/* sym_matvec(indptr, indices, data, diag, x, y) -> None: y = A x (lower_matvec) */
 static PyObject *sym_matvec(PyObject *self, PyObject *args)
 {
     PyObject *o[6];
@@ -200,67 +213,12 @@ static PyObject *sym_matvec(PyObject *self, PyObject *args)
         release(&s);
         return NULL;
     }
-    const Py_ssize_t n = s.b[3].len / (Py_ssize_t)sizeof(double);
-    for (Py_ssize_t i = 0; i < n; i++) y[i] = 0.0;
-    for (Py_ssize_t j = 0; j < n; j++) {
-        const double xj = x[j];
-        for (int32_t k = ip[j]; k < ip[j + 1]; k++) y[ix[k]] += a[k] * xj;
-    }
-    for (Py_ssize_t i = 0; i < n; i++) {
-        double sum = y[i];
-        for (int32_t k = ip[i]; k < ip[i + 1]; k++) sum += a[k] * x[ix[k]];
-        y[i] = sum - d[i] * x[i];
-    }
+    lower_matvec(ip, ix, a, d, x, y, s.b[3].len / (Py_ssize_t)sizeof(double));
     release(&s);
     Py_RETURN_NONE;
 }
 
-/* cg_update(x, r, p, Ap, alpha) -> None:  x += alpha p;  r -= alpha Ap  (NumPy's bits) */
-static PyObject *cg_update(PyObject *self, PyObject *args)
-{
-    PyObject *o[4];
-    double alpha;
-    if (!PyArg_ParseTuple(args, "OOOOd", &o[0], &o[1], &o[2], &o[3], &alpha))
-        return NULL;
-    Bufs s = {.n = 0};
-    double *x, *r;
-    const double *p, *Ap;
-    if (get(&s, o[0], 1, (void **)&x) || get(&s, o[1], 1, (void **)&r) || get(&s, o[2], 0, (void **)&p)
-        || get(&s, o[3], 0, (void **)&Ap)) {
-        release(&s);
-        return NULL;
-    }
-    const Py_ssize_t n = s.b[0].len / (Py_ssize_t)sizeof(double);
-    for (Py_ssize_t i = 0; i < n; i++) {
-        x[i] += alpha * p[i];
-        r[i] -= alpha * Ap[i];
-    }
-    release(&s);
-    Py_RETURN_NONE;
-}
 
-/* cg_direction(p, z, beta) -> None:  p *= beta;  p += z  (NumPy's bits) */
-static PyObject *cg_direction(PyObject *self, PyObject *args)
-{
-    PyObject *o[2];
-    double beta;
-    if (!PyArg_ParseTuple(args, "OOd", &o[0], &o[1], &beta))
-        return NULL;
-    Bufs s = {.n = 0};
-    double *p;
-    const double *z;
-    if (get(&s, o[0], 1, (void **)&p) || get(&s, o[1], 0, (void **)&z)) {
-        release(&s);
-        return NULL;
-    }
-    const Py_ssize_t n = s.b[0].len / (Py_ssize_t)sizeof(double);
-    for (Py_ssize_t i = 0; i < n; i++) {
-        const double t = p[i] * beta;
-        p[i] = t + z[i];
-    }
-    release(&s);
-    Py_RETURN_NONE;
-}
 
 /* half_top_two(pos, ref) -> float: half the sum of the two largest |pos_i - ref_i| (the bits of
  * PairList.update's einsum, partition and square roots; NaN if any displacement is NaN). */
@@ -287,6 +245,105 @@ static PyObject *half_top_two(PyObject *self, PyObject *args)
     }
     release(&s);
     return PyFloat_FromDouble(nan ? NAN : 0.5 * (pow(t2, 0.5) + pow(t1, 0.5)));  /* ** 0.5 in Python is pow */
+}
+
+/* Dot product with four partial sums (a fixed order: the same bits on every machine). */
+static double dot(const double *a, const double *b, Py_ssize_t n)
+{
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    Py_ssize_t i = 0;
+    for (; i + 4 <= n; i += 4) {
+        s0 += a[i] * b[i];
+        s1 += a[i + 1] * b[i + 1];
+        s2 += a[i + 2] * b[i + 2];
+        s3 += a[i + 3] * b[i + 3];
+    }
+    for (; i < n; i++) s0 += a[i] * b[i];
+    return (s0 + s1) + (s2 + s3);
+}
+
+/* pcg(indptr, indices, data, diag, eta, maxiter, solve, x, r, p, Ap) -> (converged, iterations)
+ *
+ * Conjugate gradients on A s = r (A: the symmetric matrix of a lower-triangle CSC with int32
+ * indices, diag its diagonal), preconditioned by z = solve(r) (a Python callable returning a new
+ * float64 array, the current Cholesky factorisation), from s = 0 with r given (r = -g on entry);
+ * the loop of NewtonSolver._pcg, step by step: stop at |r| <= eta |r_0|, give up on
+ * non-positive or non-finite curvature, or from the third iteration on when the last
+ * contraction forecasts more than maxiter iterations.  x receives the solution.
+ */
+static PyObject *pcg(PyObject *self, PyObject *args)
+{
+    PyObject *o[4], *solve, *ox, *orr, *op, *oAp;
+    double eta;
+    int maxiter;
+    if (!PyArg_ParseTuple(args, "OOOOdiOOOOO", &o[0], &o[1], &o[2], &o[3], &eta, &maxiter, &solve,
+                          &ox, &orr, &op, &oAp))
+        return NULL;
+    Bufs s = {.n = 0};
+    const int32_t *ip, *ix;
+    const double *a, *d;
+    double *x, *r, *p, *Ap;
+    if (get(&s, o[0], 0, (void **)&ip) || get(&s, o[1], 0, (void **)&ix) || get(&s, o[2], 0, (void **)&a)
+        || get(&s, o[3], 0, (void **)&d) || get(&s, ox, 1, (void **)&x) || get(&s, orr, 1, (void **)&r)
+        || get(&s, op, 1, (void **)&p) || get(&s, oAp, 1, (void **)&Ap)) {
+        release(&s);
+        return NULL;
+    }
+    const Py_ssize_t n = s.b[3].len / (Py_ssize_t)sizeof(double);
+    double rn = sqrt(dot(r, r, n)), rn_prev = rn;
+    const double tol = eta * rn;
+    double rz = 0.0;
+    int k = 0, ok = 0;
+    for (int first = 1;; first = 0) {
+        /* z = solve(r); p = z (first) or z + beta p */
+        PyObject *z = PyObject_CallOneArg(solve, orr);
+        if (!z) {
+            release(&s);
+            return NULL;
+        }
+        Py_buffer zb;
+        if (PyObject_GetBuffer(z, &zb, PyBUF_C_CONTIGUOUS) < 0 || zb.len != n * (Py_ssize_t)sizeof(double)) {
+            if (zb.obj) PyBuffer_Release(&zb);
+            Py_DECREF(z);
+            release(&s);
+            if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "pcg: solve returned a wrong-sized array");
+            return NULL;
+        }
+        const double *zz = (const double *)zb.buf;
+        const double rz_new = dot(r, zz, n);
+        if (first) {
+            for (Py_ssize_t i = 0; i < n; i++) p[i] = zz[i];
+        } else {
+            const double beta = rz_new / rz;
+            for (Py_ssize_t i = 0; i < n; i++) p[i] = p[i] * beta + zz[i];
+        }
+        PyBuffer_Release(&zb);
+        Py_DECREF(z);
+        rz = rz_new;
+        if (k >= maxiter) break;
+        k++;
+        lower_matvec(ip, ix, a, d, p, Ap, n);
+        const double pAp = dot(p, Ap, n);
+        if (!(pAp > 0.0 && rz > 0.0 && isfinite(pAp))) break;
+        const double alpha = rz / pAp;
+        if (k == 1) {
+            for (Py_ssize_t i = 0; i < n; i++) x[i] = alpha * p[i];
+        } else {
+            for (Py_ssize_t i = 0; i < n; i++) x[i] += alpha * p[i];
+        }
+        for (Py_ssize_t i = 0; i < n; i++) r[i] -= alpha * Ap[i];
+        rn = sqrt(dot(r, r, n));
+        if (rn <= tol) {
+            ok = 1;
+            break;
+        }
+        const double rate = rn / rn_prev;
+        if (k >= 3 && (rate >= 1.0 || k + log(tol / rn) / log(rate) > maxiter)) break;
+        if (k >= maxiter) break;
+        rn_prev = rn;
+    }
+    release(&s);
+    return Py_BuildValue("(ii)", ok, k);
 }
 
 /* Cell index of coordinate x along one axis (see pairs_within). */
@@ -436,12 +493,11 @@ static PyObject *pairs_within(PyObject *self, PyObject *args)
 
 static PyMethodDef methods[] = {
     {"pairs_within", pairs_within, METH_VARARGS, "Pairs within a distance (cell list)."},
-    {"cg_direction", cg_direction, METH_VARARGS, "p = z + beta p, in place."},
+    {"pcg", pcg, METH_VARARGS, "Preconditioned conjugate gradients of the Newton solver."},
     {"half_top_two", half_top_two, METH_VARARGS, "Half the sum of the two largest displacements."},
     {"pair_forces", pair_forces, METH_VARARGS, "Pair geometry, energies and forces (see agf_net/kernels.py)."},
     {"hessian_data", hessian_data, METH_VARARGS, "Stiffness blocks and the Hessian's CSC data (see agf_net/kernels.py)."},
     {"sym_matvec", sym_matvec, METH_VARARGS, "Product with a symmetric matrix stored as its lower triangle."},
-    {"cg_update", cg_update, METH_VARARGS, "x += alpha p; r -= alpha Ap."},
     {NULL, NULL, 0, NULL},
 };
 

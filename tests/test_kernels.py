@@ -122,32 +122,70 @@ def test_hessian_matches_finite_differences_of_compiled_forces():
         np.testing.assert_allclose(-(fp - fm) / (2 * h), A[:, k], atol=1e-7)
 
 
-@compiled
-def test_cg_update_is_numpy_arithmetic():
-    rng = np.random.default_rng(4)
-    x, r, p, Ap = (rng.normal(size=37) for _ in range(4))
-    x2, r2 = x.copy(), r.copy()
-    kernels.native.cg_update(x2, r2, p, Ap, 0.37)
-    x += 0.37 * p
-    r -= 0.37 * Ap
-    assert x.tobytes() == x2.tobytes() and r.tobytes() == r2.tobytes()
+def _sequence(net64):
+    """Relax, then constrict five disks one after another (one solver)."""
+    s = NewtonSolver()
+    res = s.minimize(net64)
+    out = [res]
+    for i in (3, 17, 29, 40, 51):
+        res = s.minimize(constrict(res.network, [i], 0.6))
+        assert res.converged, res.message
+        out.append(res)
+    return out
 
 
 @compiled
-def test_constriction_sequence_is_bit_identical(net64, monkeypatch):
-    """Relax, then constrict five disks one after another: the same positions to the last bit."""
-    def sequence():
-        s = NewtonSolver()
-        res = s.minimize(net64)
-        out = [res.network.pos.tobytes()]
-        for i in (3, 17, 29, 40, 51):
-            res = s.minimize(constrict(res.network, [i], 0.6))
-            assert res.converged, res.message
-            out.append(res.network.pos.tobytes())
-        return out, res.stats["krylov_iterations"]
+def test_constriction_sequence_agrees_with_the_numpy_kernels(net64, monkeypatch):
+    """The compiled CG sums its dot products in its own order (not BLAS's): the equilibria agree
+    to round-off, with the same iterations and factorisations."""
+    a, b = _both(lambda: _sequence(net64), monkeypatch)
+    for x, y in zip(a, b):
+        assert x.converged and y.converged
+        assert x.iterations == y.iterations and x.stats["factorizations"] == y.stats["factorizations"]
+        assert x.stats["krylov_iterations"] == y.stats["krylov_iterations"]
+        d = net64.box.minimum_image(x.network.pos - y.network.pos)
+        assert np.abs(d).max() < 1e-11
+        assert abs(x.energy - y.energy) <= 1e-14 * max(1.0, abs(x.energy))
 
-    a, b = _both(sequence, monkeypatch)
-    assert a == b
+
+@compiled
+def test_compiled_path_is_deterministic(net64):
+    a, b = _sequence(net64), _sequence(net64)
+    assert [r.network.pos.tobytes() for r in a] == [r.network.pos.tobytes() for r in b]
+
+
+@compiled
+def test_compiled_pcg_matches_the_numpy_loop(net64, monkeypatch):
+    """One preconditioned CG solve from a stale factorisation (the Hessian before a 0.6
+    constriction preconditioning the one after it): the same iterations, solutions within
+    round-off of each other, and the residual |H x + g| <= eta |g|."""
+    s = NewtonSolver()
+    res = s.minimize(net64)
+    c = constrict(res.network, [12], 0.6)
+    plist = s._pair_list(c)
+    fixed = s._fixed_dofs(c, c.pos, plist)
+    E, F = mech.energy_forces(c.pos, c, plist)
+    H, pat = s._hessian(c.pos, c, plist, fixed)
+    g = -F.ravel()[pat.keep]
+    for eta in (0.05, 1e-3, 1e-8):
+        xa, ka = s._pcg(H, g, eta)
+        with monkeypatch.context() as m:
+            m.setattr(kernels, "native", None)
+            xb, kb = s._pcg(H, g, eta)
+        assert ka == kb
+        if xa is None:
+            assert xb is None
+            continue
+        A = H.toarray()
+        A = A + np.tril(A, -1).T
+        assert np.linalg.norm(A @ xa + g) <= eta * np.linalg.norm(g) * (1 + 1e-9)
+        np.testing.assert_allclose(xa, xb, rtol=0, atol=1e-12 * np.abs(xb).max())
+    s.krylov_maxiter = 2  # gives up: None, as the NumPy loop does
+    xa, ka = s._pcg(H, g, 1e-12)
+    with monkeypatch.context() as m:
+        m.setattr(kernels, "native", None)
+        xb, kb = s._pcg(H, g, 1e-12)
+    assert xa is None and xb is None and ka == kb
 
 
 @compiled
@@ -169,17 +207,6 @@ def test_numpy_kernels_when_asked_for():
     out = subprocess.run([sys.executable, "-c", code], cwd=os.path.dirname(__file__), env=env,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "numpy", out.stderr[-2000:]
-
-
-@compiled
-def test_cg_direction_is_numpy_arithmetic():
-    rng = np.random.default_rng(8)
-    p, z = rng.normal(size=41), rng.normal(size=41)
-    q = p.copy()
-    kernels.native.cg_direction(q, z, -0.61)
-    p *= -0.61
-    p += z
-    assert p.tobytes() == q.tobytes()
 
 
 @compiled

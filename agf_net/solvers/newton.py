@@ -504,13 +504,14 @@ class NewtonSolver:
         non-positive curvature or does not reach ``|r| <= eta |g|`` within
         ``krylov_maxiter`` iterations (the caller then factorises ``H``).
         """
+        if kernels.native is not None and self.linear.lower_only and H.indptr.dtype == np.int32 \
+                and H.indices.dtype == np.int32 and H.data.flags.c_contiguous:
+            return self._pcg_compiled(H, g, eta)
         if self.linear.lower_only:  # CHOLMOD reads the lower triangle: H = L + L^T - diag
             mv = lower_symmetric_matvec(H)
         else:
             def mv(x):
                 return H @ x
-        update = None if kernels.native is None else kernels.native.cg_update
-        direction = None if kernels.native is None else kernels.native.cg_direction
         r = -g
         rn_prev = rn = math.sqrt(float(r @ r))
         tol = eta * rn
@@ -526,12 +527,9 @@ class NewtonSolver:
             a = rz / pAp
             if x is None:
                 x = a * p  # x_0 = 0
-                r -= a * Ap
-            elif update is not None:
-                update(x, r, p, Ap, a)  # x += a p; r -= a Ap (the same bits, one call)
             else:
                 x += a * p
-                r -= a * Ap
+            r -= a * Ap
             rn = math.sqrt(float(r @ r))
             if rn <= tol:
                 return x, k
@@ -543,13 +541,21 @@ class NewtonSolver:
             rn_prev = rn
             z = self.linear.solve(r)
             rz_new = float(r @ z)
-            if direction is not None:
-                direction(p, z, rz_new / rz)  # the same bits, one call
-            else:
-                p *= rz_new / rz  # p = z + beta p, in place (p is CG's own array)
-                p += z
+            p *= rz_new / rz  # p = z + beta p, in place (p is CG's own array)
+            p += z
             rz = rz_new
         return None, k  # not at tol: the caller factorises H
+
+    def _pcg_compiled(self, H, g, eta):
+        """:meth:`_pcg` by the compiled loop (``agf_net._kernels.pcg``): the same iteration, with
+        the triangular solves called back, its dot products summed in a fixed order of its own
+        (not BLAS's), so that its last bits may differ from the NumPy loop's."""
+        n = len(g)
+        x, p, Ap = np.empty(n), np.empty(n), np.empty(n)
+        r = -g
+        ok, k = kernels.native.pcg(H.indptr, H.indices, H.data, H.data[H.indptr[:-1]], float(eta),
+                                   self.krylov_maxiter, self.linear.solve, x, r, p, Ap)
+        return (x, k) if ok else (None, k)
 
     # ------------------------------------------------------------------
     def minimize(self, net: Network) -> MinimizeResult:
