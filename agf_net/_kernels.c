@@ -39,25 +39,26 @@ static void release(Bufs *s)
     s->n = 0;
 }
 
-/* pair_forces(pos, i, j, bonded, dij, box, scatter_indptr, scatter_indices, scatter_data,
+/* pair_forces(pos, i, j, bonded, dij, box, scatter_indptr, scatter_indices,
  *             dr, r, on, coef, e_on, forces) -> number of interacting pairs
  *
  * pos (N,2) f8; i, j (P,) i8; bonded (P,) bool; dij (P,) f8; box = (Lx, 1/Lx, px, Ly, 1/Ly, py)
- * scatter: the (N, P) CSR of mechanics._scatter_matrix (int32 indptr/indices, f8 data);
+ * scatter: the (N, P) CSR of mechanics._scatter_matrix (int32 indptr/indices; its weights, +1
+ * for a pair's first disk and -1 for its second, are implied);
  * outputs: dr (P,2), r (P,), on (P,) bool, coef (P,), e_on (P,) (energies of the interacting
  * pairs, compacted in pair order: their sum is taken by NumPy), forces (N,2).
  */
 static PyObject *pair_forces(PyObject *self, PyObject *args)
 {
-    PyObject *o[14];
+    PyObject *o[13];
     double Lx, iLx, Ly, iLy;
     int px, py;
-    if (!PyArg_ParseTuple(args, "OOOOO(ddiddi)OOOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4],
+    if (!PyArg_ParseTuple(args, "OOOOO(ddiddi)OOOOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4],
                           &Lx, &iLx, &px, &Ly, &iLy, &py,
-                          &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12], &o[13]))
+                          &o[5], &o[6], &o[7], &o[8], &o[9], &o[10], &o[11], &o[12]))
         return NULL;
     Bufs s = {.n = 0};
-    const double *pos, *dij, *sdata;
+    const double *pos, *dij;
     const int64_t *pi, *pj;
     const unsigned char *bonded;
     const int32_t *sptr, *sidx;
@@ -65,10 +66,10 @@ static PyObject *pair_forces(PyObject *self, PyObject *args)
     unsigned char *on;
     if (get(&s, o[0], 0, (void **)&pos) || get(&s, o[1], 0, (void **)&pi) || get(&s, o[2], 0, (void **)&pj)
         || get(&s, o[3], 0, (void **)&bonded) || get(&s, o[4], 0, (void **)&dij)
-        || get(&s, o[5], 0, (void **)&sptr) || get(&s, o[6], 0, (void **)&sidx) || get(&s, o[7], 0, (void **)&sdata)
-        || get(&s, o[8], 1, (void **)&dr) || get(&s, o[9], 1, (void **)&r) || get(&s, o[10], 1, (void **)&on)
-        || get(&s, o[11], 1, (void **)&coef) || get(&s, o[12], 1, (void **)&e_on)
-        || get(&s, o[13], 1, (void **)&forces)) {
+        || get(&s, o[5], 0, (void **)&sptr) || get(&s, o[6], 0, (void **)&sidx)
+        || get(&s, o[7], 1, (void **)&dr) || get(&s, o[8], 1, (void **)&r) || get(&s, o[9], 1, (void **)&on)
+        || get(&s, o[10], 1, (void **)&coef) || get(&s, o[11], 1, (void **)&e_on)
+        || get(&s, o[12], 1, (void **)&forces)) {
         release(&s);
         return NULL;
     }
@@ -100,9 +101,14 @@ static PyObject *pair_forces(PyObject *self, PyObject *args)
         double fx = 0.0, fy = 0.0;
         for (int32_t k = sptr[q]; k < sptr[q + 1]; k++) {
             const int32_t p = sidx[k];
-            const double w = sdata[k];
-            fx += w * (coef[p] * dr[2 * p]);
-            fy += w * (coef[p] * dr[2 * p + 1]);
+            const double gx = coef[p] * dr[2 * p], gy = coef[p] * dr[2 * p + 1];
+            if (pi[p] == q) {  /* the scatter's weight is +1 for the pair's first disk, -1 for its second */
+                fx += gx;
+                fy += gy;
+            } else {
+                fx += -gx;
+                fy += -gy;
+            }
         }
         forces[2 * q] = fx;
         forces[2 * q + 1] = fy;
@@ -219,6 +225,26 @@ static PyObject *sym_matvec(PyObject *self, PyObject *args)
 }
 
 
+
+/* max_norm2(v) -> float: max_i (v_i0 v_i0 + v_i1 v_i1) of an (N, 2) array, NaN if any is NaN
+ * (mechanics.max_norm2's bits); 0-length arrays are the caller's business. */
+static PyObject *max_norm2(PyObject *self, PyObject *arg)
+{
+    Py_buffer b;
+    if (PyObject_GetBuffer(arg, &b, PyBUF_C_CONTIGUOUS) < 0)
+        return NULL;
+    const double *v = (const double *)b.buf;
+    const Py_ssize_t N = b.len / (Py_ssize_t)(2 * sizeof(double));
+    double m = -INFINITY;
+    int nan = 0;
+    for (Py_ssize_t i = 0; i < N; i++) {
+        const double q = v[2 * i] * v[2 * i] + v[2 * i + 1] * v[2 * i + 1];
+        if (q != q) nan = 1;
+        else if (q > m) m = q;
+    }
+    PyBuffer_Release(&b);
+    return PyFloat_FromDouble(nan ? NAN : m);
+}
 
 /* half_top_two(pos, ref) -> float: half the sum of the two largest |pos_i - ref_i| (the bits of
  * PairList.update's einsum, partition and square roots; NaN if any displacement is NaN). */
@@ -494,6 +520,7 @@ static PyObject *pairs_within(PyObject *self, PyObject *args)
 static PyMethodDef methods[] = {
     {"pairs_within", pairs_within, METH_VARARGS, "Pairs within a distance (cell list)."},
     {"pcg", pcg, METH_VARARGS, "Preconditioned conjugate gradients of the Newton solver."},
+    {"max_norm2", max_norm2, METH_O, "Largest squared row norm of an (N, 2) array."},
     {"half_top_two", half_top_two, METH_VARARGS, "Half the sum of the two largest displacements."},
     {"pair_forces", pair_forces, METH_VARARGS, "Pair geometry, energies and forces (see agf_net/kernels.py)."},
     {"hessian_data", hessian_data, METH_VARARGS, "Stiffness blocks and the Hessian's CSC data (see agf_net/kernels.py)."},

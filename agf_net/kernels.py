@@ -21,11 +21,17 @@ states with and without it.
   which do not interact: the range exceeds every contact distance by the skin).
 
 Without the extension (or with ``AGF_NET_KERNELS=numpy`` in the environment) :data:`native`
-is None and agf-net runs the NumPy kernels.  Measured on N = 512 equilibria:
-``validation/bench_equilibrium.py`` (both columns in one run).
+is None and agf-net runs the NumPy kernels (:func:`numpy_kernels` does that for a block of code).
+The energy, force, Hessian, matvec and pair-list kernels give the NumPy kernels' bits; the CG loop
+(``native.pcg``, :meth:`agf_net.solvers.newton.NewtonSolver._pcg_compiled`) sums its dot products
+in a fixed order of its own instead of BLAS's, so equilibria agree with the NumPy path to
+round-off, not to the bit (``tests/test_kernels.py``).  Measured against the NumPy kernels in the
+same run: ``validation/bench_equilibrium.py`` (columns ``numpy_equilibrium_ms`` and
+``compiled_speedup``).
 """
 from __future__ import annotations
 
+import contextlib
 import os
 
 import numpy as np
@@ -37,6 +43,19 @@ else:
         from . import _kernels as native
     except ImportError:  # not built (no compiler at install time): the NumPy kernels
         native = None
+
+
+@contextlib.contextmanager
+def numpy_kernels():
+    """Run the NumPy kernels inside the ``with`` block (e.g. to time them against the compiled
+    ones in one process); the compiled ones, where built, again after it.  Not thread-safe."""
+    global native
+    saved = native
+    native = None
+    try:
+        yield
+    finally:
+        native = saved
 
 
 def backend() -> str:
@@ -64,7 +83,7 @@ def pair_forces(pos, i, j, bonded, dij, box, scatter):
     bonded : (P,) bool
     dij : (P,) float64
     box : tuple from :func:`box_args`
-    scatter : RawCSR (N, P) with int32 indices (``PairList.scatter``)
+    scatter : RawCSR (N, P) with int32 indices (``PairList.scatter``; its +-1 weights are implied)
 
     Returns
     -------
@@ -78,7 +97,7 @@ def pair_forces(pos, i, j, bonded, dij, box, scatter):
     coef = np.empty(P)
     e = np.empty(P)
     forces = np.empty((N, 2))
-    m = native.pair_forces(pos, i, j, bonded, dij, box, scatter.indptr, scatter.indices, scatter.data,
+    m = native.pair_forces(pos, i, j, bonded, dij, box, scatter.indptr, scatter.indices,
                            dr, r, on, coef, e, forces)
     return dr, r, on, coef, e[:m], forces
 

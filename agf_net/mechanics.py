@@ -252,6 +252,9 @@ def max_force(forces: np.ndarray) -> float:
 def max_norm2(v: np.ndarray) -> float:
     """``max_i |v_i|^2`` of an ``(N, 2)`` array (the same bits as an einsum of the rows, at a
     third of its cost for N ~ 500)."""
+    if kernels.native is not None and v.dtype == np.float64 and v.flags.c_contiguous and v.ndim == 2 \
+            and v.shape[1] == 2 and len(v):
+        return kernels.native.max_norm2(v)  # the same bits, one pass
     s = v * v
     return float((s[:, 0] + s[:, 1]).max())
 

@@ -37,6 +37,11 @@ energy window that was not certified a minimum::
     .venv/bin/python validation/bench_equilibrium.py --sizes 50000 --repeats 5 \
         --packing validation/_work/ck50k/n50000_seed1_trial14.npz
 
+Where the compiled kernels are built (``agf_net.kernels``), the same constriction sequence is
+also run with the NumPy kernels, by a second solver, step by step alternately with the first:
+``numpy_equilibrium_ms`` and ``compiled_speedup`` (the median of the per-step time ratios);
+``--no-baseline`` skips it.  The ``kernels`` column says which kernels the main columns used.
+
 Prints a table and writes ``validation/bench_equilibrium.csv`` (rows of sizes not run
 this time are kept).  Packings and relaxed networks are cached in ``validation/_work/`` (not
 committed), under names that carry a digest of the package's code (``workcache.py``).
@@ -56,6 +61,7 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from agf_net import kernels  # noqa: E402
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.io import load_network, save_network  # noqa: E402
 from agf_net.network import ACTIVE, constrict  # noqa: E402
@@ -190,15 +196,29 @@ def _factor_time(solver, net, nonzeros: bool = False) -> float:
     return time.perf_counter() - t0
 
 
-def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, packing=None):
+def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, packing=None,
+          baseline: bool = True):
     net, t_make = relaxed_network(n, tile=tile, packing=packing)
     active = np.flatnonzero(net.state == ACTIVE)
     picks = rng.choice(active, size=repeats, replace=False)
     solver = NewtonSolver(ftol=1e-12, certify_start=False, certify_end=False)  # as in a run (Equilibrator)
     res = solver.minimize(net)  # warm: pair list, pattern, symbolic analysis
     res0 = res
-    times, iters, facs, fmax, kry, floor_times, nz_times = [], [], [], [], [], [], []
+    # the same sequence with the NumPy kernels, interleaved step by step (its own solver and states)
+    baseline = baseline and kernels.native is not None
+    if baseline:
+        nsolver = NewtonSolver(ftol=1e-12, certify_start=False, certify_end=False)
+        with kernels.numpy_kernels():
+            nres = nsolver.minimize(net)
+    times, iters, facs, fmax, kry, floor_times, nz_times, ntimes = [], [], [], [], [], [], [], []
     for i in picks:
+        if baseline:
+            c = constrict(nres.network, [int(i)], 0.6)
+            with kernels.numpy_kernels():
+                t0 = time.perf_counter()
+                nres = nsolver.minimize(c)
+                ntimes.append(time.perf_counter() - t0)
+            assert nres.converged, nres.message
         # as in a run: constrict one more disk of the current equilibrium, then re-equilibrate
         c = constrict(res.network, [int(i)], 0.6)
         t0 = time.perf_counter()
@@ -242,7 +262,10 @@ def bench(n: int, repeats: int, rng: np.random.Generator, tile: bool = False, pa
            "max_force": max(fmax), "assembly_ms": 1e3 * t_assembly, "forces_ms": 1e3 * t_forces,
            "linear_elastic_step_ms": 1e3 * statistics.median(le_times),
            "newton_over_linear_elastic": statistics.median(times) / statistics.median(le_times),
-           "krylov_iterations": statistics.median(kry)}
+           "krylov_iterations": statistics.median(kry), "kernels": kernels.backend()}
+    if baseline:
+        row["numpy_equilibrium_ms"] = 1e3 * statistics.median(ntimes)
+        row["compiled_speedup"] = statistics.median(a / b for a, b in zip(ntimes, times))
     if HAVE_CHOLMOD:
         from sksparse import cholmod
 
@@ -278,6 +301,9 @@ def main(argv=None):
     ap.add_argument("--packing", default=None, metavar="FILE",
                     help="build the network of the (single) size in --sizes from this packing trial "
                     "state of bench_packing.py --checkpoint")
+    ap.add_argument("--no-baseline", action="store_true",
+                    help="do not time the NumPy kernels on the same sequence (they are, interleaved, "
+                    "where the compiled kernels are built)")
     args = ap.parse_args(argv)
     sizes = [int(s) for s in args.sizes.split(",")]
     if args.packing is not None and (len(sizes) != 1 or not Path(args.packing).is_file()):
@@ -289,11 +315,12 @@ def main(argv=None):
             "max_force", "factor_ms",
             "analyze_ms", "solve_ms", "assembly_ms", "forces_ms", "factorization_equivalents",
             "factor_nonzeros_ms", "factorization_equivalents_nonzeros",
-            "linear_elastic_step_ms", "newton_over_linear_elastic"]
+            "linear_elastic_step_ms", "newton_over_linear_elastic", "numpy_equilibrium_ms",
+            "compiled_speedup"]
     print(" ".join(f"{c:>14s}" for c in cols))
     tiled = {int(s) for s in args.tile.split(",") if s}
     for n in sizes:
-        row = bench(n, args.repeats, rng, tile=n in tiled, packing=args.packing)
+        row = bench(n, args.repeats, rng, tile=n in tiled, packing=args.packing, baseline=not args.no_baseline)
         rows.append(row)
         print(" ".join(f"{row.get(c, float('nan')):>14.4g}" for c in cols), flush=True)
     keys = list(rows[0])

@@ -27,11 +27,14 @@ PACKAGE = HERE.parent / "agf_net"
 
 @functools.lru_cache(maxsize=1)
 def code_digest() -> str:
-    """First 12 hex digits of the sha256 over the package's ``*.py`` and ``data/*`` files
-    (relative path and bytes, in sorted order)."""
-    h = hashlib.sha256()
+    """First 12 hex digits of the sha256 over the package's ``*.py``, ``*.c`` and ``data/*`` files
+    (relative path and bytes, in sorted order) and the kernels in use (compiled or NumPy: their
+    CG loops differ in the last bits)."""
+    from agf_net import kernels
+
+    h = hashlib.sha256(kernels.backend().encode() + b"\0")
     files = sorted(p for p in PACKAGE.rglob("*") if p.is_file()
-                   and (p.suffix == ".py" or p.parent.name == "data") and "__pycache__" not in p.parts)
+                   and (p.suffix in (".py", ".c") or p.parent.name == "data") and "__pycache__" not in p.parts)
     for p in files:
         h.update(p.relative_to(PACKAGE).as_posix().encode() + b"\0")
         h.update(p.read_bytes() + b"\0")

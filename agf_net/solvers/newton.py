@@ -360,7 +360,7 @@ class NewtonSolver:
             asm = self._assembler = mech.PatternAssembler(pat, self._pattern_keys(net), plist)
         elif asm.epoch != plist.epoch:
             asm.bind(plist)
-        if pat is not None and np.any(on[asm.uncovered]):
+        if pat is not None and on[asm.uncovered].any():
             pat = None  # a non-bonded contact outside the pattern
         if pat is None:
             keys = self._contact_keys(pos, net, plist)
@@ -588,7 +588,7 @@ class NewtonSolver:
         last_cg = 0
         disp_bound = plist.max_disp  # bound on the displacement of pos from the list's reference
         while not fmax <= self.ftol:  # also entered (and stopped) for NaN
-            if not np.isfinite(fmax):
+            if not math.isfinite(fmax):
                 message = "non-finite forces"
                 break
             if it >= self.maxiter:
@@ -777,7 +777,7 @@ class NewtonSolver:
                 used = max(shift, base)
                 self.linear.factorize(H, key, used)
                 p = self.linear.solve(-g)
-                if np.all(np.isfinite(p)) and float(g @ p) < 0:
+                if np.isfinite(p).all() and float(g @ p) < 0:
                     stats["unshifted_last"] = shift == 0.0 if not self.floppy_shift else shift <= start and start <= base
                     stats["last_shift"] = used
                     hard = nfail >= 2  # even the pivot's guess of the shift failed
