@@ -33,16 +33,33 @@ from __future__ import annotations
 
 import contextlib
 import os
+import warnings
 
 import numpy as np
 
-if os.environ.get("AGF_NET_KERNELS", "").strip().lower() == "numpy":
+_ASKED_NUMPY = os.environ.get("AGF_NET_KERNELS", "").strip().lower() == "numpy"
+_MISSING = None  # why the extension could not be imported
+if _ASKED_NUMPY:
     native = None
 else:
     try:
         from . import _kernels as native
-    except ImportError:  # not built (no compiler at install time): the NumPy kernels
+    except ImportError as exc:  # not built (no compiler at install time): the NumPy kernels
         native = None
+        _MISSING = str(exc)
+_warned = False
+
+
+def warn_if_missing() -> None:
+    """Say once per process that the compiled kernels are missing (a costlier path), unless the
+    NumPy kernels were asked for (``AGF_NET_KERNELS=numpy``)."""
+    global _warned
+    if _MISSING is None or _warned:
+        return
+    _warned = True
+    warnings.warn(f"agf-net's compiled kernels are not built ({_MISSING}): running the NumPy kernels, "
+                  "about 1.2-1.3x slower at N = 512; `pip install -e .` with a C compiler and Python's "
+                  "headers builds them (AGF_NET_KERNELS=numpy silences this)", stacklevel=3)
 
 
 @contextlib.contextmanager

@@ -165,6 +165,7 @@ def platform_info() -> dict:
     import scipy
 
     from . import __version__
+    from . import kernels as pair_kernels
     from .blas import kernels
 
     try:
@@ -173,7 +174,7 @@ def platform_info() -> dict:
         sksparse = None
     return {"agf_net": __version__, "python": platform.python_version(), "numpy": np.__version__,
             "scipy": scipy.__version__, "scikit_sparse": sksparse, "machine": platform.machine(),
-            "blas_kernels": kernels()}
+            "blas_kernels": kernels(), "pair_kernels": pair_kernels.backend()}
 
 
 def execute(scene: dict, out, overwrite: bool = False, progress: bool = True, figures=None,

@@ -264,3 +264,22 @@ def test_cell_list_leaves_non_finite_positions_to_the_kd_tree():
     assert kernels.pairs_within(pos, Box([10.0, 10.0], [True, False]), 1.0) is None
     with pytest.raises(ValueError), np.errstate(invalid="ignore"):
         pairs_within(pos, Box([10.0, 10.0], [True, False]), 1.0)  # as SciPy's k-d tree has it
+
+
+def test_missing_extension_is_said_once():
+    """Without the extension (hidden in a fresh interpreter), the first Newton solver warns once
+    that the NumPy kernels run; asking for them (AGF_NET_KERNELS=numpy) is silent."""
+    code = ("import sys, warnings; sys.modules['agf_net._kernels'] = None;"
+            "warnings.simplefilter('always');"
+            "from agf_net.solvers.newton import NewtonSolver;"
+            "from agf_net import kernels; assert kernels.native is None;"
+            "w = []\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always'); NewtonSolver(); NewtonSolver()\n"
+            "print(sum('compiled kernels are not built' in str(x.message) for x in w))")
+    env = {k: v for k, v in os.environ.items() if k != "AGF_NET_KERNELS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "1", out.stderr[-2000:]
+    env["AGF_NET_KERNELS"] = "numpy"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "0", out.stderr[-2000:]

@@ -138,10 +138,13 @@ INVERSE_ITERATIONS = 2  # refinement of that direction with the shifted factoris
 CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force (1/d, d the small diameter)
 ROUNDOFF_REACH = 10.0  # a failure within this factor of the forces' round-off is said to be at it
 # Hessian-pattern padding (``contact_margin=None``): near non-bonded pairs enter the pattern with
-# a gap below 0.3 for networks under 1000 disks, below 0.1 from there on.  Mean equilibrium of
-# one 0.6 constriction (nineteenth session, one BLAS thread): N = 512 5.41 / 5.70 ms (0.3 / 0.1),
-# 1024 8.16 / 8.15, 1400 17.2 / 16.3, 2048 26.0 / 23.7, 5000 66.5 / 60.4, 50,000 3.35 / 2.51 s.
-CONTACT_MARGIN_SMALL = 0.3
+# a gap below 0.15 for networks under 1000 disks, below 0.1 from there on.  Mean equilibrium of
+# one 0.6 constriction (nineteenth session, one BLAS thread, NumPy kernels): N = 512 5.41 / 5.70 ms
+# (0.3 / 0.1), 1024 8.16 / 8.15, 1400 17.2 / 16.3, 2048 26.0 / 23.7, 5000 66.5 / 60.4, 50,000
+# 3.35 / 2.51 s.  With the compiled kernels (twenty-seventh session) a new pattern costs more
+# relative to the rest, and at N = 512 the margins 0.1 / 0.15 / 0.2 take 0.978 / 0.962-0.963 /
+# 0.992 of the time of 0.3 (100 constrictions, 5-7 rounds interleaved step by step).
+CONTACT_MARGIN_SMALL = 0.15
 CONTACT_MARGIN_LARGE = 0.1
 CONTACT_MARGIN_FROM = 1000
 
@@ -218,7 +221,7 @@ class NewtonSolver:
         padding is paid in every factorisation (the pattern's explicit zeros fill L),
         a new pattern once (structure, assembly maps, analysis), and the factorisation's
         share of an equilibrium grows with N; None (the default) takes
-        :data:`CONTACT_MARGIN_SMALL` (0.3) below :data:`CONTACT_MARGIN_FROM` (1000)
+        :data:`CONTACT_MARGIN_SMALL` (0.15) below :data:`CONTACT_MARGIN_FROM` (1000)
         disks and :data:`CONTACT_MARGIN_LARGE` (0.1) from there on (the measured
         trade: ``validation/bench_margin.py`` and its CSV; about even at 1000 disks).
     chord : bool
@@ -292,6 +295,7 @@ class NewtonSolver:
         self.max_step = float(max_step)
         self.skin = float(skin)
         self.linear = SPDSolver(backend)
+        kernels.warn_if_missing()
         self._plist = None
         self._pattern = None
         self._assembler = None
@@ -712,6 +716,7 @@ class NewtonSolver:
         stats["factorizations"] = self.linear.n_factor - nfac0
         stats["seconds"] = time.perf_counter() - t0
         stats["backend"] = self.linear.backend
+        stats["kernels"] = kernels.backend()
         return result
 
     def _roundoff_note(self, net: Network, fmax: float, stats: dict) -> str:
