@@ -551,18 +551,19 @@ def _tiled(net, k):
     return Network(pos, diam, build_bonds(pos, diam, box), box)
 
 
-@pytest.mark.parametrize("k, margin", [(1, 0.15), (4, 0.1)])
+@pytest.mark.parametrize("k, margin", [(1, 0.3), (4, 0.1)])
 def test_hessian_pattern_pads_near_pairs_by_the_margin_of_the_size(net64, k, margin):
     """The pattern holds the non-bonded pairs within the size's contact margin, no farther ones:
-    0.15 below 1000 disks, 0.1 from 1000 on (the 4 x 4 tiling has 1024): beyond 1000 disks the
-    padding's fill costs more than the new patterns it saves (``validation/bench_margin.csv``)."""
+    0.3 below 1000 disks, 0.1 from 1000 on (the 4 x 4 tiling has 1024): about even at 1000
+    disks, and beyond it the padding's fill costs more than the new patterns it saves
+    (``validation/bench_margin.csv``)."""
     from agf_net.network import pairs_within
 
     c = constrict(_tiled(net64, k), [0], 0.6)
     s = NewtonSolver()
     assert s.margin_for(c.n) == margin
     assert NewtonSolver(contact_margin=0.2).margin_for(c.n) == 0.2
-    assert (s.margin_for(999), s.margin_for(1000)) == (0.15, 0.1)
+    assert (s.margin_for(999), s.margin_for(1000)) == (0.3, 0.1)
     plist = s._pair_list(c)
     s._hessian(c.pos, c, plist, s._fixed_dofs(c, c.pos, plist))  # the pattern at these positions
     pairs = pairs_within(c.pos, c.box, 2.0)

@@ -138,13 +138,13 @@ INVERSE_ITERATIONS = 2  # refinement of that direction with the shifted factoris
 CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force (1/d, d the small diameter)
 ROUNDOFF_REACH = 10.0  # a failure within this factor of the forces' round-off is said to be at it
 # Hessian-pattern padding (``contact_margin=None``): near non-bonded pairs enter the pattern with
-# a gap below 0.15 for networks under 1000 disks, below 0.1 from there on.  Mean equilibrium of
+# a gap below 0.3 for networks under 1000 disks, below 0.1 from there on.  Mean equilibrium of
 # one 0.6 constriction (nineteenth session, one BLAS thread, NumPy kernels): N = 512 5.41 / 5.70 ms
 # (0.3 / 0.1), 1024 8.16 / 8.15, 1400 17.2 / 16.3, 2048 26.0 / 23.7, 5000 66.5 / 60.4, 50,000
-# 3.35 / 2.51 s.  With the compiled kernels (twenty-seventh session) a new pattern costs more
-# relative to the rest, and at N = 512 the margins 0.1 / 0.15 / 0.2 take 0.978 / 0.962-0.963 /
-# 0.992 of the time of 0.3 (100 constrictions, 5-7 rounds interleaved step by step).
-CONTACT_MARGIN_SMALL = 0.15
+# 3.35 / 2.51 s.  With the compiled kernels (twenty-seventh session), at N = 512, 0.15 instead of
+# 0.3 took 0.96 of the time over 100 constrictions, 1.04 in the default run (median of 5 runs)
+# and 1.2-1.3x longer over the benchmark's first 7 (more new patterns early in a sequence): kept.
+CONTACT_MARGIN_SMALL = 0.3
 CONTACT_MARGIN_LARGE = 0.1
 CONTACT_MARGIN_FROM = 1000
 
@@ -221,7 +221,7 @@ class NewtonSolver:
         padding is paid in every factorisation (the pattern's explicit zeros fill L),
         a new pattern once (structure, assembly maps, analysis), and the factorisation's
         share of an equilibrium grows with N; None (the default) takes
-        :data:`CONTACT_MARGIN_SMALL` (0.15) below :data:`CONTACT_MARGIN_FROM` (1000)
+        :data:`CONTACT_MARGIN_SMALL` (0.3) below :data:`CONTACT_MARGIN_FROM` (1000)
         disks and :data:`CONTACT_MARGIN_LARGE` (0.1) from there on (the measured
         trade: ``validation/bench_margin.py`` and its CSV; about even at 1000 disks).
     chord : bool
