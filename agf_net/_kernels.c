@@ -379,6 +379,22 @@ static inline Py_ssize_t cell_of(double x, double lo, double size, Py_ssize_t nc
     return c < 0 ? 0 : (c >= nc ? nc - 1 : c);
 }
 
+/* The distinct cells among c - 1, c, c + 1 along one axis of nc cells (periodic: modulo nc;
+ * free: those inside), written to out; returns their number. */
+static int neighbour_cells(Py_ssize_t c0, Py_ssize_t nc, int periodic, Py_ssize_t out[3])
+{
+    int k = 0;
+    for (int d = -1; d <= 1; d++) {
+        Py_ssize_t c = c0 + d;
+        if (periodic) c = (c % nc + nc) % nc;
+        else if (c < 0 || c >= nc) continue;
+        int dup = 0;
+        for (int q = 0; q < k; q++) dup |= out[q] == c;
+        if (!dup) out[k++] = c;
+    }
+    return k;
+}
+
 /* pairs_within(pos, (Lx, px, Ly, py), rmax, out) -> count
  *
  * All pairs i < j with minimum-image distance squared <= rmax^2, in lexicographic (i, j) order,
@@ -467,23 +483,7 @@ static PyObject *pairs_within(PyObject *self, PyObject *args)
     for (Py_ssize_t i = 0; i < N; i++) {
         const Py_ssize_t cx = cell[i] / nc[1], cy = cell[i] % nc[1];
         Py_ssize_t nx[3], ny[3];
-        int kx = 0, ky = 0;
-        for (int d = -1; d <= 1; d++) {  /* the distinct neighbour cells along each axis */
-            Py_ssize_t c = cx + d;
-            if (per[0]) c = (c % nc[0] + nc[0]) % nc[0];
-            else if (c < 0 || c >= nc[0]) continue;
-            int dup = 0;
-            for (int q = 0; q < kx; q++) dup |= nx[q] == c;
-            if (!dup) nx[kx++] = c;
-        }
-        for (int d = -1; d <= 1; d++) {
-            Py_ssize_t c = cy + d;
-            if (per[1]) c = (c % nc[1] + nc[1]) % nc[1];
-            else if (c < 0 || c >= nc[1]) continue;
-            int dup = 0;
-            for (int q = 0; q < ky; q++) dup |= ny[q] == c;
-            if (!dup) ny[ky++] = c;
-        }
+        const int kx = neighbour_cells(cx, nc[0], per[0], nx), ky = neighbour_cells(cy, nc[1], per[1], ny);
         Py_ssize_t m = 0;
         for (int a = 0; a < kx; a++)
             for (int b = 0; b < ky; b++) {
