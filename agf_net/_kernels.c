@@ -13,8 +13,11 @@
  *     pattern assembler's CSR matrix (SciPy's csr_matvec: sum = 0; sum += Ax * x).
  * Built with -ffp-contract=off (no fused multiply-adds), like the NumPy loops it mirrors.
  *
- * Only the buffer protocol is used (no NumPy C API): arguments are contiguous buffers whose
- * dtypes and lengths the Python caller guarantees (agf_net/kernels.py checks them once).
+ * Only the buffer protocol is used (no NumPy C API): arguments are C-contiguous buffers whose
+ * dtypes the Python callers (agf_net/kernels.py, mechanics.py, solvers/newton.py) choose.  Every
+ * kernel checks the item sizes and lengths of its buffers (ValueError).  The index arrays it
+ * follows (pairs, the scatter's and the Hessian map's columns, CSC rows) are checked once, where
+ * they are built (agf_net.kernels.check_index): a per-call check cost 6 % of an equilibrium.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -38,6 +41,19 @@ static void release(Bufs *s)
     for (int k = 0; k < s->n; k++) PyBuffer_Release(&s->b[k]);
     s->n = 0;
 }
+
+/* Is buffer k of s an array of count items of itemsize bytes?  Else ValueError (buffers released):
+ * the kernels read and write exactly these extents. */
+static int sized(Bufs *s, int k, Py_ssize_t itemsize, Py_ssize_t count)
+{
+    if (s->b[k].itemsize == itemsize && s->b[k].len == itemsize * count)
+        return 0;
+    PyErr_Format(PyExc_ValueError, "agf_net._kernels: argument buffer %d has %zd bytes in items of %zd, "
+                 "expected %zd items of %zd", k, s->b[k].len, s->b[k].itemsize, count, itemsize);
+    release(s);
+    return -1;
+}
+
 
 /* pair_forces(pos, i, j, bonded, dij, box, scatter_indptr, scatter_indices,
  *             dr, r, on, coef, e_on, forces) -> number of interacting pairs
@@ -73,8 +89,12 @@ static PyObject *pair_forces(PyObject *self, PyObject *args)
         release(&s);
         return NULL;
     }
-    const Py_ssize_t P = s.b[4].len / (Py_ssize_t)sizeof(double);
-    const Py_ssize_t N = s.b[5].len / (Py_ssize_t)sizeof(int32_t) - 1;
+    const Py_ssize_t P = s.b[4].len / 8, N = s.b[5].len / 4 - 1;
+    if (N < 0 || sized(&s, 0, 8, 2 * N) || sized(&s, 1, 8, P) || sized(&s, 2, 8, P) || sized(&s, 3, 1, P)
+        || sized(&s, 4, 8, P) || sized(&s, 5, 4, N + 1) || sized(&s, 6, 4, 2 * P) || sized(&s, 7, 8, 2 * P)
+        || sized(&s, 8, 8, P) || sized(&s, 9, 1, P) || sized(&s, 10, 8, P) || sized(&s, 11, 8, P)
+        || sized(&s, 12, 8, 2 * N))
+        return NULL;
     Py_ssize_t m = 0;
     for (Py_ssize_t p = 0; p < P; p++) {
         const int64_t a = pi[p], b = pj[p];
@@ -144,8 +164,12 @@ static PyObject *hessian_data(PyObject *self, PyObject *args)
         release(&s);
         return NULL;
     }
-    const Py_ssize_t P = s.b[1].len / (Py_ssize_t)sizeof(double);
-    const Py_ssize_t nnz = s.b[9].len / (Py_ssize_t)sizeof(double);
+    const Py_ssize_t P = s.b[1].len / 8, nnz = s.b[9].len / 8, isz = idx64 ? 8 : 4;
+    const Py_ssize_t nm = s.b[7].len / 8;
+    if (sized(&s, 0, 8, 2 * P) || sized(&s, 1, 8, P) || sized(&s, 2, 1, P) || sized(&s, 3, 8, P)
+        || sized(&s, 4, 8, P) || sized(&s, 5, isz, nnz + 1) || sized(&s, 6, isz, nm) || sized(&s, 7, 8, nm)
+        || sized(&s, 8, 8, 4 * P) || sized(&s, 9, 8, nnz))
+        return NULL;
     for (Py_ssize_t p = 0; p < P; p++) {
         const double t = coef[p];
         double a = 0.0;
@@ -179,7 +203,9 @@ static PyObject *hessian_data(PyObject *self, PyObject *args)
             release(&s);
             return NULL;
         }
-        const Py_ssize_t ne = s.b[s.n - 2].len / (Py_ssize_t)sizeof(int64_t);
+        const Py_ssize_t ne = s.b[s.n - 2].len / 8, nx = s.b[s.n - 3].len / 8;
+        if (sized(&s, s.n - 3, 8, nx) || sized(&s, s.n - 2, 8, ne) || sized(&s, s.n - 1, 8, ne))
+            return NULL;
         for (Py_ssize_t k = 0; k < ne; k++) data[dst[k]] += extra[src[k]];
     }
     release(&s);
@@ -204,28 +230,6 @@ static void lower_matvec(const int32_t *ip, const int32_t *ix, const double *a, 
     }
 }
 
-/* sym_matvec(indptr, indices, data, diag, x, y) -> None: y = A x (lower_matvec) */
-static PyObject *sym_matvec(PyObject *self, PyObject *args)
-{
-    PyObject *o[6];
-    if (!PyArg_ParseTuple(args, "OOOOOO", &o[0], &o[1], &o[2], &o[3], &o[4], &o[5]))
-        return NULL;
-    Bufs s = {.n = 0};
-    const int32_t *ip, *ix;
-    const double *a, *d, *x;
-    double *y;
-    if (get(&s, o[0], 0, (void **)&ip) || get(&s, o[1], 0, (void **)&ix) || get(&s, o[2], 0, (void **)&a)
-        || get(&s, o[3], 0, (void **)&d) || get(&s, o[4], 0, (void **)&x) || get(&s, o[5], 1, (void **)&y)) {
-        release(&s);
-        return NULL;
-    }
-    lower_matvec(ip, ix, a, d, x, y, s.b[3].len / (Py_ssize_t)sizeof(double));
-    release(&s);
-    Py_RETURN_NONE;
-}
-
-
-
 /* max_norm2(v) -> float: max_i (v_i0 v_i0 + v_i1 v_i1) of an (N, 2) array, NaN if any is NaN
  * (mechanics.max_norm2's bits); 0-length arrays are the caller's business. */
 static PyObject *max_norm2(PyObject *self, PyObject *arg)
@@ -234,7 +238,12 @@ static PyObject *max_norm2(PyObject *self, PyObject *arg)
     if (PyObject_GetBuffer(arg, &b, PyBUF_C_CONTIGUOUS) < 0)
         return NULL;
     const double *v = (const double *)b.buf;
-    const Py_ssize_t N = b.len / (Py_ssize_t)(2 * sizeof(double));
+    const Py_ssize_t N = b.len / 16;
+    if (b.itemsize != 8 || b.len != 16 * N) {
+        PyBuffer_Release(&b);
+        PyErr_SetString(PyExc_ValueError, "agf_net._kernels: max_norm2 needs an (N, 2) float64 array");
+        return NULL;
+    }
     double m = -INFINITY;
     int nan = 0;
     for (Py_ssize_t i = 0; i < N; i++) {
@@ -259,7 +268,9 @@ static PyObject *half_top_two(PyObject *self, PyObject *args)
         release(&s);
         return NULL;
     }
-    const Py_ssize_t N = s.b[0].len / (Py_ssize_t)(2 * sizeof(double));
+    const Py_ssize_t N = s.b[0].len / 16;
+    if (sized(&s, 0, 8, 2 * N) || sized(&s, 1, 8, 2 * N))
+        return NULL;
     double t1 = -INFINITY, t2 = -INFINITY;  /* largest, second largest */
     int nan = 0;
     for (Py_ssize_t i = 0; i < N; i++) {
@@ -315,7 +326,10 @@ static PyObject *pcg(PyObject *self, PyObject *args)
         release(&s);
         return NULL;
     }
-    const Py_ssize_t n = s.b[3].len / (Py_ssize_t)sizeof(double);
+    const Py_ssize_t n = s.b[3].len / 8, nm = s.b[2].len / 8;
+    if (sized(&s, 0, 4, n + 1) || sized(&s, 1, 4, nm) || sized(&s, 2, 8, nm) || sized(&s, 3, 8, n)
+        || sized(&s, 4, 8, n) || sized(&s, 5, 8, n) || sized(&s, 6, 8, n) || sized(&s, 7, 8, n))
+        return NULL;
     double rn = sqrt(dot(r, r, n)), rn_prev = rn;
     const double tol = eta * rn;
     double rz = 0.0;
@@ -418,8 +432,9 @@ static PyObject *pairs_within(PyObject *self, PyObject *args)
         release(&s);
         return NULL;
     }
-    const Py_ssize_t N = s.b[0].len / (Py_ssize_t)(2 * sizeof(double));
-    const Py_ssize_t cap = s.b[1].len / (Py_ssize_t)(2 * sizeof(int64_t));
+    const Py_ssize_t N = s.b[0].len / 16, cap = s.b[1].len / 16;
+    if (sized(&s, 0, 8, 2 * N) || sized(&s, 1, 8, 2 * cap))
+        return NULL;
     double lo[2], span[2], size[2];
     Py_ssize_t nc[2];
     for (int k = 0; k < 2; k++) {
@@ -524,7 +539,6 @@ static PyMethodDef methods[] = {
     {"half_top_two", half_top_two, METH_VARARGS, "Half the sum of the two largest displacements."},
     {"pair_forces", pair_forces, METH_VARARGS, "Pair geometry, energies and forces (see agf_net/kernels.py)."},
     {"hessian_data", hessian_data, METH_VARARGS, "Stiffness blocks and the Hessian's CSC data (see agf_net/kernels.py)."},
-    {"sym_matvec", sym_matvec, METH_VARARGS, "Product with a symmetric matrix stored as its lower triangle."},
     {NULL, NULL, 0, NULL},
 };
 

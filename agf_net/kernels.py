@@ -14,15 +14,16 @@ states with and without it.
   (:func:`agf_net.mechanics.energy_forces`);
 * :func:`hessian_data` -- the 2x2 stiffness blocks and the Hessian's CSC data through the
   pattern assembler's matrix (:meth:`agf_net.mechanics.PatternAssembler.assemble_at`);
-* :func:`sym_matvec` and ``native.cg_update`` -- the product with the lower-triangle Hessian and
-  the vector updates of the Newton solver's preconditioned CG;
+* ``native.pcg`` -- the Newton solver's preconditioned CG loop, CHOLMOD's triangular solves called
+  back (:meth:`agf_net.solvers.newton.NewtonSolver._pcg_compiled`); ``native.half_top_two`` and
+  ``native.max_norm2`` -- the pair list's displacement bound and ``max_i |F_i|``;
 * :func:`pairs_within` -- the candidate pairs of a pair list by a cell list instead of SciPy's
   k-d tree (the same pairs, in the same order, except for pairs at the range within round-off,
   which do not interact: the range exceeds every contact distance by the skin).
 
 Without the extension (or with ``AGF_NET_KERNELS=numpy`` in the environment) :data:`native`
 is None and agf-net runs the NumPy kernels (:func:`numpy_kernels` does that for a block of code).
-The energy, force, Hessian, matvec and pair-list kernels give the NumPy kernels' bits; the CG loop
+The energy, force, Hessian and pair-list kernels give the NumPy kernels' bits; the CG loop
 (``native.pcg``, :meth:`agf_net.solvers.newton.NewtonSolver._pcg_compiled`) sums its dot products
 in a fixed order of its own instead of BLAS's, so equilibria agree with the NumPy path to
 round-off, not to the bit (``tests/test_kernels.py``).  Measured against the NumPy kernels in the
@@ -73,6 +74,16 @@ def numpy_kernels():
         yield
     finally:
         native = saved
+
+
+def check_index(a, bound: int, what: str) -> None:
+    """Raise ValueError unless every entry of ``a`` lies in ``[0, bound)``.  The compiled kernels
+    follow their index arrays without checking them on every call; the structures that hold them
+    (:class:`~agf_net.mechanics.PairList`, :class:`~agf_net.mechanics.HessianPattern`,
+    :class:`~agf_net.mechanics.PatternAssembler`) call this once, where they build them."""
+    a = np.asarray(a)
+    if a.size and (int(a.min()) < 0 or int(a.max()) >= bound):
+        raise ValueError(f"agf-net internal error: {what} index out of range [0, {bound})")
 
 
 def backend() -> str:
@@ -128,19 +139,6 @@ def hessian_data(dr, r, on, coef, d2e, M, out, extra=None, extra_dst=None, extra
     native.hessian_data(dr, r, on, coef, d2e, M.indptr, M.indices, M.data, K, out,
                         M.indices.dtype == np.int64, extra, extra_dst, extra_src)
     return out
-
-
-def sym_matvec(indptr, indices, data, diag):
-    """``x -> A x`` for the symmetric ``A`` whose lower triangle (sorted CSC, int32) is given:
-    the bits of :func:`agf_net.spkernels.lower_symmetric_matvec` in one call."""
-    n = len(diag)
-    f = native.sym_matvec
-
-    def mv(x):
-        y = np.empty(n)
-        f(indptr, indices, data, diag, x, y)
-        return y
-    return mv
 
 
 def pairs_within(pos, box, rmax: float):

@@ -83,6 +83,8 @@ class PairList:
         self.j = self.pairs[:, 1].copy()
         self.ends = np.concatenate([self.i, self.j])  # bincount index of pair sums onto disks
         self.scatter = _scatter_matrix(self.i, self.j, self.n)
+        if kernels.native is not None:  # the compiled kernels follow these indices unchecked
+            kernels.check_index(self.pairs, self.n, "pair")
         self._dij = None
         self.bonded = np.zeros(len(self.pairs), dtype=bool)
         self.bonded[: len(self.bonds)] = True
@@ -412,6 +414,8 @@ class HessianPattern:
         self.indices = np.empty(self.nnz, dtype=np.int32)
         self.indices[self._diag_dst] = reduced[diag_row]
         self.indices[self._off_dst] = reduced[off_row]
+        if kernels.native is not None:  # the compiled CG loop follows these indices unchecked
+            kernels.check_index(self.indices, self.nred, "Hessian row")
         # disk-pair incidence (N, P); its product with K sums each disk's blocks in pair order
         self._incidence = _incidence(i, j, n, degree)
         self._extra_cols = np.array([0, 3])  # the (0,0) and (1,1) components of D
@@ -510,6 +514,9 @@ class PatternAssembler:
         aa = (ab == 0) | (ab == 3)
         self._extra_dst = np.ascontiguousarray(pattern._diag_dst[aa], dtype=np.int64)
         self._extra_src = np.ascontiguousarray((2 * q + (ab == 3))[aa], dtype=np.int64)
+        if kernels.native is not None:  # the compiled kernels follow these indices unchecked
+            kernels.check_index(self._extra_dst, pattern.nnz, "diagonal slot")
+            kernels.check_index(self._extra_src, pattern.ndof, "diagonal source")
         self.bind(plist)
 
     def bind(self, plist: PairList) -> None:
@@ -535,6 +542,8 @@ class PatternAssembler:
         for c in range(4):
             cols[c::4] = src4 + c
         self._M = RawCSR(vals, cols[self._cols], self._indptr, (self.pattern.nnz, 4 * max(len(keys), 1)))
+        if kernels.native is not None:  # the compiled kernels follow these indices unchecked
+            kernels.check_index(self._M.indices, self._M.shape[1], "Hessian map column")
         self.epoch = plist.epoch
 
     def assemble_at(self, pos, net: Network, plist: PairList,

@@ -11,8 +11,6 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from . import kernels
-
 try:  # SciPy's compiled sparse kernels (private, stable for many releases)
     from scipy.sparse import _sparsetools as _st
     _st.csc_matvec, _st.csr_matvec, _st.csr_matvecs  # noqa: B018
@@ -80,9 +78,6 @@ def lower_symmetric_matvec(H: sp.csc_matrix):
     n = H.shape[0]
     indptr, indices, data = H.indptr, H.indices, H.data
     d = data[indptr[:-1]]  # sorted lower CSC: each column starts at its diagonal
-    if kernels.native is not None and indptr.dtype == np.int32 and indices.dtype == np.int32 \
-            and data.dtype == np.float64 and data.flags.c_contiguous:
-        return kernels.sym_matvec(indptr, indices, data, d)  # the same bits in one compiled call
     if _st is None:  # pragma: no cover
         HT = H.T
         return lambda x: H @ x + HT @ x - d * x

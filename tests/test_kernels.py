@@ -14,7 +14,6 @@ from agf_net.box import Box
 from agf_net.network import Network, constrict
 from agf_net.solvers import newton
 from agf_net.solvers.newton import NewtonSolver
-from agf_net.spkernels import lower_symmetric_matvec
 
 compiled = pytest.mark.skipif(kernels.native is None, reason="agf_net._kernels is not built")
 
@@ -83,7 +82,7 @@ def test_energy_forces_of_a_non_contiguous_or_non_finite_state(monkeypatch):
 @pytest.mark.parametrize("name,net", list(_networks()), ids=[n for n, _ in _networks()])
 def test_hessian_data_is_bit_identical(name, net, monkeypatch):
     """The Newton solver's assembled (pinned, lower, padded) Hessian, with the local shift of
-    dangling disks and tethers on its diagonal, and its product with a vector."""
+    dangling disks and tethers on its diagonal."""
     pos = net.pos + np.random.default_rng(1).normal(0.0, 0.05, net.pos.shape)
 
     def assemble():
@@ -92,13 +91,11 @@ def test_hessian_data_is_bit_identical(name, net, monkeypatch):
         fixed = s._fixed_dofs(net, pos, plist)
         mech.energy_forces(pos, net, plist)
         H, _ = s._hessian(pos, net, plist, fixed)
-        x = np.random.default_rng(2).normal(size=H.shape[0])
-        return H.data.copy(), H.indices.copy(), lower_symmetric_matvec(H)(x), s._assembled_floppy
+        return H.data.copy(), H.indices.copy(), s._assembled_floppy
 
     a, b = _both(assemble, monkeypatch)
     assert a[0].tobytes() == b[0].tobytes() and np.array_equal(a[1], b[1])
-    assert a[2].tobytes() == b[2].tobytes()
-    assert (a[3] is None) == (b[3] is None)
+    assert (a[2] is None) == (b[2] is None)
 
 
 @compiled
@@ -283,3 +280,36 @@ def test_missing_extension_is_said_once():
     env["AGF_NET_KERNELS"] = "numpy"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0 and out.stdout.strip() == "0", out.stderr[-2000:]
+
+
+@compiled
+def test_kernels_refuse_buffers_of_the_wrong_size_or_indices_out_of_range():
+    """The C kernels check the extent of every buffer they read or write (ValueError, not a
+    crash); the index arrays they follow are checked where they are built."""
+    net = random_network(10, seed=12, overlap_frac=0.8)
+    plist = mech.PairList(net)
+    P, N = len(plist.i), net.n
+    dij = mech._contact_distance(net, plist)
+    box = kernels.box_args(net.box)
+    sc = plist.scatter
+
+    def outs(p=P, n=N):
+        return (np.empty((p, 2)), np.empty(p), np.empty(p, bool), np.empty(p), np.empty(p), np.empty((n, 2)))
+
+    args = (net.pos, plist.i, plist.j, plist.bonded, dij, box, sc.indptr, sc.indices)
+    assert kernels.native.pair_forces(*args, *outs()) >= 0
+    with pytest.raises(ValueError, match="argument buffer 0"):
+        kernels.native.pair_forces(net.pos[:-1].copy(), *args[1:], *outs())
+    with pytest.raises(ValueError, match="argument buffer 12"):
+        kernels.native.pair_forces(*args, *outs(n=N - 1))
+    with pytest.raises(ValueError, match="argument buffer 1"):
+        kernels.native.pair_forces(net.pos, plist.i.astype(np.int32), *args[2:], *outs())
+    with pytest.raises(ValueError, match="pair index out of range"):
+        kernels.check_index(np.array([[0, 3], [2, N]]), N, "pair")  # where the structures are built
+    kernels.check_index(np.array([0, N - 1]), N, "pair")
+    with pytest.raises(ValueError):
+        kernels.native.max_norm2(np.zeros(5))
+    with pytest.raises(ValueError):
+        kernels.native.half_top_two(np.zeros((4, 2)), np.zeros((3, 2)))
+    with pytest.raises(ValueError):
+        kernels.native.pairs_within(np.zeros(5), (10.0, 1, 10.0, 0), 1.0, np.empty((4, 2), np.int64))
