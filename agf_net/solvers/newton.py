@@ -163,40 +163,50 @@ def floppy_diagonal(pos, net: Network, plist) -> np.ndarray | None:
     iteration in the worst case) while the Hessian of the rest of the network
     stays unshifted.  Disks with no partner at all get ``FLOPPY_SHIFT``.
     """
-    dr, r, dij, on = mech._geometry(pos, net, plist)
+    on = mech._geometry(pos, net, plist)[3]
     n = net.n
     cache = plist._floppy
     if cache is None:
         # only disks with at most one bond can be dangling; their pairs, once per pair list
         bdeg = np.bincount(plist.bonds.ravel(), minlength=n) if len(plist.bonds) else np.zeros(n, np.int64)
         cand = bdeg <= 1
-        cache = plist._floppy = [cand, np.flatnonzero(cand[plist.i] | cand[plist.j]), None]
-    cand, touch, last = cache
-    if not cand.any():
+        cache = plist._floppy = [bool(cand.any()), cand, np.flatnonzero(cand[plist.i] | cand[plist.j]), None]
+    any_cand, cand, touch, last = cache
+    if not any_cand:
         return None
-    ont = on[touch]
-    key = ont.tobytes()
-    if last is not None and last[0] == key and not net.has_tethers:
-        _, weak, owner, owned = last  # the same contacts as last time: the same dangling disks
-    else:
-        idx = touch[ont]  # every interacting pair of a candidate disk
-        ii, jj = plist.i[idx], plist.j[idx]
-        deg = np.bincount(ii, minlength=n) + np.bincount(jj, minlength=n)
-        weak = cand & (deg <= 1)
-        if net.has_tethers:
-            weak &= net.tether_k == 0
-        # a dangling disk has at most one interacting pair: its owner end(s) and that pair
-        wi, wj = weak[ii], weak[jj]
-        owner = np.concatenate([ii[wi], jj[wj]])
-        owned = np.concatenate([idx[wi], idx[wj]])
-        cache[2] = (key, weak, owner, owned)
-    if not weak.any():
+    key = on[touch].tobytes()
+    if last is None or last[0] != key or net.has_tethers:
+        last = cache[3] = (key,) + _dangling(on, touch, cand, net, plist)
+    _, base, owned, at = last  # the same contacts as last time: the same dangling disks
+    if base is None:
         return None
-    mu = np.where(weak, FLOPPY_SHIFT, 0.0)  # no partner: FLOPPY_SHIFT - 2 * 0
+    out = base.copy()  # FLOPPY_SHIFT on both dofs of every dangling disk (no partner: - 2 * 0)
     if owned.size:
         t = mech._pair_coefficient(pos, net, plist)[owned]  # V'/r of the dangling bonds
-        mu[owner] = FLOPPY_SHIFT - 2.0 * np.minimum(t, 0.0)
-    return np.repeat(mu, 2)
+        out[at] = np.repeat(FLOPPY_SHIFT - 2.0 * np.minimum(t, 0.0), 2)
+    return out
+
+
+def _dangling(on, touch, cand, net: Network, plist):
+    """The dangling disks of :func:`floppy_diagonal` for the interacting mask ``on``: ``(base,
+    owned, at)``, ``base`` the ``(2N,)`` diagonal of ``FLOPPY_SHIFT`` on their dofs (None: none
+    dangles), ``owned`` the pairs of those with a partner and ``at`` both dofs of the owning disk
+    of each (``2 * len(owned)``, in the order of ``np.repeat``)."""
+    n = net.n
+    idx = touch[on[touch]]  # every interacting pair of a candidate disk
+    ii, jj = plist.i[idx], plist.j[idx]
+    deg = np.bincount(ii, minlength=n) + np.bincount(jj, minlength=n)
+    weak = cand & (deg <= 1)
+    if net.has_tethers:
+        weak &= net.tether_k == 0
+    if not weak.any():
+        return None, None, None
+    # a dangling disk has at most one interacting pair: its owner end(s) and that pair
+    wi, wj = weak[ii], weak[jj]
+    owner = np.concatenate([ii[wi], jj[wj]])
+    owned = np.concatenate([idx[wi], idx[wj]])
+    at = np.stack([2 * owner, 2 * owner + 1], axis=1).ravel()
+    return np.repeat(np.where(weak, FLOPPY_SHIFT, 0.0), 2), owned, at
 
 
 class NewtonSolver:
