@@ -59,7 +59,7 @@ def warn_if_missing() -> None:
         return
     _warned = True
     warnings.warn(f"agf-net's compiled kernels are not built ({_MISSING}): running the NumPy kernels, "
-                  "about 1.2-1.3x slower at N = 512; `pip install -e .` with a C compiler and Python's "
+                  "about 1.2-1.4x slower at N = 512; `pip install -e .` with a C compiler and Python's "
                   "headers builds them (AGF_NET_KERNELS=numpy silences this)", stacklevel=3)
 
 
