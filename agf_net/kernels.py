@@ -38,6 +38,7 @@ import warnings
 
 import numpy as np
 
+API = 1  # the calling conventions of agf_net/_kernels.c (its module constant API)
 _ASKED_NUMPY = os.environ.get("AGF_NET_KERNELS", "").strip().lower() == "numpy"
 _MISSING = None  # why the extension could not be imported
 if _ASKED_NUMPY:
@@ -48,6 +49,11 @@ else:
     except ImportError as exc:  # not built (no compiler at install time): the NumPy kernels
         native = None
         _MISSING = str(exc)
+    else:
+        if getattr(native, "API", None) != API:  # a stale build of another version of the C file
+            _MISSING = (f"agf_net._kernels has API {getattr(native, 'API', None)}, this agf-net needs "
+                        f"{API}: a build of another version")
+            native = None
 _warned = False
 
 

@@ -313,3 +313,20 @@ def test_kernels_refuse_buffers_of_the_wrong_size_or_indices_out_of_range():
         kernels.native.half_top_two(np.zeros((4, 2)), np.zeros((3, 2)))
     with pytest.raises(ValueError):
         kernels.native.pairs_within(np.zeros(5), (10.0, 1, 10.0, 0), 1.0, np.empty((4, 2), np.int64))
+
+
+def test_a_stale_build_is_not_used():
+    """An extension built from another version of the C file (another API) is left unused, and
+    said so, as a missing one."""
+    code = ("import sys, types, warnings; m = types.ModuleType('agf_net._kernels'); m.API = 0;"
+            "sys.modules['agf_net._kernels'] = m; warnings.simplefilter('always');"
+            "from agf_net import kernels; assert kernels.native is None;"
+            "from agf_net.solvers.newton import NewtonSolver\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always'); NewtonSolver()\n"
+            "print(sum('another version' in str(x.message) for x in w))")
+    env = {k: v for k, v in os.environ.items() if k != "AGF_NET_KERNELS"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "1", out.stderr[-2000:]
+    if kernels.native is not None:
+        assert kernels.native.API == kernels.API
