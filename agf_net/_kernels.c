@@ -544,9 +544,8 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels", NULL, -1, methods};
 
-/* API: the version of these kernels' calling conventions (bump it with agf_net/kernels.API when
- * they change), which agf_net/kernels.py checks (a
- * stale build of an older agf-net is not used). */
+/* API: the version of these kernels' calling conventions, checked by agf_net/kernels.py (a stale
+ * build of another version is not used); bump it with kernels.API when they change. */
 PyMODINIT_FUNC PyInit__kernels(void)
 {
     PyObject *m = PyModule_Create(&module);
