@@ -1,13 +1,13 @@
-"""Compiled pair kernels (optional): the same bits as the NumPy kernels, without their call overhead.
+"""Compiled kernels (optional): the NumPy kernels' arithmetic without their per-call overhead.
 
 At N = 512 one evaluation of energy and forces is some twenty NumPy calls on arrays of ~2000
 pairs, and the Newton loop makes about six of them and five Hessian assemblies per equilibrium:
 most of that time is NumPy's per-call overhead and the temporaries, not arithmetic.
 ``agf_net/_kernels.c`` (built by ``pip install`` when a C compiler and Python's headers are
 there; ``scripts/install.sh`` installs both) does the same arithmetic in one pass per kernel,
-operation by operation in NumPy's order and without fused multiply-adds, so that the results
-are identical to the last bit (``tests/test_kernels.py``): a run gives the same events and
-states with and without it.
+operation by operation in NumPy's order and without fused multiply-adds, so that the pair
+kernels' results are identical to the last bit (``tests/test_kernels.py``); with the compiled CG
+loop (below) a run has the same events, and states equal to round-off, with and without it.
 
 * :func:`pair_forces` -- pair vectors, distances, the interacting mask, the force coefficients
   ``V'/r``, the energies of the interacting pairs and the forces on the disks
