@@ -263,23 +263,28 @@ def test_cell_list_leaves_non_finite_positions_to_the_kd_tree():
         pairs_within(pos, Box([10.0, 10.0], [True, False]), 1.0)  # as SciPy's k-d tree has it
 
 
+def _warnings_of_a_solver(hide: str, phrase: str, **env_extra) -> str:
+    """In a fresh interpreter, with ``hide`` run first (it replaces the extension), count the
+    warnings containing ``phrase`` of creating two Newton solvers."""
+    code = (f"import sys, types, warnings; {hide};"
+            "from agf_net import kernels; assert kernels.native is None;"
+            "from agf_net.solvers.newton import NewtonSolver\n"
+            "with warnings.catch_warnings(record=True) as w:\n"
+            "    warnings.simplefilter('always'); NewtonSolver(); NewtonSolver()\n"
+            f"print(sum({phrase!r} in str(x.message) for x in w))")
+    env = {k: v for k, v in os.environ.items() if k != "AGF_NET_KERNELS"}
+    env.update(env_extra)
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return out.stdout.strip()
+
+
 def test_missing_extension_is_said_once():
     """Without the extension (hidden in a fresh interpreter), the first Newton solver warns once
     that the NumPy kernels run; asking for them (AGF_NET_KERNELS=numpy) is silent."""
-    code = ("import sys, warnings; sys.modules['agf_net._kernels'] = None;"
-            "warnings.simplefilter('always');"
-            "from agf_net.solvers.newton import NewtonSolver;"
-            "from agf_net import kernels; assert kernels.native is None;"
-            "w = []\n"
-            "with warnings.catch_warnings(record=True) as w:\n"
-            "    warnings.simplefilter('always'); NewtonSolver(); NewtonSolver()\n"
-            "print(sum('compiled kernels are not built' in str(x.message) for x in w))")
-    env = {k: v for k, v in os.environ.items() if k != "AGF_NET_KERNELS"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0 and out.stdout.strip() == "1", out.stderr[-2000:]
-    env["AGF_NET_KERNELS"] = "numpy"
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0 and out.stdout.strip() == "0", out.stderr[-2000:]
+    hide = "sys.modules['agf_net._kernels'] = None"
+    assert _warnings_of_a_solver(hide, "compiled kernels are not built") == "1"
+    assert _warnings_of_a_solver(hide, "compiled kernels are not built", AGF_NET_KERNELS="numpy") == "0"
 
 
 @compiled
@@ -318,15 +323,7 @@ def test_kernels_refuse_buffers_of_the_wrong_size_or_indices_out_of_range():
 def test_a_stale_build_is_not_used():
     """An extension built from another version of the C file (another API) is left unused, and
     said so, as a missing one."""
-    code = ("import sys, types, warnings; m = types.ModuleType('agf_net._kernels'); m.API = 0;"
-            "sys.modules['agf_net._kernels'] = m; warnings.simplefilter('always');"
-            "from agf_net import kernels; assert kernels.native is None;"
-            "from agf_net.solvers.newton import NewtonSolver\n"
-            "with warnings.catch_warnings(record=True) as w:\n"
-            "    warnings.simplefilter('always'); NewtonSolver()\n"
-            "print(sum('another version' in str(x.message) for x in w))")
-    env = {k: v for k, v in os.environ.items() if k != "AGF_NET_KERNELS"}
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0 and out.stdout.strip() == "1", out.stderr[-2000:]
+    hide = "m = types.ModuleType('agf_net._kernels'); m.API = 0; sys.modules['agf_net._kernels'] = m"
+    assert _warnings_of_a_solver(hide, "another version") == "1"
     if kernels.native is not None:
         assert kernels.native.API == kernels.API
