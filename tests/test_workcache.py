@@ -49,6 +49,23 @@ def test_digest_follows_source_and_data_but_not_bytecode(fake_package):
     assert digest() != d2
 
 
+def test_digest_follows_the_c_source_and_the_kernels_in_use(fake_package, monkeypatch):
+    """The compiled kernels' source, which kernels run, and the CPU kernels that NumPy's and
+    SciPy's OpenBLAS chose (another choice makes another packing of the same seed: a cache
+    written under OPENBLAS_CORETYPE=Sandybridge once poisoned the Haswell runs' chart)."""
+    from agf_net import blas, kernels
+
+    d0 = digest()
+    (fake_package / "_kernels.c").write_text("int x;\n")
+    d1 = digest()
+    assert d1 != d0
+    monkeypatch.setattr(kernels, "backend", lambda: "numpy" if kernels.native is not None else "compiled")
+    d2 = digest()
+    assert d2 != d1
+    monkeypatch.setattr(blas, "kernels", lambda: {"numpy": "Sandybridge", "scipy": "Sandybridge"})
+    assert digest() not in (d1, d2)
+
+
 def test_work_path_carries_the_digest(fake_package):
     p = workcache.work_path("relaxed_n512_seed1")
     assert p.parent == workcache.WORK

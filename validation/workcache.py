@@ -28,11 +28,14 @@ PACKAGE = HERE.parent / "agf_net"
 @functools.lru_cache(maxsize=1)
 def code_digest() -> str:
     """First 12 hex digits of the sha256 over the package's ``*.py``, ``*.c`` and ``data/*`` files
-    (relative path and bytes, in sorted order) and the kernels in use (compiled or NumPy: their
-    CG loops differ in the last bits)."""
-    from agf_net import kernels
+    (relative path and bytes, in sorted order), the pair kernels in use (compiled or NumPy: their
+    CG loops differ in the last bits) and the CPU kernels of NumPy's and SciPy's OpenBLAS
+    (``agf_net.blas.kernels()``: another choice, e.g. under ``OPENBLAS_CORETYPE=Sandybridge``,
+    makes another packing of the same seed, which must not be read back as this one's)."""
+    from agf_net import blas, kernels
 
-    h = hashlib.sha256(kernels.backend().encode() + b"\0")
+    tag = f"{kernels.backend()} {sorted(blas.kernels().items())}"
+    h = hashlib.sha256(tag.encode() + b"\0")
     files = sorted(p for p in PACKAGE.rglob("*") if p.is_file()
                    and (p.suffix in (".py", ".c") or p.parent.name == "data") and "__pycache__" not in p.parts)
     for p in files:
