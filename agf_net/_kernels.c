@@ -409,7 +409,7 @@ static int neighbour_cells(Py_ssize_t c0, Py_ssize_t nc, int periodic, Py_ssize_
     return k;
 }
 
-/* pairs_within(pos, (Lx, px, Ly, py), rmax, out) -> count
+/* pairs_within(pos, box, rmax, out) -> count  (box as in pair_forces; the reciprocals unused)
  *
  * All pairs i < j with minimum-image distance squared <= rmax^2, in lexicographic (i, j) order,
  * written to out ((cap, 2) int64) while they fit; returns their number (the caller calls again
@@ -421,9 +421,10 @@ static int neighbour_cells(Py_ssize_t c0, Py_ssize_t nc, int periodic, Py_ssize_
 static PyObject *pairs_within(PyObject *self, PyObject *args)
 {
     PyObject *opos, *oout;
-    double L[2], rmax;
+    double L[2], inv[2], rmax;
     int per[2];
-    if (!PyArg_ParseTuple(args, "O(didi)dO", &opos, &L[0], &per[0], &L[1], &per[1], &rmax, &oout))
+    if (!PyArg_ParseTuple(args, "O(ddiddi)dO", &opos, &L[0], &inv[0], &per[0], &L[1], &inv[1], &per[1],
+                          &rmax, &oout))
         return NULL;
     Bufs s = {.n = 0};
     const double *pos;
@@ -549,7 +550,7 @@ static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels", NULL, -1,
 PyMODINIT_FUNC PyInit__kernels(void)
 {
     PyObject *m = PyModule_Create(&module);
-    if (m && PyModule_AddIntConstant(m, "API", 1) < 0) {
+    if (m && PyModule_AddIntConstant(m, "API", 2) < 0) {
         Py_DECREF(m);
         return NULL;
     }

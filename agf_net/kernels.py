@@ -38,7 +38,7 @@ import warnings
 
 import numpy as np
 
-API = 1  # the calling conventions of agf_net/_kernels.c (its module constant API)
+API = 2  # the calling conventions of agf_net/_kernels.c (its module constant API)
 _ASKED_NUMPY = os.environ.get("AGF_NET_KERNELS", "").strip().lower() == "numpy"
 _MISSING = None  # why the extension could not be imported
 if _ASKED_NUMPY:
@@ -97,6 +97,11 @@ def backend() -> str:
     return "numpy" if native is None else "compiled"
 
 
+def contiguous_f8(a) -> bool:
+    """Is ``a`` a C-contiguous float64 ndarray (what the kernels read without a copy)?"""
+    return isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous
+
+
 def box_args(box) -> tuple:
     """``(Lx, 1/Lx, px, Ly, 1/Ly, py)`` of a :class:`~agf_net.box.Box` for the kernels (the
     reciprocal computed as :meth:`Box.minimum_image` computes it)."""
@@ -152,7 +157,7 @@ def pairs_within(pos, box, rmax: float):
     order, by a cell list; None for positions that are not all finite (the caller's k-d tree
     decides what to do with them).  ``box`` is a :class:`~agf_net.box.Box`."""
     pos = np.ascontiguousarray(pos, dtype=np.float64)
-    geo = (float(box.lengths[0]), int(bool(box.periodic[0])), float(box.lengths[1]), int(bool(box.periodic[1])))
+    geo = box_args(box)
     out = np.empty((8 * len(pos) + 16, 2), dtype=np.int64)
     m = native.pairs_within(pos, geo, float(rmax), out)
     if m < 0:

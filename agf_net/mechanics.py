@@ -99,9 +99,9 @@ class PairList:
         grew = diam is not None and float(diam.max()) > self._max_diam
         if grew:
             self._max_diam = float(diam.max())
-        arr = pos if isinstance(pos, np.ndarray) and pos.dtype == np.float64 and pos.flags.c_contiguous else None
-        if kernels.native is not None and self.n >= 2 and arr is not None and arr.shape == self.ref_pos.shape:
-            m = kernels.native.half_top_two(arr, self.ref_pos)  # the same bits in one pass
+        if kernels.native is not None and self.n >= 2 and kernels.contiguous_f8(pos) \
+                and pos.shape == self.ref_pos.shape:
+            m = kernels.native.half_top_two(pos, self.ref_pos)  # the same bits in one pass
         elif len(disp := pos - self.ref_pos) >= 2:
             sq = np.einsum("ij,ij->i", disp, disp)
             top = np.partition(sq, len(sq) - 2)[-2:]  # the two largest squared displacements
@@ -193,14 +193,19 @@ def _tether_disp(pos, net: Network):
     return net.box.minimum_image(pos - net.tether_anchor)
 
 
+def _tethers(pos, net: Network):
+    """Energy and forces ``(N, 2)`` of the tethers."""
+    u = _tether_disp(pos, net)
+    return 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u))), net.tether_k[:, None] * u
+
+
 def energy(pos, net: Network, plist: PairList) -> float:
     """Total energy (pairs + tethers)."""
     _, r, dij, on = _geometry(pos, net, plist)
     e, _, _ = pairlaw.harmonic(r[on], dij[on])
     total = float(np.sum(e))
     if net.has_tethers:
-        u = _tether_disp(pos, net)
-        total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
+        total += _tethers(pos, net)[0]
     return total
 
 
@@ -221,17 +226,16 @@ def energy_forces(pos, net: Network, plist: PairList):
     forces = csr_matvecs(plist.scatter, coef[:, None] * dr)
     total = float(np.sum(e[on]))
     if net.has_tethers:
-        u = _tether_disp(pos, net)
-        total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
-        forces -= net.tether_k[:, None] * u
+        et, ft = _tethers(pos, net)
+        total += et
+        forces -= ft
     return total, forces
 
 
 def _energy_forces_compiled(pos, net: Network, plist: PairList):
     """:func:`energy_forces` by :func:`agf_net.kernels.pair_forces`, which also fills the
     geometry cache of :func:`_geometry` (and the coefficients of :func:`_pair_coefficient`)."""
-    arr = pos if isinstance(pos, np.ndarray) and pos.dtype == np.float64 and pos.flags.c_contiguous \
-        else np.ascontiguousarray(pos, dtype=np.float64)
+    arr = pos if kernels.contiguous_f8(pos) else np.ascontiguousarray(pos, dtype=np.float64)
     dij = _contact_distance(net, plist)
     if plist._box_args is None:
         plist._box_args = kernels.box_args(net.box)
@@ -240,9 +244,9 @@ def _energy_forces_compiled(pos, net: Network, plist: PairList):
     plist._geom = ((id(pos), id(net.diam), plist.epoch), pos, net.diam, (dr, r, dij, on), {"coef": coef})
     total = float(np.sum(e))
     if net.has_tethers:
-        u = _tether_disp(pos, net)
-        total += 0.5 * float(np.sum(net.tether_k * np.einsum("ij,ij->i", u, u)))
-        forces -= net.tether_k[:, None] * u
+        et, ft = _tethers(pos, net)
+        total += et
+        forces -= ft
     return total, forces
 
 
@@ -254,8 +258,7 @@ def max_force(forces: np.ndarray) -> float:
 def max_norm2(v: np.ndarray) -> float:
     """``max_i |v_i|^2`` of an ``(N, 2)`` array (the same bits as an einsum of the rows, at a
     third of its cost for N ~ 500)."""
-    if kernels.native is not None and v.dtype == np.float64 and v.flags.c_contiguous and v.ndim == 2 \
-            and v.shape[1] == 2 and len(v):
+    if kernels.native is not None and kernels.contiguous_f8(v) and v.ndim == 2 and v.shape[1] == 2 and len(v):
         return kernels.native.max_norm2(v)  # the same bits, one pass
     s = v * v
     return float((s[:, 0] + s[:, 1]).max())

@@ -317,7 +317,7 @@ def test_kernels_refuse_buffers_of_the_wrong_size_or_indices_out_of_range():
     with pytest.raises(ValueError):
         kernels.native.half_top_two(np.zeros((4, 2)), np.zeros((3, 2)))
     with pytest.raises(ValueError):
-        kernels.native.pairs_within(np.zeros(5), (10.0, 1, 10.0, 0), 1.0, np.empty((4, 2), np.int64))
+        kernels.native.pairs_within(np.zeros(5), (10.0, 0.1, 1, 10.0, 0.1, 0), 1.0, np.empty((4, 2), np.int64))
 
 
 def test_a_stale_build_is_not_used():
