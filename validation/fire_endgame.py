@@ -145,11 +145,25 @@ def main(argv=None) -> int:
     ap.add_argument("--perturb", type=float, default=0.0)
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
+    if a.steps < 1 or not (a.dtmax > 0 and a.skin > 0 and a.perturb >= 0):
+        print("fire_endgame: need --steps >= 1, --dtmax > 0, --skin > 0 and --perturb >= 0", file=sys.stderr)
+        return 2
     for f in a.files:
-        if not f.is_file():
-            print(f"fire_endgame: no such file: {f}", file=sys.stderr)
+        try:
+            with np.load(f) as z:
+                pos, L, ftol = np.asarray(z["pos"], dtype=np.float64), float(z["L"]), float(z["ftol"])
+                float(z["energy_per_disk"]), float(z["max_force"])
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            print(f"fire_endgame: {f}: not a bench_packing.py checkpoint ({exc})", file=sys.stderr)
             return 2
-    lib = load_library()
+        if pos.ndim != 2 or pos.shape[1] != 2 or not np.all(np.isfinite(pos)) or not (L > 0 and ftol > 0):
+            print(f"fire_endgame: {f}: positions must be finite (N, 2), L and ftol positive", file=sys.stderr)
+            return 2
+    try:
+        lib = load_library()
+    except (OSError, subprocess.CalledProcessError) as exc:
+        print(f"fire_endgame: cannot build {SOURCE.name} with gcc ({exc})", file=sys.stderr)
+        return 2
     rows = [run_file(lib, f, int(a.steps), a.dtmax, a.skin, a.perturb) for f in a.files]
     if a.out:
         with open(a.out, "w", newline="") as fh:
