@@ -45,12 +45,19 @@ def test_kernel_energy_and_force_agree_with_the_packing_kernel(packing64):
 def test_perturbed_certified_packing_is_found_again(tmp_path, packing64):
     f = _checkpoint(tmp_path, packing64)
     out = tmp_path / "fire.csv"
-    assert fe.main([str(f), "--perturb", "1e-9", "--steps", "2e5", "--out", str(out)]) == 0
+    assert fe.main([str(f), "--perturb", "1e-9", "--steps", "2e5", "--out", str(out), "--save", str(tmp_path)]) == 0
     lines = out.read_text().splitlines()
     assert len(lines) == 2
     row = dict(zip(lines[0].split(","), lines[1].split(",")))
     assert row["reached_ftol"] == "True" and row["certified"] == "True"
     assert float(row["fmax_end"]) <= packing64.ftol
+    # the saved end state is a checkpoint of the same trial, at the FIRE positions
+    z = np.load(tmp_path / "n64_seed7_trial01_fire.npz")
+    assert z["pos"].shape == (64, 2) and float(z["max_force"]) == float(row["fmax_end"])
+    assert float(z["phi"]) == packing64.phi
+    d = pk._Disks(packing64.diam, float(z["L"]))
+    _, F, _ = d.energy_forces(z["pos"])
+    assert float(np.max(np.hypot(F[:, 0], F[:, 1]))) <= packing64.ftol
 
 
 def test_bad_input_exits_2(tmp_path, capsys, packing64):

@@ -107,7 +107,7 @@ def fire(lib, disks, pos, ftol, maxsteps, dt0=0.1, dtmax=1.0, log_every=20000, l
                 break
 
 
-def run_file(lib, path, steps, dtmax, skin, perturb):
+def run_file(lib, path, steps, dtmax, skin, perturb, save=None):
     z = np.load(path)
     pos, L, ftol = np.array(z["pos"], dtype=np.float64), float(z["L"]), float(z["ftol"])
     n = len(pos)
@@ -131,6 +131,11 @@ def run_file(lib, path, steps, dtmax, skin, perturb):
            "fmax_min": fmin, "fmax_end": fm, "e_end": E / n, "reached_ftol": fm <= ftol,
            "certified": bool(stable and fp <= ftol), "polish_iterations": its, "fmax_polished": fp,
            "seconds": round(time.perf_counter() - t, 1)}
+    if save is not None:  # a checkpoint of the end state, for bench_packing.py --resume and this script
+        z = dict(np.load(path))
+        z.update(pos=net.pos, unit=net.pos / L, energy_per_disk=E / n, max_force=fm, kind="unstable",
+                 seconds=row["seconds"])
+        np.savez(Path(save) / (Path(path).stem + "_fire.npz"), **z)
     print(f"  -> max|F| {fm:.3e} after {total} steps (lowest logged {fmin:.3e}); polish: {its} steps, "
           f"max|F| {fp:.3e}, stable {stable}: certified {row['certified']}", flush=True)
     return row
@@ -144,6 +149,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skin", type=float, default=0.1)
     ap.add_argument("--perturb", type=float, default=0.0)
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--save", type=Path, help="directory for the end states (FILE_fire.npz, checkpoint format)")
     a = ap.parse_args(argv)
     if a.steps < 1 or not (a.dtmax > 0 and a.skin > 0 and a.perturb >= 0):
         print("fire_endgame: need --steps >= 1, --dtmax > 0, --skin > 0 and --perturb >= 0", file=sys.stderr)
@@ -164,7 +170,10 @@ def main(argv=None) -> int:
     except (OSError, subprocess.CalledProcessError) as exc:
         print(f"fire_endgame: cannot build {SOURCE.name} with gcc ({exc})", file=sys.stderr)
         return 2
-    rows = [run_file(lib, f, int(a.steps), a.dtmax, a.skin, a.perturb) for f in a.files]
+    if a.save is not None and not a.save.is_dir():
+        print(f"fire_endgame: --save {a.save}: not a directory", file=sys.stderr)
+        return 2
+    rows = [run_file(lib, f, int(a.steps), a.dtmax, a.skin, a.perturb, a.save) for f in a.files]
     if a.out:
         with open(a.out, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=FIELDS)
