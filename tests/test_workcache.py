@@ -62,7 +62,10 @@ def test_digest_follows_the_c_source_and_the_kernels_in_use(fake_package, monkey
     monkeypatch.setattr(kernels, "backend", lambda: "numpy" if kernels.native is not None else "compiled")
     d2 = digest()
     assert d2 != d1
-    monkeypatch.setattr(blas, "kernels", lambda: {"numpy": "Sandybridge", "scipy": "Sandybridge"})
+    # a choice other than this process's own (a run under OPENBLAS_CORETYPE=Sandybridge has
+    # Sandybridge already)
+    other = {k: f"not-{v}" for k, v in blas.kernels().items()} or {"numpy": "Sandybridge"}
+    monkeypatch.setattr(blas, "kernels", lambda: other)
     assert digest() not in (d1, d2)
 
 
