@@ -7,7 +7,7 @@
  * out: [E, max|F|, steps of this call, contacts]. */
 #include <math.h>
 #include <stdint.h>
-/* state: [dt, alpha, npos, nneg, steps_total]; par: [dtmax, dtmin, finc, fdec, alpha0, falpha, ndelay] */
+
 static double forces(int64_t n, const double *x, double *F, const int64_t *I, const int64_t *J,
                      const double *dij, int64_t m, const double *S, double *Eout, int64_t *ncont) {
     double E = 0.0; int64_t nc = 0;

@@ -75,8 +75,9 @@ def serpentine_order(pos, L, cell=4.0):
 
 
 def fire(lib, disks, pos, ftol, maxsteps, dt0=0.1, dtmax=1.0, log_every=20000, log=print):
-    """FIRE from ``pos``; returns ``(pos, E, max|F|, steps, min max|F| seen at the log points)``."""
+    """FIRE from ``pos``; returns ``(pos, E, max|F|, steps, the least max|F| at the ends of the kernel's calls)``."""
     n = disks.n
+    box = Box([disks.L, disks.L], [True, True])
     x = np.ascontiguousarray(pos, dtype=np.float64).copy()
     v, F = np.zeros_like(x), np.zeros_like(x)
     state = np.array([dt0, 0.25, 0, 0, 0], float)
@@ -90,7 +91,8 @@ def fire(lib, disks, pos, ftol, maxsteps, dt0=0.1, dtmax=1.0, log_every=20000, l
         J = np.ascontiguousarray(disks.j, dtype=np.int64)
         dij = np.ascontiguousarray(disks.dij)
         ref = x.copy()
-        S = np.ascontiguousarray(-disks.L * np.rint((x[J] - x[I]) / disks.L))
+        sep = x[J] - x[I]
+        S = np.ascontiguousarray(box.minimum_image(sep) - sep)  # each pair's image shift, fixed until the next build
         while True:
             chunk = min(maxsteps - total, max(1, nextlog - total))
             st = lib.fire_run(n, _ptr(x), _ptr(v), _ptr(F), _ptr(I), _ptr(J), _ptr(dij), len(I), _ptr(S), _ptr(ref),
@@ -108,7 +110,8 @@ def fire(lib, disks, pos, ftol, maxsteps, dt0=0.1, dtmax=1.0, log_every=20000, l
 
 
 def run_file(lib, path, steps, dtmax, skin, perturb, save=None):
-    z = np.load(path)
+    with np.load(path) as f:
+        z = dict(f)
     pos, L, ftol = np.array(z["pos"], dtype=np.float64), float(z["L"]), float(z["ftol"])
     n = len(pos)
     diam = pk.bidisperse_diameters(n)
@@ -132,7 +135,6 @@ def run_file(lib, path, steps, dtmax, skin, perturb, save=None):
            "certified": bool(stable and fp <= ftol), "polish_iterations": its, "fmax_polished": fp,
            "seconds": round(time.perf_counter() - t, 1)}
     if save is not None:  # a checkpoint of the end state, for bench_packing.py --resume and this script
-        z = dict(np.load(path))
         z.update(pos=net.pos, unit=net.pos / L, energy_per_disk=E / n, max_force=fm, kind="unstable",
                  seconds=row["seconds"])
         np.savez(Path(save) / (Path(path).stem + "_fire.npz"), **z)
