@@ -109,9 +109,8 @@ def fire(lib, disks, pos, ftol, maxsteps, dt0=0.1, dtmax=1.0, log_every=20000, l
                 break
 
 
-def run_file(lib, path, steps, dtmax, skin, perturb, save=None):
-    with np.load(path) as f:
-        z = dict(f)
+def run_file(lib, path, z, steps, dtmax, skin, perturb, save=None):
+    """FIRE and the certificate for the checkpoint ``z`` (its arrays, as read from ``path``)."""
     pos, L, ftol = np.array(z["pos"], dtype=np.float64), float(z["L"]), float(z["ftol"])
     n = len(pos)
     diam = pk.bidisperse_diameters(n)
@@ -156,11 +155,13 @@ def main(argv=None) -> int:
     if a.steps < 1 or not (a.dtmax > 0 and a.skin > 0 and a.perturb >= 0):
         print("fire_endgame: need --steps >= 1, --dtmax > 0, --skin > 0 and --perturb >= 0", file=sys.stderr)
         return 2
+    records = {}
     for f in a.files:
         try:
             with np.load(f) as z:
-                pos, L, ftol = np.asarray(z["pos"], dtype=np.float64), float(z["L"]), float(z["ftol"])
-                float(z["energy_per_disk"]), float(z["max_force"])
+                records[f] = z = dict(z)
+            pos, L, ftol = np.asarray(z["pos"], dtype=np.float64), float(z["L"]), float(z["ftol"])
+            float(z["energy_per_disk"]), float(z["max_force"])
         except (OSError, KeyError, ValueError, TypeError) as exc:
             print(f"fire_endgame: {f}: not a bench_packing.py checkpoint ({exc})", file=sys.stderr)
             return 2
@@ -175,7 +176,7 @@ def main(argv=None) -> int:
     if a.save is not None and not a.save.is_dir():
         print(f"fire_endgame: --save {a.save}: not a directory", file=sys.stderr)
         return 2
-    rows = [run_file(lib, f, int(a.steps), a.dtmax, a.skin, a.perturb, a.save) for f in a.files]
+    rows = [run_file(lib, f, records[f], int(a.steps), a.dtmax, a.skin, a.perturb, a.save) for f in a.files]
     if a.out:
         with open(a.out, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=FIELDS)
