@@ -149,8 +149,13 @@ the quench and the minimisers:
   not saddles: no eigenvalue lies below ``-CURVATURE_PER_FORCE * max|F|``
   (``validation/packing_inertia.py``).  The attempts to converge N = 50000, and to do it in
   10 minutes, with their measurements are in ``validation/packing_large_n.md``.
-* A trial that unjams at a packing fraction above the last state's ends the run (repeating
-  the same deterministic trial could not change its outcome).
+* A trial that unjams at a packing fraction above the last state's (a compression of it) shows
+  that the last state's basin unjams; repeating the same deterministic trial could not change
+  that (it used to end the run).  The run starts again, as the legacy path does, from the
+  unjammed positions compressed by ``STAGED_RESTART_DPHI = 0.005`` and minimised as the quench
+  is, then decompresses geometrically from there.  (N = 10,000, seed 3: after the continuations
+  below, trial 11 had crept to E/N = 7.5e-15, unfinished, and its compression unjammed.)  A
+  restart that does not jam ends the run with the state before it.
 * A trial that ends in the window but unfinished (not a certified minimum at ``ftol``) is
   continued at the same ``phi``: up to ``STAGED_CONTINUATIONS = 2`` more rounds of Newton
   (and the polish) from its positions, with no predictor and no L-BFGS, before the run
@@ -159,6 +164,14 @@ the quench and the minimisers:
   Newton steps) was followed by a re-aimed trial 4 that ended as unfinished (2.6e-5, 280 s),
   whereas 10 more Newton steps from trial 3 reach 1e-11 (``validation/packing_window.md``).
   Runs whose in-window trial is certified (N = 5000 at the default window) are unchanged.
+* A decompression that unjams below an unfinished trial (kind "unstable") is followed by a
+  continuation of that trial at its own ``phi`` (counted with the continuations above, so at
+  most ``STAGED_CONTINUATIONS`` rounds), not by a midpoint towards it: such a state is no
+  bracket yet.  At N = 10,000, seed 3, trial 8 ended at E/N = 2.2e-14 with max|F| = 9.5e-7
+  (Newton at its cap); its decompression unjammed, and the 16 midpoints after it, converging on
+  its ``phi``, all unjammed too (1090 s), while a continuation at its ``phi`` goes to E/N =
+  1.12e-14 in 16 s (``validation/packing_large_n.md``).  The rule is reached only after such
+  an unjamming, so runs that never meet one are unchanged.
 """
 from __future__ import annotations
 
@@ -1101,6 +1114,7 @@ def _staged_newton(out, rn, disks, pos, tol, ftol, opts, t0, final):
 
 STAGED_STEP_RATIO = math.sqrt(10.0)  # staged path: largest reduction of phi - phi_J per trial (E/N: 10x)
 STAGED_CONTINUATIONS = 2  # staged path: Newton rounds added at one phi to an unfinished trial in the window
+STAGED_RESTART_DPHI = 0.005  # staged path: compression of an unjammed state to start again from (legacy: dphi)
 
 
 def _continued(record) -> int:
@@ -1161,6 +1175,7 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
     # positions of an in-window trial to go on minimising, and how often that was done at this phi
     # (a resumed trial brings its own count: the run then goes on as it would have)
     cont, continued = None, 0 if start is None else start["continued"]
+    held = None  # the last jammed reference before a restart
     with single_threaded():
         while len(trials) < max_minimizations:
             if start is not None:
@@ -1176,14 +1191,26 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 progress(len(trials), res)
             e = res["energy_per_disk"]
             if res["kind"] == "unjammed":
-                if quench:
+                if quench and held is None:
                     raise InputError("the quench did not jam: raise phi_quench")
+                if quench:
+                    break  # a restart (below) did not jam: the run ends with the state it left
+                cont = None
                 lo = max(lo, phi)
                 if lo >= base["phi"]:
-                    # a *compression* of the last state unjammed: that state (E/N far below the
-                    # window, not certified) is no jammed reference, and the midpoint rule would
-                    # repeat the same deterministic trial until max_minimizations (seen: 29 times)
-                    break
+                    # a *compression* of the last state unjammed: that state is no jammed reference
+                    # (the midpoint rule would repeat the same deterministic trial until
+                    # max_minimizations, seen: 29 times); its basin unjams: start again from the
+                    # unjammed positions, compressed by STAGED_RESTART_DPHI, as from the quench
+                    phi, unit, e_exp, bil, quench = phi + STAGED_RESTART_DPHI, res["unit"], None, None, True
+                    held, base, lo, continued = base, None, 0.0, 0
+                    continue
+                if base["kind"] == "unstable" and base["continued"] < STAGED_CONTINUATIONS:
+                    # the decompression of an unfinished state unjammed: that state is no bracket
+                    # yet (midpoints towards it kept unjamming); go on with Newton at its phi
+                    cont, continued = base["pos"], base["continued"] + 1
+                    phi, e_exp, bil = base["phi"], e_aim, None
+                    continue
                 phi, unit, e_exp = lo + 0.5 * (base["phi"] - lo), base["unit"], e_aim
                 bil = base["contacts"]
                 continue
@@ -1204,4 +1231,4 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
             phi, unit, bil = new, res["unit"], res["contacts"]
     summary = [{k: t[k] for k in _TRIAL_KEYS + ("predictor_iterations", "continued")}
                | {"factorizations": t["stats"]["factorizations"]} for t in trials]
-    return _make_packing(result or base, diam, summary, e_low, e_high, t0, "phi_quench")
+    return _make_packing(result or base or held, diam, summary, e_low, e_high, t0, "phi_quench")

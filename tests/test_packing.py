@@ -260,6 +260,45 @@ def test_staged_unfinished_trial_in_the_window_is_continued_at_its_phi(p_staged,
     assert np.max(np.abs(q.box.minimum_image(q.pos - p_staged.pos))) < 1e-6  # the same minimum
 
 
+def test_staged_unfinished_base_whose_decompression_unjams_is_continued_at_its_phi(monkeypatch):
+    """The trap of N = 10,000 seed 3 (validation/packing_large_n.md): a trial ends unfinished just
+    above the window, the decompression from it unjams, and midpoints towards its phi kept
+    unjamming (16 trials).  Forced here: the last trial above the window is spoiled (made
+    unfinished) and the next one reported unjammed.  The run must then go on with Newton at the
+    spoiled trial's phi from its positions (no predictor, no L-BFGS), and only then decompress,
+    between the unjammed phi and that one."""
+    import agf_net.packing as pk
+
+    real = pk._staged_trial
+    seen = {}
+
+    def staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
+        out = real(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
+        if "spoiled" in seen and "unjammed" not in seen:
+            out["kind"] = "unjammed"
+            seen["unjammed"] = phi
+        elif "spoiled" not in seen and 2e-14 < out["energy_per_disk"] < 1e-13:
+            pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
+            out["stable"] = False
+            pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
+            assert out["kind"] == "unstable" and out["max_force"] > ftol
+            seen["spoiled"] = out
+        return out
+
+    monkeypatch.setattr(pk, "_staged_trial", staged_trial)
+    q = jammed_packing(256, np.random.default_rng(1), method="staged")
+    kinds = [t["kind"] for t in q.trials]
+    k = kinds.index("unjammed")  # 0-based: the forced unjamming; the spoiled trial is k - 1
+    spoiled, cont = q.trials[k - 1], q.trials[k + 1]
+    assert spoiled["phi"] == seen["spoiled"]["phi"] and spoiled["kind"] == "unstable"
+    assert q.trials[k]["phi"] == seen["unjammed"] < spoiled["phi"]
+    assert cont["phi"] == spoiled["phi"] and cont["continued"] == 1
+    assert cont["lbfgs_iterations"] == 0 and cont["predictor_iterations"] == 0 and cont["newton_iterations"] >= 1
+    assert cont["kind"] == "jammed"  # the spoiled state was a minimum all along
+    assert seen["unjammed"] < q.trials[k + 2]["phi"] < spoiled["phi"]  # the bracket from the unjamming holds
+    assert q.converged and 1e-14 <= q.energy_per_disk <= 2e-14
+
+
 def test_staged_resume_from_a_continuation_keeps_its_count(tmp_path, monkeypatch):
     """Resumed from a trial that was itself the last allowed continuation of an unfinished
     in-window trial, the run re-aims as the original did, instead of starting the count of

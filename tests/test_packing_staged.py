@@ -65,10 +65,48 @@ def test_same_seed_same_packing_bit_for_bit(staged):
     assert [t["energy_per_disk"] for t in q.trials] == [t["energy_per_disk"] for t in staged.trials]
 
 
-def test_run_stops_when_a_compression_of_the_last_state_unjams(monkeypatch):
-    """If a trial *above* the last jammed state's phi comes back unjammed, that state is no jammed
-    reference: the run ends there (not converged) instead of repeating the same deterministic
-    trial up to ``max_minimizations``.  The compression and its unjamming are forced here."""
+def test_run_starts_again_when_a_compression_of_the_last_state_unjams(monkeypatch):
+    """If a trial *above* the last jammed state's phi comes back unjammed, that state's basin
+    unjams: the run starts again from the unjammed positions, compressed by STAGED_RESTART_DPHI
+    and minimised as the quench (no predictor), instead of repeating the same deterministic trial
+    up to ``max_minimizations``; then it decompresses to the window as before.  The compression
+    and its unjamming are forced here (the third trial)."""
+    import agf_net.packing as pk
+
+    real_trial, real_next = pk._staged_trial, pk._next_trial
+    seen, calls = [], []
+
+    def next_trial(phi, e, n, virial, e_aim, max_ratio, lo):
+        new, e_exp = real_next(phi, e, n, virial, e_aim, max_ratio, lo)
+        return (phi * (1 + 1e-4), e_exp) if len(seen) == 2 else (new, e_exp)  # 3rd trial: compress
+
+    def trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
+        calls.append({"unit": unit, "quench": quench, "bilateral": bilateral})
+        out = real_trial(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
+        if len(seen) == 2:
+            assert phi > seen[-1]
+            out["kind"] = "unjammed"
+        seen.append(phi)
+        calls[-1]["out"] = out
+        return out
+
+    monkeypatch.setattr(pk, "_next_trial", next_trial)
+    monkeypatch.setattr(pk, "_staged_trial", trial)
+    p = jammed_packing(N, np.random.default_rng(7), method="staged", max_minimizations=30)
+    kinds = [t["kind"] for t in p.trials]
+    assert kinds[2] == "unjammed" and kinds[1] != "unjammed" and p.trials[2]["phi"] > p.trials[1]["phi"]
+    restart = p.trials[3]
+    assert restart["phi"] == p.trials[2]["phi"] + pk.STAGED_RESTART_DPHI
+    assert np.array_equal(calls[3]["unit"], calls[2]["out"]["unit"])  # from the unjammed positions
+    assert calls[3]["quench"] and calls[3]["bilateral"] is None and restart["predictor_iterations"] == 0
+    assert not calls[4]["quench"] and calls[4]["bilateral"] is not None  # then the staged decompression
+    assert p.converged and 1e-14 <= p.energy_per_disk <= 2e-14
+    assert "unjammed" not in kinds[3:]
+
+
+def test_run_ends_when_a_restart_does_not_jam(monkeypatch):
+    """A restart whose compressed state is unjammed (forced here) ends the run, not converged,
+    with the last jammed state before it."""
     import agf_net.packing as pk
 
     real_trial, real_next = pk._staged_trial, pk._next_trial
@@ -76,11 +114,11 @@ def test_run_stops_when_a_compression_of_the_last_state_unjams(monkeypatch):
 
     def next_trial(phi, e, n, virial, e_aim, max_ratio, lo):
         new, e_exp = real_next(phi, e, n, virial, e_aim, max_ratio, lo)
-        return (phi * (1 + 1e-4), e_exp) if len(seen) >= 2 else (new, e_exp)  # 3rd trial: compress
+        return (phi * (1 + 1e-4), e_exp) if len(seen) == 2 else (new, e_exp)
 
     def trial(unit, phi, *args, **kw):
         out = real_trial(unit, phi, *args, **kw)
-        if len(seen) >= 2 and phi > seen[-1]:
+        if len(seen) >= 2:
             out["kind"] = "unjammed"
         seen.append(phi)
         return out
@@ -88,11 +126,8 @@ def test_run_stops_when_a_compression_of_the_last_state_unjams(monkeypatch):
     monkeypatch.setattr(pk, "_next_trial", next_trial)
     monkeypatch.setattr(pk, "_staged_trial", trial)
     p = jammed_packing(N, np.random.default_rng(7), method="staged", max_minimizations=12)
-    kinds = [t["kind"] for t in p.trials]
-    assert len(p.trials) == 3 and kinds[-1] == "unjammed" and kinds[1] != "unjammed"
-    assert p.trials[2]["phi"] > p.trials[1]["phi"]
-    assert not p.converged
-    assert p.phi == p.trials[1]["phi"]  # the packing returned is the last jammed reference
+    assert [t["kind"] for t in p.trials][2:] == ["unjammed", "unjammed"]
+    assert not p.converged and p.phi == p.trials[1]["phi"]
 
 
 def test_two_level_candidate_list_equals_a_direct_tree_query():
