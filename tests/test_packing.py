@@ -231,6 +231,16 @@ def test_auto_is_legacy_below_staged_from(p64):
         jammed_packing(64, np.random.default_rng(11), method="bogus")
 
 
+def _spoil(out, diam, ftol):
+    """Make a staged trial's record unfinished: undo its last Newton work with a displacement of
+    1e-9 and re-evaluate it as not certified (kind "unstable")."""
+    import agf_net.packing as pk
+
+    pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
+    out["stable"] = False
+    pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
+
+
 def test_staged_unfinished_trial_in_the_window_is_continued_at_its_phi(p_staged, monkeypatch):
     """A staged trial that lands in the window unfinished (here: made so, by undoing its last
     Newton work with a small displacement) is minimised further at the same phi -- Newton from
@@ -243,9 +253,7 @@ def test_staged_unfinished_trial_in_the_window_is_continued_at_its_phi(p_staged,
     def staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
         out = real(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
         if resume_pos is None and not spoiled and 1e-14 <= out["energy_per_disk"] <= 2e-14:
-            pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
-            out["stable"] = False
-            pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
+            _spoil(out, diam, ftol)
             assert out["kind"] == "unstable" and out["max_force"] > ftol
             spoiled.append(out)
         return out
@@ -278,9 +286,7 @@ def test_staged_unfinished_base_whose_decompression_unjams_is_continued_at_its_p
             out["kind"] = "unjammed"
             seen["unjammed"] = phi
         elif "spoiled" not in seen and 2e-14 < out["energy_per_disk"] < 1e-13:
-            pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
-            out["stable"] = False
-            pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
+            _spoil(out, diam, ftol)
             assert out["kind"] == "unstable" and out["max_force"] > ftol
             seen["spoiled"] = out
         return out
@@ -315,9 +321,7 @@ def test_staged_resume_from_a_continuation_keeps_its_count(tmp_path, monkeypatch
         out = real(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
         if 1e-14 <= out["energy_per_disk"] <= 2e-14 and first.setdefault("phi", phi) == phi:
             # every trial at the first in-window phi ends unfinished: the fresh one and its continuations
-            pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
-            out["stable"] = False
-            pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
+            _spoil(out, diam, ftol)
         return out
 
     monkeypatch.setattr(pk, "_staged_trial", staged_trial)
