@@ -1208,8 +1208,7 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 if base["kind"] == "unstable" and base["continued"] < STAGED_CONTINUATIONS:
                     # the decompression of an unfinished state unjammed: that state is no bracket
                     # yet (midpoints towards it kept unjamming); go on with Newton at its phi
-                    cont, continued = base["pos"], base["continued"] + 1
-                    phi, e_exp, bil = base["phi"], e_aim, None
+                    cont, continued, phi = base["pos"], base["continued"] + 1, base["phi"]
                     continue
                 phi, unit, e_exp = lo + 0.5 * (base["phi"] - lo), base["unit"], e_aim
                 bil = base["contacts"]

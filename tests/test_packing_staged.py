@@ -65,6 +65,15 @@ def test_same_seed_same_packing_bit_for_bit(staged):
     assert [t["energy_per_disk"] for t in q.trials] == [t["energy_per_disk"] for t in staged.trials]
 
 
+def _compressing_third_trial(real_next, seen):
+    """A ``_next_trial`` that makes the third trial (``len(seen) == 2``) a compression of the
+    second by 1e-4 in phi and leaves every other choice to ``real_next``."""
+    def next_trial(phi, e, n, virial, e_aim, max_ratio, lo):
+        new, e_exp = real_next(phi, e, n, virial, e_aim, max_ratio, lo)
+        return (phi * (1 + 1e-4), e_exp) if len(seen) == 2 else (new, e_exp)
+    return next_trial
+
+
 def test_run_starts_again_when_a_compression_of_the_last_state_unjams(monkeypatch):
     """If a trial *above* the last jammed state's phi comes back unjammed, that state's basin
     unjams: the run starts again from the unjammed positions, compressed by STAGED_RESTART_DPHI
@@ -76,9 +85,7 @@ def test_run_starts_again_when_a_compression_of_the_last_state_unjams(monkeypatc
     real_trial, real_next = pk._staged_trial, pk._next_trial
     seen, calls = [], []
 
-    def next_trial(phi, e, n, virial, e_aim, max_ratio, lo):
-        new, e_exp = real_next(phi, e, n, virial, e_aim, max_ratio, lo)
-        return (phi * (1 + 1e-4), e_exp) if len(seen) == 2 else (new, e_exp)  # 3rd trial: compress
+    next_trial = _compressing_third_trial(real_next, seen)
 
     def trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
         calls.append({"unit": unit, "quench": quench, "bilateral": bilateral})
@@ -112,9 +119,7 @@ def test_run_ends_when_a_restart_does_not_jam(monkeypatch):
     real_trial, real_next = pk._staged_trial, pk._next_trial
     seen = []
 
-    def next_trial(phi, e, n, virial, e_aim, max_ratio, lo):
-        new, e_exp = real_next(phi, e, n, virial, e_aim, max_ratio, lo)
-        return (phi * (1 + 1e-4), e_exp) if len(seen) == 2 else (new, e_exp)
+    next_trial = _compressing_third_trial(real_next, seen)
 
     def trial(unit, phi, *args, **kw):
         out = real_trial(unit, phi, *args, **kw)
