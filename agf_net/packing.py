@@ -375,6 +375,8 @@ _NEWTON_LEGACY = {"floppy_shift": False, "krylov": False, "contact_margin": 0.15
                   "negative_curvature": False}
 
 STAGED_FROM = 5000  # method="auto" uses the large-N path (method="staged") from this many disks on
+LEGACY_MAX_MINIMIZATIONS = 40  # default max_minimizations of the legacy path ...
+STAGED_MAX_MINIMIZATIONS = 60  # ... and of the staged path (its end game at the window takes more trials)
 
 
 def _minimise(unit, phi, diam, ftol, e_hint, opts, compress=False):
@@ -485,7 +487,7 @@ def _observers(progress, observer):
 
 def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: float = 1.1,
                    fraction_small: float = 0.5, phi_start: float = 0.85, dphi: float = 0.005,
-                   e_low: float = 1e-14, e_high: float = 2e-14, max_minimizations: int = 40,
+                   e_low: float = 1e-14, e_high: float = 2e-14, max_minimizations: int | None = None,
                    ftol: float | None = None, progress=None, shift_floor: float = 1e-10,
                    lbfgs_rel: float = 1.0, newton_rel: float = 1e-4, max_ratio: float = 1e4,
                    method: str = "auto", phi_quench: float = 0.87, observer=None,
@@ -509,8 +511,10 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
         Compression step while the first state is not jammed.
     e_low, e_high : float
         Window of the residual energy per disk (units of eps) of the returned packing.
-    max_minimizations : int
-        Largest number of trial packing fractions.
+    max_minimizations : int or None
+        Largest number of trial packing fractions; default ``LEGACY_MAX_MINIMIZATIONS = 40`` on
+        the legacy path and ``STAGED_MAX_MINIMIZATIONS = 60`` on the staged one (at the default
+        window, N = 10,000 and 20,000 runs on record needed up to 47 trials, N = 5000 up to 36).
     ftol : float or None
         Tolerance on ``max_i |F_i|`` of the returned packing; default :func:`default_ftol`.
     progress : callable or None
@@ -584,12 +588,14 @@ def jammed_packing(n: int = 512, rng: np.random.Generator | None = None, ratio: 
                          "diameter), 0 <= fraction_small <= 1")
     if not (1 <= max_ratio < math.inf) or not (ftol is None or 0 < ftol < math.inf):
         raise InputError(f"need 1 <= max_ratio < inf and ftol None or positive, got {max_ratio}, {ftol}")
-    if isinstance(max_minimizations, bool) or int(max_minimizations) != max_minimizations or max_minimizations < 1:
-        raise InputError(f"max_minimizations must be a positive integer, got {max_minimizations!r}")
     if method == "auto":
         method = "staged" if n >= STAGED_FROM else "legacy"
     if method not in ("legacy", "staged"):
         raise InputError(f"method must be 'auto', 'legacy' or 'staged', got {method!r}")
+    if max_minimizations is None:
+        max_minimizations = STAGED_MAX_MINIMIZATIONS if method == "staged" else LEGACY_MAX_MINIMIZATIONS
+    if isinstance(max_minimizations, bool) or int(max_minimizations) != max_minimizations or max_minimizations < 1:
+        raise InputError(f"max_minimizations must be a positive integer, got {max_minimizations!r}")
     t0 = time.perf_counter()
     diam = bidisperse_diameters(n, ratio, fraction_small)
     if method == "staged":

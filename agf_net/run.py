@@ -147,27 +147,28 @@ def check_target(scene: dict, net: Network) -> None:
                           "active disks" + also)
 
 
-CERTIFIED_DEFAULT_WINDOW_UP_TO = 5000  # the largest N certified in tests at E/N ~ 1e-14 (about 80 s)
-LARGE_N_WINDOW = (5e-6, 1e-5)  # certified at N = 50,000 in 6-8 min (validation/packing_window.md)
+CERTIFIED_DEFAULT_WINDOW_UP_TO = 20000  # the largest N certified (validation runs) at E/N ~ 1e-14
+LARGE_N_WINDOW = (5e-6, 1e-5)  # certified at N = 50,000 in 4-6 min (validation/packing_window.md)
 
 
 def advise_large_packing(pk: dict) -> None:
     """Say (``UserWarning``), before it starts, that a packing is beyond what was certified.
 
-    At the default window (``E/N ~ 1e-14``) the staged path was certified up to N = 5000; at
-    N = 50,000 it reached the window after about 80 minutes and was never certified there
-    (``validation/packing_large_n.md``), and the run then goes on with the uncertified
-    packing.  Windows from ``5e-7`` up were certified at N = 50,000 in 6-12 minutes, so
-    nothing is said for them.
+    At the default window (``E/N ~ 1e-14``) the staged path was certified in validation runs
+    up to N = 20,000 (all eight seeds at N = 10,000 in 6-26 min, all seven at 20,000 in
+    23-78 min, within 47 trials); at N = 50,000 it reached the window after about 80 minutes
+    and was never certified there (``validation/packing_large_n.md``), and the run then goes
+    on with the uncertified packing.  Windows from ``5e-7`` up were certified at N = 50,000
+    in 4-12 minutes, so nothing is said for them.
     """
     n, (low, high) = pk["n"], pk["energy_window"]
     if n > CERTIFIED_DEFAULT_WINDOW_UP_TO and low < 5e-7:
-        warnings.warn(f"a packing of {n} disks in the energy window [{low:g}, {high:g}]: certified in tests "
-                      f"up to {CERTIFIED_DEFAULT_WINDOW_UP_TO} disks (about 80 s); at 50,000 the window was "
-                      f"reached after 80 min and never certified (validation/packing_large_n.md). A higher "
+        warnings.warn(f"a packing of {n} disks in the energy window [{low:g}, {high:g}]: certified in validation "
+                      f"runs up to {CERTIFIED_DEFAULT_WINDOW_UP_TO} disks (23-78 min there); at 50,000 the window "
+                      f"was reached after 80 min and never certified (validation/packing_large_n.md). A higher "
                       f"window, e.g. "
                       f"--packing-window {LARGE_N_WINDOW[0]:g},{LARGE_N_WINDOW[1]:g}, is certified at 50,000 "
-                      f"disks in 6-8 min", UserWarning, stacklevel=3)
+                      f"disks in 4-6 min", UserWarning, stacklevel=3)
 
 
 def warn_unconverged_packing(packing) -> None:

@@ -370,6 +370,16 @@ def test_impossible_packing_parameters_are_refused_at_once(kw):
         jammed_packing(16, np.random.default_rng(1), **kw)
 
 
+@pytest.mark.parametrize("method, trials", [("legacy", 40), ("staged", 60)])
+def test_default_trial_budget_depends_on_the_path(method, trials):
+    """``max_minimizations=None`` gives the legacy path 40 trials and the staged path 60 (its end
+    game at the window needs more: N = 10,000 and 20,000 seeds took up to 47).  A window far below
+    round-off (E/N ~ 1e-40; the smallest nonzero E/N of 32 disks is ~1e-33) is never reached,
+    so the run uses its whole budget and says it did not converge."""
+    p = jammed_packing(32, np.random.default_rng(3), method=method, e_low=1e-40, e_high=2e-40)
+    assert len(p.trials) == trials and not p.converged
+
+
 @pytest.mark.parametrize("cutoff", [np.nan, -1.0, 0.0, np.inf])
 def test_build_bonds_refuses_a_meaningless_cutoff(cutoff):
     from agf_net.network import build_bonds

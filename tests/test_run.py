@@ -611,11 +611,12 @@ def test_run_certify_every_end_reaches_the_solver(monkeypatch):
 
 
 def test_a_packing_beyond_the_certified_sizes_is_said_before_it_starts(monkeypatch):
-    """Above 5000 disks at the default window the packing was never certified (N = 50,000: 80 min,
-    not certified): said once before the packing starts, with the window that is certified."""
+    """Above 20,000 disks at the default window the packing was never certified (N = 50,000: 80 min
+    to the window, not certified there): said once before the packing starts, with the window that
+    is certified."""
     import agf_net.run as run_mod
 
-    scene = load_scene(None, {"packing": {"n": 6000}})
+    scene = load_scene(None, {"packing": {"n": 25000}})
     started = []
 
     def stop(*args, **kwargs):
@@ -623,11 +624,11 @@ def test_a_packing_beyond_the_certified_sizes_is_said_before_it_starts(monkeypat
         raise KeyboardInterrupt  # the packing itself is not the point here
 
     monkeypatch.setattr("agf_net.packing.jammed_packing", stop)
-    with pytest.warns(UserWarning, match=r"6000 disks.*--packing-window 5e-06,1e-05") as record:
+    with pytest.warns(UserWarning, match=r"25000 disks.*--packing-window 5e-06,1e-05") as record:
         with pytest.raises(KeyboardInterrupt):
             run_mod.initial_network(scene)
     assert started and len(record) == 1
-    for quiet in ({"n": 5000}, {"n": 50000, "energy_window": [5e-6, 1e-5]}):
+    for quiet in ({"n": 20000}, {"n": 50000, "energy_window": [5e-6, 1e-5]}):
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             run_mod.advise_large_packing(load_scene(None, {"packing": quiet})["packing"])

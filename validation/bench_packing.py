@@ -101,7 +101,7 @@ def trial_number(record, path: Path) -> int | None:
     return int(m.group(1)) if m else None
 
 
-def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int = 40,
+def run_one(n: int, seed: int, quiet: bool = False, method: str = "auto", max_minimizations: int | None = None,
             save: bool = False, checkpoint: Path | None = None, resume=None, first: int = 1,
             window: tuple = (1e-14, 2e-14)) -> dict:
     t0 = time.perf_counter()
@@ -165,8 +165,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quiet", action="store_true", help="no per-trial lines on stderr")
     ap.add_argument("--method", default="auto", choices=["auto", "legacy", "staged"],
                     help="jammed_packing(method=...); auto: staged from N = 5000 on")
-    ap.add_argument("--max-minimizations", type=int, default=40,
-                    help="jammed_packing(max_minimizations=...) (default 40); fewer stops a long run early")
+    ap.add_argument("--max-minimizations", type=int, default=None,
+                    help="jammed_packing(max_minimizations=...) (default: the package's, 40 on the legacy "
+                         "path, 60 on the staged one); fewer stops a long run early")
     ap.add_argument("--save-network", action="store_true",
                     help="write each packing's default-scene network to validation/_work/ (for bench_equilibrium.py)")
     ap.add_argument("--checkpoint", type=Path, default=None, metavar="DIR",
