@@ -69,3 +69,47 @@ def test_bad_file_exits_2(tmp_path, capsys):
     assert pi.main([str(bad), "--out", str(tmp_path / "x.csv")]) == 2
     assert "packing_inertia:" in capsys.readouterr().err
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_negative_modes_match_a_dense_eigensolve(packing64):
+    """The modes of the pushed-in disk's packing: the same eigenvalues below -1e-10 as a dense
+    eigensolve of the same pinned Hessian, lowest first, each with a participation in [1, N]."""
+    p = packing64
+    pos = p.pos.copy()
+    pos[0] = pos[1] + np.array([0.3, 0.0])
+    H, pairs = pi.contact_hessian(pos % p.box.lengths[0], pi.bidisperse_diameters(64), p.box)
+    dense = np.linalg.eigvalsh((H + sp.tril(H, -1).T).toarray())
+    modes = pi.negative_modes(H, pairs, 64)
+    expected = dense[dense < -1e-10]
+    assert len(expected) >= 1 and len(modes) == len(expected)
+    np.testing.assert_allclose([m["eigenvalue"] for m in modes], expected, rtol=1e-8)
+    assert all(1.0 <= m["participation"] <= 64.0 and 0 < m["top_weight"] <= 1.0 for m in modes)
+
+
+def test_a_one_disk_mode_has_participation_one():
+    """Four disks, disk 0 pinned (most contacts); a negative diagonal entry on the reduced dof 2,
+    i.e. disk 2's x: one mode, eigenvalue -2, on disk 2 alone (its 2 contacts)."""
+    pairs = np.array([(0, 1), (0, 2), (0, 3), (1, 2)])
+    H = sp.csc_matrix(np.diag([1.0, 1.0, -2.0, 1.0, 1.0, 1.5]))
+    (mode,) = pi.negative_modes(H, pairs, 4)
+    assert mode["eigenvalue"] == pytest.approx(-2.0, rel=1e-10)
+    assert mode["participation"] == pytest.approx(1.0) and mode["top_weight"] == pytest.approx(1.0)
+    assert mode["top_contacts"] == 2
+
+
+def test_modes_file_lists_the_negative_modes(tmp_path, packing64):
+    from bench_packing import checkpointer
+
+    p = packing64
+    pos = p.pos.copy()
+    pos[0] = pos[1] + np.array([0.3, 0.0])
+    checkpointer(tmp_path, 64, 7)(1, {"unit": (pos % p.box.lengths[0]) / p.box.lengths[0],
+                                      "pos": pos % p.box.lengths[0], "phi": p.phi, "L": p.box.lengths[0],
+                                      "kind": "unstable", "energy_per_disk": 1.0, "max_force": 1.0,
+                                      "ftol": p.ftol, "seconds": 0.0})
+    out, modes = tmp_path / "inertia.csv", tmp_path / "modes.csv"
+    assert pi.main([str(tmp_path / "n64_seed7_trial01.npz"), "--out", str(out), "--modes", str(modes)]) == 0
+    lines = modes.read_text().splitlines()
+    assert lines[0].split(",") == pi.MODE_FIELDS
+    index = int(lines[1].split(",")[4])
+    assert index >= 1 and len(lines) == 1 + index

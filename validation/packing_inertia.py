@@ -16,6 +16,12 @@ eigenvalues of ``H`` below ``-t``.  The thresholds are
 It also reports the contacts, the rattlers (disks left with fewer than 3 contacts by iterated
 pruning) and the backbone's excess contacts ``Z_b - 2 (N_b - 1)`` (0: isostatic).
 
+``--modes FILE`` also writes every eigenvalue below ``-1e-10`` with its mode's shape: the
+participation ratio ``(sum_i w_i)^2 / sum_i w_i^2`` of the disks' weights ``w_i = |v_i|^2`` (1: one
+disk moves; ``N``: all alike), the largest weight and the contacts of the disk that carries it
+(shift-invert Lanczos, SciPy's ``eigsh``, on CHOLMOD's factor of ``H + beta I``, with ``beta`` raised
+until that is positive definite: then every eigenvalue lies above ``-beta``).
+
 Usage::
 
     python validation/bench_packing.py --n 5000 --checkpoint /tmp/ck5k --out /tmp/bp.csv
@@ -87,6 +93,49 @@ def negative_count(H, shift: float) -> int:
     return negative_counts(H, [shift])[0]
 
 
+MODE_FIELDS = ["file", "n", "kind", "max_force", "index", "eigenvalue", "participation", "top_weight",
+               "top_contacts"]
+
+
+def negative_modes(H, pairs: np.ndarray, n: int, below: float = 1e-10) -> list:
+    """The eigenvalues of the pinned contact Hessian ``H`` (lower triangle, from
+    :func:`contact_hessian`) below ``-below``, lowest first, as dicts with ``eigenvalue``,
+    ``participation`` (in disks), ``top_weight`` and ``top_contacts`` (see the module docstring)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as sla
+    from sksparse import cholmod
+
+    k = negative_count(H, below)
+    if k == 0:
+        return []
+    full = (H + sp.tril(H, -1).T).tocsc()
+    factor = cholmod.analyze(full, mode="simplicial")  # LDL^T: its pivots give the inertia
+    beta = 1e-6
+    while True:  # raise beta until H + beta I is positive definite: all eigenvalues above -beta
+        factor.cholesky_inplace(full, beta=beta)
+        if np.all(factor.D() > 0):
+            break
+        beta *= 3.0
+        if beta > 10.0:
+            raise ArithmeticError("H + beta I is not positive definite even at beta = 10")
+    op = sla.LinearOperator(full.shape, matvec=factor, dtype=np.float64)
+    try:
+        vals, vecs = sla.eigsh(full, k=k, sigma=-beta, OPinv=op, which="LM", tol=1e-10)
+    except sla.ArpackNoConvergence:
+        raise ArithmeticError(f"Lanczos did not converge for the {k} negative modes") from None
+    deg = np.bincount(pairs.ravel(), minlength=n)
+    pinned = int(np.argmax(deg))  # the disk pinned_contact_pattern removes
+    modes = []
+    for j in np.argsort(vals):
+        v = np.insert(vecs[:, j], 2 * pinned, [0.0, 0.0]).reshape(n, 2)
+        w = (v ** 2).sum(axis=1)
+        w /= w.sum()
+        top = int(np.argmax(w))
+        modes.append({"eigenvalue": float(vals[j]), "participation": float(1.0 / np.sum(w ** 2)),
+                      "top_weight": float(w[top]), "top_contacts": int(deg[top])})
+    return modes
+
+
 def backbone(pairs: np.ndarray, n: int):
     """``(rattlers, excess)``: disks pruned for fewer than 3 contacts, and ``Z_b - 2 (N_b - 1)``."""
     alive = np.ones(n, dtype=bool)
@@ -101,36 +150,44 @@ def backbone(pairs: np.ndarray, n: int):
     return n - nb, int(keep.sum()) - 2 * (nb - 1) if nb else 0
 
 
-def analyse(path: Path) -> dict:
+def analyse(path: Path, modes: list | None = None) -> dict:
+    """The inertia row of one checkpoint; its negative modes are appended to ``modes`` if given."""
     pos, diam, box, rec = load_state(path)
     H, pairs = contact_hessian(pos, diam, box)
     f = float(rec.get("max_force", np.nan))
     rattlers, excess = backbone(pairs, len(pos))
     below = negative_counts(H, [1e-10, max(f, 1e-300), max(CURVATURE_PER_FORCE * f, 1e-300)])
-    return {"file": path.name, "n": len(pos), "trial": rec.get("trial", ""), "kind": rec.get("kind", ""),
-            "phi": rec.get("phi", ""), "energy_per_disk": rec.get("energy_per_disk", ""), "max_force": f,
-            "ftol": rec.get("ftol", ""), "contacts": len(pairs), "rattlers": rattlers,
-            "backbone_excess": excess, "below_1e-10": below[0], "below_max_force": below[1],
-            "below_10_max_force": below[2]}
+    row = {"file": path.name, "n": len(pos), "trial": rec.get("trial", ""), "kind": rec.get("kind", ""),
+           "phi": rec.get("phi", ""), "energy_per_disk": rec.get("energy_per_disk", ""), "max_force": f,
+           "ftol": rec.get("ftol", ""), "contacts": len(pairs), "rattlers": rattlers,
+           "backbone_excess": excess, "below_1e-10": below[0], "below_max_force": below[1],
+           "below_10_max_force": below[2]}
+    if modes is not None:
+        for m in negative_modes(H, pairs, len(pos)):
+            modes.append({"file": path.name, "n": len(pos), "kind": row["kind"], "max_force": f,
+                          "index": below[0]} | m)
+    return row
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("files", nargs="+", type=Path, help="bench_packing.py --checkpoint files")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "packing_inertia.csv")
+    ap.add_argument("--modes", type=Path, default=None, metavar="FILE",
+                    help="also write the negative modes (eigenvalue, participation, ...) to FILE")
     args = ap.parse_args(argv)
     try:
         import sksparse.cholmod  # noqa: F401
     except ImportError:
         print("packing_inertia: needs scikit-sparse (CHOLMOD) for the LDL^T inertia", file=sys.stderr)
         return 2
-    rows = []
+    rows, modes = [], [] if args.modes is not None else None
     head = f"{'file':32s} {'kind':>9s} {'E/N':>10s} {'max|F|':>9s} {'contacts':>8s} {'ratt':>5s} " \
            f"{'excess':>6s} {'<-1e-10':>7s} {'<-f':>5s} {'<-10f':>5s}"
     print(head)
     for path in args.files:
         try:
-            row = analyse(path)
+            row = analyse(path, modes)
         except (OSError, KeyError, ValueError, ArithmeticError) as exc:
             print(f"packing_inertia: {path}: {exc}", file=sys.stderr)
             return 2
@@ -138,14 +195,21 @@ def main(argv=None) -> int:
         print(f"{row['file']:32s} {row['kind']:>9s} {float(row['energy_per_disk']):10.3e} "
               f"{row['max_force']:9.2e} {row['contacts']:8d} {row['rattlers']:5d} {row['backbone_excess']:6d} "
               f"{row['below_1e-10']:7d} {row['below_max_force']:5d} {row['below_10_max_force']:5d}", flush=True)
-    tmp = args.out.with_name(args.out.name + ".part")
+    write_csv(args.out, FIELDS, rows)
+    if modes is not None:
+        write_csv(args.modes, MODE_FIELDS, modes)
+    return 0
+
+
+def write_csv(path: Path, fields: list, rows: list) -> None:
+    """Write ``rows`` to ``path`` whole or not at all (through ``path.part``)."""
+    tmp = path.with_name(path.name + ".part")
     with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=FIELDS)
+        w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         w.writerows(rows)
-    tmp.replace(args.out)
-    print(f"wrote {args.out}")
-    return 0
+    tmp.replace(path)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
