@@ -1,11 +1,9 @@
 """validation/packing_modes_figure.py: index statistics of inertia tables, the figure, bad input."""
 import csv
-import math
 import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "validation"))
 
@@ -19,25 +17,31 @@ def write(path, fields, rows):
         w.writerows(rows)
 
 
+RUNS = {  # (N, seed): the indices of its in-window states in trial order; 0 last = certified
+    (100, 1): [3, 0], (100, 2): [1, 2, 0], (200, 1): [5, 4, 2, 0], (200, 3): [6, 7],
+}
+
+
 def tables(tmp_path):
-    # N = 100: indices 0, 0, 1, 3 (P0 = 1/2); N = 200: 0, 2, 2, 5 (P0 = 1/4); N = 500: 4, 6 (none)
-    idx = {100: [0, 0, 1, 3], 200: [0, 2, 2, 5], 500: [4, 6]}
-    write(tmp_path / "i.csv", ["file", "n", "below_1e-10"],
-          [{"file": f"s{k}", "n": n, "below_1e-10": i} for n, v in idx.items() for k, i in enumerate(v)])
+    rows = []
+    for (n, seed), idx in RUNS.items():
+        for k, i in enumerate(idx):
+            certified = i == 0 and k == len(idx) - 1
+            rows.append({"file": f"n{n}_seed{seed}_trial{11 + k:02d}.npz", "n": n, "below_1e-10": i,
+                         "kind": "jammed" if certified else "unstable"})
+    write(tmp_path / "i.csv", ["file", "n", "kind", "below_1e-10"], rows)
     write(tmp_path / "m.csv", ["n", "eigenvalue", "participation"],
-          [{"n": n, "eigenvalue": -1e-8 * (k + 1), "participation": 1 + 10 * k} for n in idx for k in range(3)])
-    return idx
+          [{"n": n, "eigenvalue": -1e-8 * (k + 1), "participation": 1 + 10 * k} for n in (100, 200) for k in range(3)])
+    return rows
 
 
-def test_index_statistics_and_the_exponential_fit(tmp_path):
-    idx = tables(tmp_path)
-    got = pm.indices_by_size(pm.read_rows(tmp_path / "i.csv", ("n", "below_1e-10")))
-    assert list(got) == [100, 200, 500] and all(np.array_equal(got[n], sorted(v)) for n, v in idx.items())
-    frac, n0 = pm.zero_fit(got)
-    assert frac == {100: (2, 4), 200: (1, 4), 500: (0, 2)}
-    # P0 = exp(-N / N0) holds exactly here: 1/2 at 100, 1/4 at 200, so N0 = 100 / ln 2
-    assert n0 == pytest.approx(100 / math.log(2), rel=1e-12)
-    assert pm.zero_fit({100: np.array([1, 2])})[1] is None  # no size with index 0: no fit
+def test_indices_and_the_in_window_trials_of_each_run(tmp_path):
+    rows = tables(tmp_path)
+    got = pm.indices_by_size(rows)
+    assert list(got) == [100, 200]
+    np.testing.assert_array_equal(got[100], [0, 0, 1, 2, 3])
+    np.testing.assert_array_equal(got[200], [0, 2, 4, 5, 6, 7])
+    assert pm.in_window_trials(rows) == {100: [(1, 2, True), (2, 3, True)], 200: [(1, 4, True), (3, 2, False)]}
 
 
 def test_figure_is_written_and_bad_input_exits_2(tmp_path, capsys):
@@ -46,12 +50,17 @@ def test_figure_is_written_and_bad_input_exits_2(tmp_path, capsys):
     args = ["--inertia", str(tmp_path / "i.csv"), "--modes", str(tmp_path / "m.csv"), "--out", str(out)]
     assert pm.main(args) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "N0 = 144" in capsys.readouterr().out
+    assert "N = 200: 6 in-window states, 1 of index 0, mean index 4.0; 1 of 2 runs certified after [4]" \
+        in capsys.readouterr().out
     write(tmp_path / "bad.csv", ["n", "eigenvalue"], [{"n": 100, "eigenvalue": -1e-8}])
     out2 = tmp_path / "g.png"
     assert pm.main(["--inertia", str(tmp_path / "i.csv"), "--modes", str(tmp_path / "bad.csv"), "--out", str(out2)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("packing_modes_figure:") and "participation" in err and err.count("\n") == 1
-    assert not out2.exists()
+    write(tmp_path / "badname.csv", ["file", "n", "kind", "below_1e-10"],
+          [{"file": "state.npz", "n": 100, "kind": "jammed", "below_1e-10": 0}])
+    assert pm.main(["--inertia", str(tmp_path / "badname.csv"), "--modes", str(tmp_path / "m.csv"),
+                    "--out", str(out2)]) == 2
+    assert "not a checkpoint name" in capsys.readouterr().err
     assert pm.main(["--inertia", str(tmp_path / "nope.csv"), "--out", str(out2)]) == 2
     assert not out2.exists()

@@ -6,9 +6,9 @@ panels:
 
 (a) the distribution of the index of the in-window states, i.e. the number of eigenvalues below
     -1e-10, per N, as ``P(index >= k)``;
-(b) the fraction of states with index 0 (a certified state has index 0) against N, with the fit
-    ``exp(-N / N0)`` through the sizes where it is nonzero; a size with none is drawn at ``1 / count``
-    as an upper bound;
+(b) per run (N, seed, from the files' names ``n{N}_seed{S}_trial{k}.npz``), its in-window states
+    up to and with the certified one: filled if the run was certified, an open triangle (a lower
+    bound) if it was not; the line joins the medians of the certified runs;
 (c) each mode's participation ratio (disks) against its eigenvalue, per N.
 
 Usage::
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
+import re
 import sys
 from pathlib import Path
 
@@ -50,26 +50,29 @@ def indices_by_size(rows) -> dict:
     return {n: np.sort(np.array(v)) for n, v in sorted(out.items())}
 
 
-def zero_fit(indices: dict):
-    """``(fractions, N0)``: ``{N: (states of index 0, states)}`` and the ``N0`` of the least-squares
-    fit of ``log P0 = -N / N0`` through the sizes with ``P0 > 0`` (None if there are none)."""
-    frac = {n: (int(np.sum(v == 0)), len(v)) for n, v in indices.items()}
-    pts = [(n, math.log(z / t)) for n, (z, t) in frac.items() if z > 0]
-    if not pts or all(y == 0 for _, y in pts):
-        return frac, None
-    n = np.array([p[0] for p in pts], float)
-    y = np.array([p[1] for p in pts])
-    slope = float(np.dot(n, y) / np.dot(n, n))  # through the origin: P0 = 1 at N = 0
-    return frac, -1.0 / slope
+def in_window_trials(rows) -> dict:
+    """``{N: [(seed, in-window states, certified), ...]}`` of an inertia table whose files are named
+    ``n{N}_seed{S}_trial{k}.npz``; a certified run's count includes its certified state."""
+    runs = {}
+    for r in rows:
+        m = re.match(r"n(\d+)_seed(\d+)_trial\d+", Path(r["file"]).name)
+        if m is None:
+            raise ValueError(f"{r['file']}: not a checkpoint name n{{N}}_seed{{S}}_trial{{k}}.npz")
+        key = (int(m.group(1)), int(m.group(2)))
+        count, certified = runs.get(key, (0, False))
+        runs[key] = (count + 1, certified or r["kind"] == "jammed")
+    out = {}
+    for (n, seed), (count, certified) in sorted(runs.items()):
+        out.setdefault(n, []).append((seed, count, certified))
+    return out
 
 
-def plot(indices: dict, modes: list, out: Path) -> float | None:
+def plot(indices: dict, runs: dict, modes: list, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    frac, n0 = zero_fit(indices)
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.3), constrained_layout=True)
     colours = dict(zip(indices, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     ax = axes[0]
@@ -79,15 +82,20 @@ def plot(indices: dict, modes: list, out: Path) -> float | None:
     ax.set(xlabel="index k (eigenvalues below -1e-10)", ylabel="P(index >= k)", title="(a) index of the in-window states")
     ax.legend()
     ax = axes[1]
-    for n, (z, t) in frac.items():
-        if z:
-            ax.plot(n, z / t, "o", color=colours[n], label=f"N = {n:,}: {z} of {t}")
-        else:
-            ax.plot(n, 1.0 / t, "v", color=colours[n], label=f"N = {n:,}: none of {t} (upper bound 1/{t})")
-    if n0 is not None:
-        grid = np.linspace(0, max(indices) * 1.05, 100)
-        ax.plot(grid, np.exp(-grid / n0), "k--", label=f"exp(-N / {n0:.0f})")
-    ax.set(yscale="log", xlabel="N", ylabel="fraction with index 0", title="(b) landings a certificate can pass")
+    medians = []
+    for n, rs in runs.items():
+        done = [c for _, c, ok in rs if ok]
+        ax.plot([n] * len(done), done, "o", color=colours.get(n, "k"), alpha=0.7,
+                label=f"N = {n:,}: {len(done)} of {len(rs)} runs certified")
+        left = [c for _, c, ok in rs if not ok]
+        if left:
+            ax.plot([n] * len(left), left, "^", mfc="none", color=colours.get(n, "k"), ms=9)
+        if done:
+            medians.append((n, float(np.median(done))))
+    if medians:
+        ax.plot(*zip(*medians), "k--", lw=1, label="median of the certified runs")
+    ax.set(yscale="log", xlabel="N", ylabel="in-window states until certified",
+           title="(b) end game per run (open: not certified yet)")
     ax.legend(fontsize=8)
     ax = axes[2]
     for n in indices:
@@ -100,7 +108,6 @@ def plot(indices: dict, modes: list, out: Path) -> float | None:
     ax.legend(fontsize=8)
     fig.savefig(out, dpi=110)
     plt.close(fig)
-    return n0
 
 
 def main(argv=None) -> int:
@@ -110,18 +117,21 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=HERE / "packing_modes_window.png")
     args = ap.parse_args(argv)
     try:
-        indices = indices_by_size(read_rows(args.inertia, ("n", "below_1e-10")))
+        rows = read_rows(args.inertia, ("file", "n", "kind", "below_1e-10"))
+        indices, runs = indices_by_size(rows), in_window_trials(rows)
         modes = read_rows(args.modes, ("n", "eigenvalue", "participation"))
         [(float(m["eigenvalue"]), float(m["participation"])) for m in modes]
     except (OSError, ValueError, KeyError) as exc:
         print(f"packing_modes_figure: {exc}", file=sys.stderr)
         return 2
     tmp = args.out.with_name(args.out.stem + ".part" + args.out.suffix)
-    n0 = plot(indices, modes, tmp)
+    plot(indices, runs, modes, tmp)
     tmp.replace(args.out)
-    for n, (z, t) in zero_fit(indices)[0].items():
-        print(f"N = {n}: {t} states, {z} of index 0, mean index {indices[n].mean():.1f}")
-    print(f"N0 = {n0:.0f}" if n0 else "N0: no size with index 0", f"; wrote {args.out}")
+    for n, v in indices.items():
+        done = sorted(c for _, c, ok in runs[n] if ok)
+        print(f"N = {n}: {len(v)} in-window states, {int(np.sum(v == 0))} of index 0, mean index {v.mean():.1f}; "
+              f"{len(done)} of {len(runs[n])} runs certified after {done} in-window states")
+    print(f"wrote {args.out}")
     return 0
 
 
