@@ -1114,6 +1114,7 @@ def _staged_newton(out, rn, disks, pos, tol, ftol, opts, t0, final):
         net = Network(box.wrap(pos), diam, np.zeros((0, 2), np.int64), box)
         net, E, fm, stable, its = polish(net, ftol, opts["shift_floor"])
         out["polish_iterations"] = its
+        out["positive_definite"] = stable  # the pinned contact Hessian: index 0
         pos = net.pos
         stable = stable and (fm <= tol)
     out["stable"] = stable
@@ -1125,6 +1126,7 @@ def _staged_newton(out, rn, disks, pos, tol, ftol, opts, t0, final):
 STAGED_STEP_RATIO = math.sqrt(10.0)  # staged path: largest reduction of phi - phi_J per trial (E/N: 10x)
 STAGED_CONTINUATIONS = 2  # staged path: Newton rounds added at one phi to an unfinished trial in the window
 STAGED_RESTART_DPHI = 0.005  # staged path: compression of an unjammed state to start again from (legacy: dphi)
+STAGED_CONTINUE_ONLY_PD = False  # experiment: continue an unfinished in-window trial only if its Hessian is PD
 
 
 def _continued(record) -> int:
@@ -1230,7 +1232,8 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 result = res
                 break
             cont = None
-            if e_low <= e <= e_high and continued < STAGED_CONTINUATIONS:
+            if e_low <= e <= e_high and continued < STAGED_CONTINUATIONS and (
+                    not STAGED_CONTINUE_ONLY_PD or res.get("positive_definite", True)):
                 # in the window but not a certified minimum at ftol: go on with Newton at this phi
                 # (a new trial from this unfinished state would start over with L-BFGS)
                 cont, continued = res["pos"], continued + 1

@@ -268,6 +268,37 @@ def test_staged_unfinished_trial_in_the_window_is_continued_at_its_phi(p_staged,
     assert np.max(np.abs(q.box.minimum_image(q.pos - p_staged.pos))) < 1e-6  # the same minimum
 
 
+@pytest.mark.parametrize("only_pd", [False, True])
+def test_staged_unfinished_in_window_trial_with_an_indefinite_hessian(only_pd, monkeypatch):
+    """``STAGED_CONTINUE_ONLY_PD`` (an experiment, off by default): an unfinished in-window trial
+    whose polish found the pinned contact Hessian not positive definite is re-aimed (a new phi,
+    from the predictor) instead of continued at its phi; off, it is continued as before."""
+    import agf_net.packing as pk
+
+    real = pk._staged_trial
+    spoiled = []
+
+    def staged_trial(unit, phi, diam, ftol, e_exp, opts, bilateral=None, quench=False, resume_pos=None):
+        out = real(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
+        if resume_pos is None and not spoiled and 1e-14 <= out["energy_per_disk"] <= 2e-14:
+            assert out["positive_definite"] is True  # the real polish's verdict on this state
+            _spoil(out, diam, ftol)
+            out["positive_definite"] = False
+            spoiled.append(out)
+        return out
+
+    monkeypatch.setattr(pk, "_staged_trial", staged_trial)
+    monkeypatch.setattr(pk, "STAGED_CONTINUE_ONLY_PD", only_pd)
+    q = jammed_packing(256, np.random.default_rng(1), method="staged")
+    assert len(spoiled) == 1 and q.converged
+    k = next(i for i, t in enumerate(q.trials) if t["phi"] == spoiled[0]["phi"])
+    after = q.trials[k + 1]
+    if only_pd:
+        assert after["continued"] == 0 and after["phi"] != spoiled[0]["phi"] and after["predictor_iterations"] > 0
+    else:
+        assert after["continued"] == 1 and after["phi"] == spoiled[0]["phi"] and after["predictor_iterations"] == 0
+
+
 def test_staged_unfinished_base_whose_decompression_unjams_is_continued_at_its_phi(monkeypatch):
     """The trap of N = 10,000 seed 3 (validation/packing_large_n.md): a trial ends unfinished just
     above the window, the decompression from it unjams, and midpoints towards its phi kept
