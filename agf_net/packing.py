@@ -168,6 +168,10 @@ the quench and the minimisers:
   Newton steps) was followed by a re-aimed trial 4 that ended as unfinished (2.6e-5, 280 s),
   whereas 10 more Newton steps from trial 3 reach 1e-11 (``validation/packing_window.md``).
   Runs whose in-window trial is certified (N = 5000 at the default window) are unchanged.
+  An experiment, off by default: ``STAGED_CONTINUE_ONLY_PD = True`` continues only trials whose
+  polish found the pinned contact Hessian positive definite (``positive_definite`` in the trial
+  record) and re-aims the others; it took 30 % fewer in-window trials in eight resumed runs of
+  N = 5000-20,000, but no fewer seconds (``validation/packing_large_n.md``, thirtieth session).
 * A decompression that unjams below an unfinished trial (kind "unstable") is followed by a
   continuation of that trial at its own ``phi`` (counted with the continuations above, so at
   most ``STAGED_CONTINUATIONS`` rounds), not by a midpoint towards it: such a state is no
