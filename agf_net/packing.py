@@ -148,7 +148,7 @@ the quench and the minimisers:
   while the state keeps creeping.  By the Hessian's inertia these states are unconverged,
   not saddles: no eigenvalue lies below ``-CURVATURE_PER_FORCE * max|F|``
   (``validation/packing_inertia.py``).  But the certificate needs none below ``-shift_floor``,
-  and the number of those grows with N (mean 3.7, 5.0, 8.0 and 20.0 over the in-window states
+  and the number of those grows with N (mean 3.7, 5.0, 8.0 and 26 over the in-window states
   of N = 5000, 10,000, 20,000 and 50,000), as does the end game: a median of 2, 4.5 and 13
   in-window trials to a certificate from N = 5000 to 20,000.  The attempts to converge
   N = 50000, and to do it in 10 minutes, with their measurements are in
