@@ -312,9 +312,14 @@ def pinned_contact_pattern(plist: mech.PairList, on: np.ndarray, n: int, lower: 
     translations of the fully periodic packing.  This is the matrix the stability
     certificate of :func:`polish` factorises.
     """
-    deg = np.bincount(plist.pairs[on].ravel(), minlength=n)
-    p = int(np.argmax(deg))
+    p = pinned_disk(plist.pairs[on], n)
     return mech.HessianPattern(plist.i[on], plist.j[on], n, (2 * p, 2 * p + 1), lower=lower)
+
+
+def pinned_disk(pairs: np.ndarray, n: int) -> int:
+    """The disk :func:`pinned_contact_pattern` pins for the contact pairs ``pairs`` ((M, 2)):
+    the one with most contacts (the first of them)."""
+    return int(np.argmax(np.bincount(pairs.ravel(), minlength=n)))
 
 
 def polish(net: Network, ftol: float, shift_floor: float = 1e-10, maxiter: int = 30):

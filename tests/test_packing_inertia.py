@@ -84,6 +84,7 @@ def test_negative_modes_match_a_dense_eigensolve(packing64):
     assert len(expected) >= 1 and len(modes) == len(expected)
     np.testing.assert_allclose([m["eigenvalue"] for m in modes], expected, rtol=1e-8)
     assert all(1.0 <= m["participation"] <= 64.0 and 0 < m["top_weight"] <= 1.0 for m in modes)
+    assert pi.negative_modes(H, pairs, 64) == modes  # a fixed Lanczos start: the same bits every time
 
 
 def test_a_one_disk_mode_has_participation_one():

@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.box import Box  # noqa: E402
 from agf_net.network import Network  # noqa: E402
-from agf_net.packing import bidisperse_diameters, pinned_contact_pattern  # noqa: E402
+from agf_net.packing import bidisperse_diameters, pinned_contact_pattern, pinned_disk  # noqa: E402
 from agf_net.solvers.newton import CURVATURE_PER_FORCE  # noqa: E402
 
 FIELDS = ["file", "n", "trial", "kind", "phi", "energy_per_disk", "max_force", "ftol", "contacts",
@@ -97,15 +97,16 @@ MODE_FIELDS = ["file", "n", "kind", "max_force", "index", "eigenvalue", "partici
                "top_contacts"]
 
 
-def negative_modes(H, pairs: np.ndarray, n: int, below: float = 1e-10) -> list:
+def negative_modes(H, pairs: np.ndarray, n: int, below: float = 1e-10, count: int | None = None) -> list:
     """The eigenvalues of the pinned contact Hessian ``H`` (lower triangle, from
     :func:`contact_hessian`) below ``-below``, lowest first, as dicts with ``eigenvalue``,
-    ``participation`` (in disks), ``top_weight`` and ``top_contacts`` (see the module docstring)."""
+    ``participation`` (in disks), ``top_weight`` and ``top_contacts`` (see the module docstring).
+    ``count``: their number if already known (:func:`negative_count` of ``H`` and ``below``)."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as sla
     from sksparse import cholmod
 
-    k = negative_count(H, below)
+    k = negative_count(H, below) if count is None else int(count)
     if k == 0:
         return []
     full = (H + sp.tril(H, -1).T).tocsc()
@@ -120,11 +121,12 @@ def negative_modes(H, pairs: np.ndarray, n: int, below: float = 1e-10) -> list:
             raise ArithmeticError("H + beta I is not positive definite even at beta = 10")
     op = sla.LinearOperator(full.shape, matvec=factor, dtype=np.float64)
     try:
-        vals, vecs = sla.eigsh(full, k=k, sigma=-beta, OPinv=op, which="LM", tol=1e-10)
+        v0 = np.random.default_rng(0).standard_normal(full.shape[0])  # ARPACK's own start is random
+        vals, vecs = sla.eigsh(full, k=k, sigma=-beta, OPinv=op, which="LM", tol=1e-10, v0=v0)
     except sla.ArpackNoConvergence:
         raise ArithmeticError(f"Lanczos did not converge for the {k} negative modes") from None
     deg = np.bincount(pairs.ravel(), minlength=n)
-    pinned = int(np.argmax(deg))  # the disk pinned_contact_pattern removes
+    pinned = pinned_disk(pairs, n)  # the disk whose two dofs H does not have
     modes = []
     for j in np.argsort(vals):
         v = np.insert(vecs[:, j], 2 * pinned, [0.0, 0.0]).reshape(n, 2)
@@ -163,7 +165,7 @@ def analyse(path: Path, modes: list | None = None) -> dict:
            "backbone_excess": excess, "below_1e-10": below[0], "below_max_force": below[1],
            "below_10_max_force": below[2]}
     if modes is not None:
-        for m in negative_modes(H, pairs, len(pos)):
+        for m in negative_modes(H, pairs, len(pos), count=below[0]):
             modes.append({"file": path.name, "n": len(pos), "kind": row["kind"], "max_force": f,
                           "index": below[0]} | m)
     return row

@@ -120,7 +120,8 @@ def main(argv=None) -> int:
         rows = read_rows(args.inertia, ("file", "n", "kind", "below_1e-10"))
         indices, runs = indices_by_size(rows), in_window_trials(rows)
         modes = read_rows(args.modes, ("n", "eigenvalue", "participation"))
-        [(float(m["eigenvalue"]), float(m["participation"])) for m in modes]
+        for m in modes:  # numbers, or a clear error before anything is drawn
+            float(m["eigenvalue"]), float(m["participation"])
     except (OSError, ValueError, KeyError) as exc:
         print(f"packing_modes_figure: {exc}", file=sys.stderr)
         return 2
