@@ -45,6 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agf_net import mechanics as mech  # noqa: E402
 from agf_net.box import Box  # noqa: E402
+from agf_net.io import atomic_write_all  # noqa: E402
 from agf_net.network import Network  # noqa: E402
 from agf_net.packing import bidisperse_diameters, pinned_contact_pattern, pinned_disk  # noqa: E402
 from agf_net.solvers.newton import CURVATURE_PER_FORCE  # noqa: E402
@@ -197,21 +198,23 @@ def main(argv=None) -> int:
         print(f"{row['file']:32s} {row['kind']:>9s} {float(row['energy_per_disk']):10.3e} "
               f"{row['max_force']:9.2e} {row['contacts']:8d} {row['rattlers']:5d} {row['backbone_excess']:6d} "
               f"{row['below_1e-10']:7d} {row['below_max_force']:5d} {row['below_10_max_force']:5d}", flush=True)
-    write_csv(args.out, FIELDS, rows)
+    outputs = [(args.out, csv_writer(FIELDS, rows), ".csv")]
     if modes is not None:
-        write_csv(args.modes, MODE_FIELDS, modes)
+        outputs.append((args.modes, csv_writer(MODE_FIELDS, modes), ".csv"))
+    atomic_write_all(outputs)  # both tables or neither
+    for path, _, _ in outputs:
+        print(f"wrote {path}")
     return 0
 
 
-def write_csv(path: Path, fields: list, rows: list) -> None:
-    """Write ``rows`` to ``path`` whole or not at all (through ``path.part``)."""
-    tmp = path.with_name(path.name + ".part")
-    with open(tmp, "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
-    tmp.replace(path)
-    print(f"wrote {path}")
+def csv_writer(fields: list, rows: list):
+    """A ``write_fn`` for :func:`agf_net.io.atomic_write_all`: ``rows`` as CSV with ``fields``."""
+    def write(tmp):
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=fields)
+            w.writeheader()
+            w.writerows(rows)
+    return write
 
 
 if __name__ == "__main__":

@@ -28,6 +28,9 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from agf_net.io import atomic_write  # noqa: E402
 
 
 def read_rows(path: Path, needed: tuple) -> list:
@@ -67,7 +70,7 @@ def in_window_trials(rows) -> dict:
     return out
 
 
-def plot(indices: dict, runs: dict, modes: list, out: Path) -> None:
+def plot(indices: dict, runs: dict, modes: list, out: Path, fmt: str = "png") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -106,7 +109,7 @@ def plot(indices: dict, runs: dict, modes: list, out: Path) -> None:
     ax.set(xscale="log", yscale="log", xlabel="-eigenvalue", ylabel="participation ratio (disks)",
            title="(c) shape of the negative modes")
     ax.legend(fontsize=8)
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=110, format=fmt)  # out may be a temporary name
     plt.close(fig)
 
 
@@ -125,9 +128,8 @@ def main(argv=None) -> int:
     except (OSError, ValueError, KeyError) as exc:
         print(f"packing_modes_figure: {exc}", file=sys.stderr)
         return 2
-    tmp = args.out.with_name(args.out.stem + ".part" + args.out.suffix)
-    plot(indices, runs, modes, tmp)
-    tmp.replace(args.out)
+    fmt = args.out.suffix.lstrip(".") or "png"
+    atomic_write(args.out, lambda tmp: plot(indices, runs, modes, Path(tmp), fmt), args.out.suffix)
     for n, v in indices.items():
         done = sorted(c for _, c, ok in runs[n] if ok)
         print(f"N = {n}: {len(v)} in-window states, {int(np.sum(v == 0))} of index 0, mean index {v.mean():.1f}; "
