@@ -168,10 +168,11 @@ the quench and the minimisers:
   Newton steps) was followed by a re-aimed trial 4 that ended as unfinished (2.6e-5, 280 s),
   whereas 10 more Newton steps from trial 3 reach 1e-11 (``validation/packing_window.md``).
   Runs whose in-window trial is certified (N = 5000 at the default window) are unchanged.
-  An experiment, off by default: ``STAGED_CONTINUE_ONLY_PD = True`` continues only trials whose
-  polish found the pinned contact Hessian positive definite (``positive_definite`` in the trial
-  record) and re-aims the others; it took 30 % fewer in-window trials in eight resumed runs of
-  N = 5000-20,000, but no fewer seconds (``validation/packing_large_n.md``, thirtieth session).
+  An experiment, off by default: ``STAGED_REAIM_INDEFINITE = True`` re-aims, instead of
+  continuing, a trial in the end game (``max|F| <= REG_NEAR_FROM ftol``) whose polish found the
+  pinned contact Hessian not positive definite (``positive_definite`` in the trial record);
+  trials farther from their minimum, such as the one above, are continued as without it
+  (``validation/packing_large_n.md``, thirtieth and thirty-first sessions).
 * A decompression that unjams below an unfinished trial (kind "unstable") is followed by a
   continuation of that trial at its own ``phi`` (counted with the continuations above, so at
   most ``STAGED_CONTINUATIONS`` rounds), not by a midpoint towards it: such a state is no
@@ -1135,7 +1136,22 @@ def _staged_newton(out, rn, disks, pos, tol, ftol, opts, t0, final):
 STAGED_STEP_RATIO = math.sqrt(10.0)  # staged path: largest reduction of phi - phi_J per trial (E/N: 10x)
 STAGED_CONTINUATIONS = 2  # staged path: Newton rounds added at one phi to an unfinished trial in the window
 STAGED_RESTART_DPHI = 0.005  # staged path: compression of an unjammed state to start again from (legacy: dphi)
-STAGED_CONTINUE_ONLY_PD = False  # experiment: continue an unfinished in-window trial only if its Hessian is PD
+STAGED_REAIM_INDEFINITE = False  # experiment: re-aim, not continue, an indefinite in-window trial in the end game
+
+
+def _continue_in_window(res, continued) -> bool:
+    """Whether an unfinished in-window trial is continued at its phi (else the run re-aims).
+
+    Up to ``STAGED_CONTINUATIONS`` rounds.  With ``STAGED_REAIM_INDEFINITE``, a trial in the end
+    game (``max|F| <= REG_NEAR_FROM ftol``) whose polish found the pinned contact Hessian not
+    positive definite is re-aimed instead: such states (index >= 1) were followed by a certified
+    trial 4 times in 98 continuations and 10 times in 44 re-aims (``validation/packing_large_n.md``).
+    A trial farther from its minimum is continued whatever its Hessian, as without the flag."""
+    if continued >= STAGED_CONTINUATIONS:
+        return False
+    if not STAGED_REAIM_INDEFINITE or res["max_force"] > REG_NEAR_FROM * res["ftol"]:
+        return True
+    return res.get("positive_definite", True)
 
 
 def _continued(record) -> int:
@@ -1241,8 +1257,7 @@ def _jammed_packing_staged(n, rng, diam, phi_quench, e_low, e_high, max_minimiza
                 result = res
                 break
             cont = None
-            if e_low <= e <= e_high and continued < STAGED_CONTINUATIONS and (
-                    not STAGED_CONTINUE_ONLY_PD or res.get("positive_definite", True)):
+            if e_low <= e <= e_high and _continue_in_window(res, continued):
                 # in the window but not a certified minimum at ftol: go on with Newton at this phi
                 # (a new trial from this unfinished state would start over with L-BFGS)
                 cont, continued = res["pos"], continued + 1

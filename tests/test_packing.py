@@ -231,12 +231,13 @@ def test_auto_is_legacy_below_staged_from(p64):
         jammed_packing(64, np.random.default_rng(11), method="bogus")
 
 
-def _spoil(out, diam, ftol):
+def _spoil(out, diam, ftol, scale=1e-9):
     """Make a staged trial's record unfinished: undo its last Newton work with a displacement of
-    1e-9 and re-evaluate it as not certified (kind "unstable")."""
+    ``scale`` (at N = 256: max|F| / ftol about 860 for 1e-11, 8.5e4 for 1e-9) and re-evaluate it
+    as not certified (kind "unstable")."""
     import agf_net.packing as pk
 
-    pos = out["box"].wrap(out["pos"] + 1e-9 * np.random.default_rng(0).standard_normal(out["pos"].shape))
+    pos = out["box"].wrap(out["pos"] + scale * np.random.default_rng(0).standard_normal(out["pos"].shape))
     out["stable"] = False
     pk._finish_trial(out, pos, diam, out["box"], out["L"], {"e_zero": 0.0}, ftol, time.perf_counter())
 
@@ -268,11 +269,13 @@ def test_staged_unfinished_trial_in_the_window_is_continued_at_its_phi(p_staged,
     assert np.max(np.abs(q.box.minimum_image(q.pos - p_staged.pos))) < 1e-6  # the same minimum
 
 
-@pytest.mark.parametrize("only_pd", [False, True])
-def test_staged_unfinished_in_window_trial_with_an_indefinite_hessian(only_pd, monkeypatch):
-    """``STAGED_CONTINUE_ONLY_PD`` (an experiment, off by default): an unfinished in-window trial
-    whose polish found the pinned contact Hessian not positive definite is re-aimed (a new phi,
-    from the predictor) instead of continued at its phi; off, it is continued as before."""
+@pytest.mark.parametrize("flag, scale, reaimed", [(False, 1e-11, False), (True, 1e-11, True), (True, 1e-9, False)])
+def test_staged_unfinished_in_window_trial_with_an_indefinite_hessian(flag, scale, reaimed, monkeypatch):
+    """``STAGED_REAIM_INDEFINITE`` (an experiment, off by default): an unfinished in-window trial
+    in the end game (``max|F| <= REG_NEAR_FROM ftol``) whose polish found the pinned contact
+    Hessian not positive definite is re-aimed (a new phi, from the predictor) instead of
+    continued at its phi; farther from its minimum (here max|F| = 8.5e4 ftol) it is continued,
+    and so it is with the flag off."""
     import agf_net.packing as pk
 
     real = pk._staged_trial
@@ -282,18 +285,19 @@ def test_staged_unfinished_in_window_trial_with_an_indefinite_hessian(only_pd, m
         out = real(unit, phi, diam, ftol, e_exp, opts, bilateral, quench, resume_pos)
         if resume_pos is None and not spoiled and 1e-14 <= out["energy_per_disk"] <= 2e-14:
             assert out["positive_definite"] is True  # the real polish's verdict on this state
-            _spoil(out, diam, ftol)
+            _spoil(out, diam, ftol, scale)
+            assert (out["max_force"] <= pk.REG_NEAR_FROM * ftol) == (scale < 1e-10)
             out["positive_definite"] = False
             spoiled.append(out)
         return out
 
     monkeypatch.setattr(pk, "_staged_trial", staged_trial)
-    monkeypatch.setattr(pk, "STAGED_CONTINUE_ONLY_PD", only_pd)
+    monkeypatch.setattr(pk, "STAGED_REAIM_INDEFINITE", flag)
     q = jammed_packing(256, np.random.default_rng(1), method="staged")
     assert len(spoiled) == 1 and q.converged
     k = next(i for i, t in enumerate(q.trials) if t["phi"] == spoiled[0]["phi"])
     after = q.trials[k + 1]
-    if only_pd:
+    if reaimed:
         assert after["continued"] == 0 and after["phi"] != spoiled[0]["phi"] and after["predictor_iterations"] > 0
     else:
         assert after["continued"] == 1 and after["phi"] == spoiled[0]["phi"] and after["predictor_iterations"] == 0
