@@ -1145,7 +1145,8 @@ def _continue_in_window(res, continued) -> bool:
     Up to ``STAGED_CONTINUATIONS`` rounds.  With ``STAGED_REAIM_INDEFINITE``, a trial in the end
     game (``max|F| <= REG_NEAR_FROM ftol``) whose polish found the pinned contact Hessian not
     positive definite is re-aimed instead: such states (index >= 1) were followed by a certified
-    trial 4 times in 98 continuations and 10 times in 44 re-aims (``validation/packing_large_n.md``).
+    trial more often after a re-aim than after a continuation (``validation/packing_large_n.md``,
+    thirtieth session).
     A trial farther from its minimum is continued whatever its Hessian, as without the flag."""
     if continued >= STAGED_CONTINUATIONS:
         return False
