@@ -159,7 +159,9 @@ def advise_large_packing(pk: dict) -> None:
     23-78 min, within 47 trials); at N = 50,000 it reached the window after about 80 minutes
     and was never certified there (``validation/packing_large_n.md``), and the run then goes
     on with the uncertified packing.  Windows from ``5e-7`` up were certified at N = 50,000
-    in 4-12 minutes, so nothing is said for them.
+    in 4-12 minutes, so nothing is said for them.  For scale, the authors' own initial packing
+    (6400 disks, ``../shared/data/authors-2021``) sits at ``E/N = 1.9e-6``
+    (``validation/authors2021_jamming.md``).
     """
     n, (low, high) = pk["n"], pk["energy_window"]
     if n > CERTIFIED_DEFAULT_WINDOW_UP_TO and low < 5e-7:
@@ -168,7 +170,8 @@ def advise_large_packing(pk: dict) -> None:
                       f"was reached after 80 min and never certified (validation/packing_large_n.md). A higher "
                       f"window, e.g. "
                       f"--packing-window {LARGE_N_WINDOW[0]:g},{LARGE_N_WINDOW[1]:g}, is certified at 50,000 "
-                      f"disks in 4-6 min", UserWarning, stacklevel=3)
+                      f"disks in 4-6 min (the authors' own 6400-disk packing has E/N = 1.9e-6, 2.5 % of its bonds "
+                      f"off its just-jammed state: validation/authors2021_jamming.md)", UserWarning, stacklevel=3)
 
 
 def warn_unconverged_packing(packing) -> None:

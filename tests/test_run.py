@@ -624,7 +624,7 @@ def test_a_packing_beyond_the_certified_sizes_is_said_before_it_starts(monkeypat
         raise KeyboardInterrupt  # the packing itself is not the point here
 
     monkeypatch.setattr("agf_net.packing.jammed_packing", stop)
-    with pytest.warns(UserWarning, match=r"25000 disks.*--packing-window 5e-06,1e-05") as record:
+    with pytest.warns(UserWarning, match=r"25000 disks.*--packing-window 5e-06,1e-05.*authors' own") as record:
         with pytest.raises(KeyboardInterrupt):
             run_mod.initial_network(scene)
     assert started and len(record) == 1
