@@ -40,7 +40,7 @@ from .errors import InputError
 
 
 def load_sweep(path) -> dict:
-    from .scene import load_scene, merge, read_toml
+    from .scene import default_scene, load_scene, merge, read_toml
 
     data = read_toml(path, "sweep")
     unknown = set(data) - {"sweep", "base", "grid"}
@@ -61,7 +61,7 @@ def load_sweep(path) -> dict:
     here = Path(path).resolve().parent
     if isinstance(base.get("packing"), dict) and isinstance(base["packing"].get("source"), str):
         base["packing"]["source"] = _relative_to(base["packing"]["source"], here)
-    load_scene(overrides=base)  # validate early
+    base_scene = merge(default_scene(), base)  # keys and types now; the rest per combination below
     grid = data.get("grid", {})
     axes = []
     for key, values in grid.items():
@@ -80,12 +80,13 @@ def load_sweep(path) -> dict:
         raise InputError(f"the grid has {size} combinations, more than {MAX_RUNS}: split the sweep")
     runs, seen = [], set()
     for combo in itertools.product(*[v for _, v in axes]) if axes else [()]:
-        over = copy.deepcopy(base)
-        params = {}
+        over, params = base_scene, {}
         for (key, _), value in zip(axes, combo):
             sec, k = key.split(".")
-            over = merge(load_scene(overrides=over), {sec: {k: value}})
+            over = merge(over, {sec: {k: value}})
             params[key] = value
+        # validated as a whole: a [base] value checked alone against the defaults could be
+        # refused although every combination is valid (packing.n = 64 with a grid of run.n_target)
         scene = load_scene(overrides=over)
         rid = run_id(scene)
         if rid not in seen:  # a value listed twice on an axis is one run, not two

@@ -135,6 +135,23 @@ def test_grid_values_listed_twice_are_one_run(tmp_path):
     assert len(spec["runs"]) == 2 and len({r["id"] for r in spec["runs"]}) == 2
 
 
+@pytest.mark.parametrize("base, grid", [
+    ("packing = { n = 64 }", '"run.n_target" = [3, 5]'),      # the default n_target 100 > 64 disks
+    ("run = { n_target = 3 }", '"packing.n" = [64, 128]'),
+    ("", '"packing.n" = [64]\n"run.n_target" = [3, 5]'),       # an intermediate merge would be 100 > 64
+])
+def test_base_and_grid_are_validated_together(tmp_path, base, grid):
+    """A [base] value is checked with each combination, not alone against the defaults (a helper
+    found ``packing.n = 64`` in [base] refused for the default ``run.n_target`` = 100, which every
+    combination of the grid replaces)."""
+    p = tmp_path / "s.toml"
+    p.write_text(f"[base]\n{base}\n[grid]\n{grid}\n")
+    spec = load_sweep(p)
+    assert len(spec["runs"]) == 2
+    for r in spec["runs"]:
+        assert r["scene"]["run"]["n_target"] <= r["scene"]["packing"]["n"]
+
+
 def test_targets_beyond_the_active_disks_are_refused_before_any_run(tmp_path, capsys):
     """As ``agf-net run`` refuses them, whatever the grid order: no run is done or kept."""
     for grid in ("[3, 40]", "[40, 3]"):
