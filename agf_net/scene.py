@@ -281,6 +281,17 @@ def load_scene(path=None, overrides: dict | None = None) -> dict:
     return validate(scene)
 
 
+_TOML_ESCAPES = {"\\": "\\\\", '"': '\\"', "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
+
+
+def _toml_char(c: str) -> str:
+    """``c`` as it may stand in a TOML basic string: control characters escaped (a raw tab or
+    newline in ``packing.source`` made the written scene.toml unreadable)."""
+    if c in _TOML_ESCAPES:
+        return _TOML_ESCAPES[c]
+    return c if c.isprintable() else f"\\u{ord(c):04x}" if ord(c) < 0x10000 else f"\\U{ord(c):08x}"
+
+
 def _toml_value(v) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -291,7 +302,7 @@ def _toml_value(v) -> str:
             return "nan"
         return repr(v)
     if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        return '"' + "".join(_toml_char(c) for c in v) + '"'
     if isinstance(v, list):
         return "[" + ", ".join(_toml_value(x) for x in v) + "]"
     raise TypeError(type(v))

@@ -370,6 +370,25 @@ def test_resolved_scene_reruns_identically(small_run, tmp_path):
     assert (out / "events.csv").read_text() == (small_run / "events.csv").read_text()
 
 
+def test_resolved_scene_with_control_characters_in_the_source_reruns(small_run, tmp_path):
+    """A packing source whose name has a tab and a newline is written to scene.toml escaped, so the
+    run can be repeated from it (a helper found the raw characters making it invalid TOML)."""
+    import tomllib
+    import shutil
+
+    name = "a\tb\nc \u00e9.npz"
+    shutil.copy(small_run / "snapshots" / "n000.npz", tmp_path / name)
+    scene = tmp_path / "s.toml"
+    scene.write_text('[packing]\nsource = "a\\tb\\nc \u00e9.npz"\n[run]\nn_target = 3\n', encoding="utf-8")
+    first, again = tmp_path / "first", tmp_path / "again"
+    assert main(["run", str(scene), "--out", str(first), "--quiet", "--no-figures", "--no-trajectory"]) == 0
+    written = (first / "scene.toml").read_text(encoding="utf-8")
+    assert tomllib.loads(written)["packing"]["source"] == str(tmp_path / name)
+    assert main(["run", str(first / "scene.toml"), "--out", str(again), "--quiet", "--no-figures",
+                 "--no-trajectory"]) == 0
+    assert (again / "events.csv").read_text() == (first / "events.csv").read_text()
+
+
 def test_fallback_is_used_recorded_and_exact(net64):
     """Newton limited to one iteration fails; the run falls back, records it, and stays exact."""
     from dataclasses import replace
