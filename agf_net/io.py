@@ -66,6 +66,9 @@ def read_arrays(path, keys=KEYS) -> dict:
             except (OSError, zipfile.BadZipFile, EOFError, zlib.error) as exc:
                 raise InputError(f"{path}: not a readable .npz file ({exc.__class__.__name__} "
                                  f"reading '{key}')") from None
+            except MemoryError:  # a header claiming a shape far beyond the file's data
+                raise InputError(f"{path}: key '{key}' declares an array too large to allocate "
+                                 f"(a corrupt header?)") from None
     return arrays
 
 

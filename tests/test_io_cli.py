@@ -135,6 +135,29 @@ def test_object_array_named_and_unknown_keys_ignored(tmp_path, capsys, net64):
     assert not (tmp_path / "o.npz").exists()
 
 
+@pytest.mark.parametrize("rows, word", [(10**12, "too large"), (10**8, "unreadable")])
+def test_a_header_claiming_a_huge_array_is_exit_2(tmp_path, capsys, net64, rows, word):
+    """An array header that declares far more data than the file holds: one line, exit 2, no output
+    (a helper's corrupted file made NumPy raise MemoryError and the CLI print a traceback)."""
+    import io as _io
+    import zipfile
+
+    path, n = tmp_path / "huge.npz", net64.n
+    with zipfile.ZipFile(path, "w") as z:
+        for key, value in good_arrays(net64).items():
+            b = _io.BytesIO()
+            np.lib.format.write_array(b, np.asarray(value))
+            raw = b.getvalue()
+            if key == "pos":
+                assert f"({n}, 2)".encode() in raw
+                raw = raw.replace(f"({n}, 2)".encode(), f"({rows}, 2)".encode())
+            z.writestr(key + ".npy", raw)
+    for cmd in (["relax", path, "--out", tmp_path / "o.npz"], ["check", path]):
+        code, _, err = run_cli(cmd, capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and word in err and "'pos'" in err, err
+    assert not (tmp_path / "o.npz").exists()
+
+
 def test_positions_far_outside_the_box_are_wrapped(tmp_path, capsys, net64):
     """Any finite x is accepted: an equilibrium shifted by 100 Lx in x is one (relax: at most one
     iteration, max|F| <= 1e-12 as for the wrapped file), not a 'non-convergence' from the ~1e-13
