@@ -648,7 +648,8 @@ def wrapped_max_force(net: Network, max_force_now: float, ftol: float) -> float 
     ``4 eps max|x| / d_min^2`` exceeds ``ftol`` are the wrapped forces evaluated (at factor
     0.6: end points within ~1e-13 of ftol).
     """
-    bound = 4.0 * EPS * float(np.max(np.abs(net.pos))) / float(np.min(net.diam)) ** 2
+    with np.errstate(divide="ignore", over="ignore"):  # a tiny disk: an infinite bound, forces evaluated
+        bound = 4.0 * EPS * np.max(np.abs(net.pos)) / np.min(net.diam) ** 2
     if max_force_now + bound <= ftol:
         return None
     wrapped = net.box.wrap(net.pos)

@@ -144,6 +144,7 @@ def _fail(msg: str):
     raise InputError(msg)
 
 
+MAX_FREE_COORDINATE = 1e150  # |pos| along a free (non-periodic) direction: squares stay finite
 REAL_KINDS = "iuf"  # the dtype kinds of real numbers: signed and unsigned integers, floats
 
 
@@ -186,6 +187,11 @@ def validate(net: Network) -> None:
         _fail(f"diam must have shape ({n},), got {diam.shape}")
     if not np.all(np.isfinite(pos)):
         _fail("pos contains NaN or inf")
+    free = np.abs(pos[:, ~net.box.periodic])
+    if free.size and float(free.max()) > MAX_FREE_COORDINATE:
+        axis = "xy"[int(np.flatnonzero(~net.box.periodic)[np.argmax(free.max(axis=0))])]
+        _fail(f"pos: the free coordinate {axis} reaches {float(free.max()):.3g}; beyond "
+              f"{MAX_FREE_COORDINATE:.0e} its squared distances overflow")
     if not np.all(np.isfinite(diam)):
         _fail("diam contains NaN or inf")
     if np.any(diam <= 0):

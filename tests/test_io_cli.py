@@ -158,6 +158,31 @@ def test_a_header_claiming_a_huge_array_is_exit_2(tmp_path, capsys, net64, rows,
     assert not (tmp_path / "o.npz").exists()
 
 
+def test_a_free_coordinate_beyond_1e150_is_exit_2_a_tiny_disk_is_no_warning(tmp_path, capsys, net64):
+    """Along the free y, |y| > 1e150 would overflow squared distances (a helper's y = 1e300 gave
+    NumPy overflow warnings and null metrics from ``analyze``): refused in one line. A disk of
+    diameter 1e-300 is valid and relaxes without a warning (the round-off bound of the wrapped
+    forces overflowed)."""
+    g = good_arrays(net64)
+    far, near = tmp_path / "far.npz", tmp_path / "near.npz"
+    pos = np.array(g["pos"], dtype=float)
+    pos[3, 1] = 1e151
+    np.savez(far, **{**g, "pos": pos})
+    pos[3, 1] = 1e149
+    np.savez(near, **{**g, "pos": pos})
+    for cmd in (["relax", far, "--out", tmp_path / "o.npz"], ["check", far], ["analyze", far]):
+        code, _, err = run_cli(cmd, capsys)
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "free coordinate y" in err, (cmd, err)
+    assert not (tmp_path / "o.npz").exists()
+    assert load_network(near).pos[3, 1] == 1e149
+    tiny = tmp_path / "tiny.npz"
+    diam = np.array(g["diam"], dtype=float)
+    diam[5] = 1e-300
+    np.savez(tiny, **{**g, "diam": diam})
+    code, _, err = run_cli(["relax", tiny, "--out", tmp_path / "t.npz"], capsys)
+    assert code == 0 and "warning" not in err, err
+
+
 def test_positions_far_outside_the_box_are_wrapped(tmp_path, capsys, net64):
     """Any finite x is accepted: an equilibrium shifted by 100 Lx in x is one (relax: at most one
     iteration, max|F| <= 1e-12 as for the wrapped file), not a 'non-convergence' from the ~1e-13
