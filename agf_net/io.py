@@ -416,3 +416,4 @@ class GSDTrajectory:
 
     def close(self) -> None:
         self._file.close()
+        os.chmod(self.path, 0o666 & ~umask())  # gsd creates it 0o640: give it the other results' mode

@@ -350,7 +350,12 @@ def test_results_readable_as_the_umask_allows(small_run):
     mask = os.umask(0)
     os.umask(mask)
     assert (small_run.stat().st_mode & 0o777) == 0o777 & ~mask
-    assert ((small_run / "summary.json").stat().st_mode & 0o777) == 0o666 & ~mask
+    files = [p for p in small_run.rglob("*") if p.is_file()]
+    assert len(files) >= 8  # every file, trajectory.gsd too (gsd made it 0o640; a helper noticed)
+    for path in files:
+        assert (path.stat().st_mode & 0o777) == 0o666 & ~mask, path
+    for path in (p for p in small_run.rglob("*") if p.is_dir()):
+        assert (path.stat().st_mode & 0o777) == 0o777 & ~mask, path
 
 
 def test_negative_beta_flag(tmp_path, capsys):
