@@ -46,6 +46,13 @@ def test_networks_own_read_only_arrays():
     (lambda: relax(two_disks(), ftol=np.float32(0.0)), "positive number"),
     (lambda: relax(two_disks(), skin=-0.5), "skin"),
     (lambda: relax(two_disks(), maxiter=-1), "maxiter"),
+    # (a helper's audit: these were a TypeError, an OverflowError, silently cut or parsed)
+    *[(lambda m=m, v=v: relax(two_disks(), method=m, maxiter=v), "maxiter")
+      for m in ("newton", "lbfgs", "fire", "md") for v in (float("inf"), float("nan"), 1.5, "10", True)],
+    *[(lambda m=m: relax(two_disks(), method=m, foo=1), f"unknown option 'foo' for method '{m}'")
+      for m in ("newton", "lbfgs", "fire", "md", "linear")],
+    (lambda: agf_net.solvers.make_solver("fire", bogus=1), "unknown option 'bogus'"),
+    (lambda: relax(two_disks(), method="linear", chord=True), "chord does not apply"),
     (lambda: relax(two_disks(), max_step=-1.0), "max_step"),
     (lambda: relax(two_disks(), backend="mkl"), "backend"),
     (lambda: relax(two_disks(), method="linear", maxiter=5), "exactly one step"),
@@ -137,6 +144,26 @@ def test_every_method_takes_maxiter_and_reports_history_from_the_start():
     assert relax(done.network, "lbfgs", ftol=1e-8).history == [done.max_force]  # a stationary start
     r = repr(res)
     assert "\n" not in r and "values]" in r and len(r) < 400
+
+
+def test_maxiter_none_is_the_default_and_zero_takes_no_step():
+    """For every method (a helper found lbfgs taking a step at maxiter = 0, and newton / lbfgs
+    refusing None, which fire and md took as their default)."""
+    pos = 5.0 + 1.05 * np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.75 ** 0.5]])  # a stretched triangle
+    tri = Network(pos, np.ones(3), [[0, 1], [0, 2], [1, 2]], Box([10.0, 10.0]))
+    for method in ("newton", "fire", "md", "lbfgs"):
+        assert relax(tri, method, ftol=1e-8, maxiter=None).converged, method
+        res = relax(tri, method, ftol=1e-8, maxiter=0)
+        assert not res.converged and res.iterations == 0 and "in 0 " in res.message, (method, res.message)
+        assert np.array_equal(res.network.pos, tri.pos), method
+
+
+def test_md_out_of_steps_quotes_the_residual_it_returns(net64):
+    """maxsteps not a multiple of check_every: the message's max|F| is that of the returned state
+    (a helper found it quoting the last check's)."""
+    net = constrict(net64, [3, 10], 0.6)
+    res = relax(net, "md", maxiter=5)
+    assert not res.converged and f"max|F| = {res.max_force:.3e}" in res.message, (res.max_force, res.message)
 
 
 @pytest.mark.parametrize("module", ["agf_net", "agf_net.cli"])

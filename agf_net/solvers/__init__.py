@@ -5,6 +5,7 @@ convergence measure, ``max_i |F_i| <= ftol``.
 """
 from __future__ import annotations
 
+import inspect
 import numbers
 
 import numpy as np
@@ -31,7 +32,30 @@ def make_solver(method: str = "newton", **options):
         cls = METHODS[method]
     except KeyError:
         raise InputError(f"unknown method {method!r}; choose from {', '.join(sorted(METHODS))}") from None
+    known = _option_names(cls)
+    for name in options:
+        if known is not None and name not in known:
+            raise InputError(f"unknown option {name!r} for method {method!r}; known: {', '.join(sorted(known))}")
     return cls(**options)
+
+
+def _option_names(cls) -> set | None:
+    """The keyword options of ``cls(...)``, following ``**kw`` passed on to a base class; None
+    where that cannot be told (a registered factory, or ``**kw`` that reaches ``object``)."""
+    if not isinstance(cls, type):
+        return None
+    names = set()
+    for klass in cls.__mro__:
+        init = klass.__dict__.get("__init__")
+        if klass is object:
+            return None  # every class so far took **kw: they may take anything
+        if init is None:
+            continue
+        params = list(inspect.signature(init).parameters.values())
+        names |= {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - {"self"}
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            return names
+    return None
 
 
 @single_threaded()

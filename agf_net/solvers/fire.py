@@ -46,7 +46,7 @@ from ..errors import InputError
 from ..network import Network
 from .md import PROGRESS_EVERY, check_masses
 from . import checks
-from .result import MinimizeResult
+from .result import MinimizeResult, step_count
 
 RUNAWAY = 1e12  # a step taking a disk beyond this many box lengths (or its start) ends the run
 
@@ -113,7 +113,7 @@ class FIRESolver:
         self.f_dec = float(f_dec)
         self.alpha_start = d["alpha_start"] if alpha_start is None else float(alpha_start)
         self.f_alpha = float(f_alpha)
-        self.maxsteps = int(maxsteps)
+        self.maxsteps = step_count(maxsteps, "maxsteps" if maxiter is None else "maxiter", 100000)
         self.initial_delay = bool(initial_delay)
         self.backstep = bool(backstep)
         self.max_uphill = int(max_uphill)

@@ -19,7 +19,7 @@ from scipy.optimize import minimize
 from .. import mechanics as mech
 from ..network import Network
 from . import checks
-from .result import MinimizeResult, check_options
+from .result import MinimizeResult, check_options, step_count
 
 
 class _Converged(Exception):
@@ -33,8 +33,8 @@ class LBFGSSolver:
                  certify: bool = True):
         self.ftol = float(ftol)
         self.certify = bool(certify)  # the packing's quenches turn it off (their states are not final)
-        self.maxiter = int(maxiter)
-        self.memory = int(memory)
+        self.maxiter = step_count(maxiter, "maxiter", 20000)
+        self.memory = step_count(memory, "memory", 20)
         self.skin = float(skin)
         check_options(positive={"ftol": self.ftol, "memory": self.memory},
                       nonnegative={"maxiter": self.maxiter, "skin": self.skin})
@@ -66,12 +66,15 @@ class LBFGSSolver:
         try:
             fun(net.pos.ravel())  # the initial state: history[0], and nothing to do if it is stationary
             history.append(best["fmax"])
-            out = minimize(fun, net.pos.ravel(), jac=True, method="L-BFGS-B", callback=callback,
-                           options={"maxiter": self.maxiter, "maxcor": self.memory, "ftol": 0.0,
-                                    "gtol": 0.0, "maxls": 50, "maxfun": 4 * self.maxiter})
-            iters = int(out.nit)
-            message = (f"not converged: L-BFGS stopped after {iters} iterations at max|F| = "
-                       f"{best['fmax']:.3e} (SciPy: {out.message})")
+            if self.maxiter == 0:  # SciPy would still evaluate (and this keep) a line-search point
+                message = f"no convergence in 0 L-BFGS iterations (max|F| = {best['fmax']:.3e})"
+            else:
+                out = minimize(fun, net.pos.ravel(), jac=True, method="L-BFGS-B", callback=callback,
+                               options={"maxiter": self.maxiter, "maxcor": self.memory, "ftol": 0.0,
+                                        "gtol": 0.0, "maxls": 50, "maxfun": 4 * self.maxiter})
+                iters = int(out.nit)
+                message = (f"not converged: L-BFGS stopped after {iters} iterations at max|F| = "
+                           f"{best['fmax']:.3e} (SciPy: {out.message})")
         except _Converged:
             iters = len(history)  # the completed iterations (history[0] is the start), + the last
         if not history or history[-1] != best["fmax"]:

@@ -44,9 +44,11 @@ class OneStepSolver(NewtonSolver):
     approximate = True
 
     def __init__(self, ftol: float = 1e-12, backend: str = "auto", **kw):
-        if kw.get("maxiter", 1) != 1:
-            raise InputError(f"method 'linear' takes exactly one step: maxiter = {kw['maxiter']} does not apply")
-        kw.pop("maxiter", None)
+        v = kw.pop("maxiter", 1)
+        if isinstance(v, bool) or v != 1:
+            raise InputError(f"method 'linear' takes exactly one step: maxiter = {v!r} does not apply")
+        if kw.pop("chord", False):
+            raise InputError("method 'linear' takes one full Newton step: chord does not apply")
         kw.setdefault("negative_curvature", False)  # the linear response is the Newton step itself
         super().__init__(ftol=ftol, maxiter=1, backend=backend, chord=False, **kw)
 

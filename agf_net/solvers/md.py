@@ -105,7 +105,7 @@ from .. import mechanics as mech
 from ..errors import InputError
 from ..network import Network
 from . import checks
-from .result import MinimizeResult
+from .result import MinimizeResult, step_count
 
 STOP_RULES = ("force", "energy_change")
 _AXES = np.array([0, 1])
@@ -283,8 +283,8 @@ class DampedMDSolver:
         self.dt = float(dt)
         self.damping = float(damping)
         self.tether_damping = float(tether_damping)
-        self.maxsteps = int(maxsteps)
-        self.check_every = int(check_every)
+        self.maxsteps = step_count(maxsteps, "maxsteps" if maxiter is None else "maxiter", 10**6)
+        self.check_every = step_count(check_every, "check_every", 10)
         self.masses = None if masses is None else np.asarray(masses, dtype=np.float64)
         self.skin = float(skin)
         self.stop_rule = str(stop_rule)
@@ -345,7 +345,8 @@ class DampedMDSolver:
                     break
                 if step >= self.maxsteps:
                     stopped_by = "maxsteps"
-                    message = f"no convergence in {self.maxsteps} MD steps (max|F| = {fmax:.3e})"
+                    fmax = mech.max_force(F)  # of this state, not of the last check (maxsteps need
+                    message = f"no convergence in {self.maxsteps} MD steps (max|F| = {fmax:.3e})"  # not be one)
                     break
                 step += 1
                 v += hh * (F + damp.forces(v)) * inv_m

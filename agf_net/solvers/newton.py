@@ -126,7 +126,7 @@ from .. import kernels
 from .. import mechanics as mech
 from ..network import Network
 from .linalg import NotPositiveDefinite, SPDSolver, lower_symmetric_matvec
-from .result import MinimizeResult, check_options
+from .result import MinimizeResult, check_options, step_count
 
 EPS = np.finfo(float).eps
 
@@ -301,7 +301,7 @@ class NewtonSolver:
         self._factored_floppy = None  # ... and of the last factorised one
         self._assembled_at = None
         self.shift_floor = float(shift_floor)
-        self.maxiter = int(maxiter)
+        self.maxiter = step_count(maxiter, "maxiter", 100)
         self.max_step = float(max_step)
         self.skin = float(skin)
         self.linear = SPDSolver(backend)

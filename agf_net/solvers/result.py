@@ -4,6 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import math
+import numbers
 
 import numpy as np
 
@@ -20,6 +21,17 @@ def check_options(positive: dict = None, nonnegative: dict = None) -> None:
             ok = (v > 0 if bound == "> 0" else v >= 0) and (math.isfinite(v) or (name == "ftol" and v == math.inf))
             if not ok:
                 raise InputError(f"{name} must be {bound} and finite, got {v}")
+
+
+def step_count(value, name: str, default: int) -> int:
+    """A step cap such as ``maxiter``: a non-negative integer (``None``: ``default``); anything
+    else -- 1.5, "10", nan, inf, True -- is an :class:`InputError` (it was cut, parsed or raised
+    OverflowError)."""
+    if value is None:
+        return int(default)
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise InputError(f"{name} must be a non-negative integer, got {value!r}")
+    return int(value)
 
 
 @dataclass
