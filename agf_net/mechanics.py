@@ -581,10 +581,24 @@ def tether_diagonal(net: Network) -> np.ndarray | None:
     return np.repeat(net.tether_k, 2)
 
 
+def _require_network(net, what: str) -> None:
+    if not isinstance(net, Network):
+        raise InputError(f"{what} expects an agf_net.Network, got {type(net).__name__}")
+
+
 def hessian(net: Network, pos=None, plist: PairList | None = None) -> sp.csr_matrix:
-    """Full sparse Hessian ``(2N, 2N)`` (dof ``2*i + axis``), symmetric, all entries."""
+    """Full sparse Hessian ``(2N, 2N)`` (dof ``2*i + axis``), symmetric, all entries.
+
+    :class:`InputError` where two interacting disks coincide (no pair direction).
+    """
+    _require_network(net, "hessian")
     pos = net.pos if pos is None else checked_positions(pos, net)
     plist = PairList(net) if plist is None else plist
+    r = _geometry(pos, net, plist)[1]
+    if np.any(r == 0):
+        k = int(np.flatnonzero(r == 0)[0])
+        raise InputError(f"hessian: disks {int(plist.i[k])} and {int(plist.j[k])} are at the same position: "
+                         "their pair direction is undefined")
     pat = HessianPattern(plist.i, plist.j, net.n, lower=False)
     return pat.assemble(pair_stiffness(pos, net, plist), tether_diagonal(net)).tocsr()
 
@@ -604,6 +618,7 @@ def particle_stress(net: Network, pos=None, plist: PairList | None = None) -> np
     >>> particle_stress(net).round(12).tolist()
     [0.2, 0.2]
     """
+    _require_network(net, "particle_stress")
     pos = net.pos if pos is None else checked_positions(pos, net)
     plist = PairList(net) if plist is None else plist
     _, r, dij, on = _geometry(pos, net, plist)

@@ -275,6 +275,12 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
         raise InputError(f"need pos (N, 2) and diam (N,), got {pos.shape} and {diam.shape}")
     if not (isinstance(cutoff, (int, float, np.floating, np.integer)) and 0 < cutoff < math.inf):
         raise InputError(f"the bond cutoff must be a positive finite number, got {cutoff!r}")
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(diam))):
+        raise InputError("pos and diam must be finite (NaN or inf found)")
+    if np.any(diam <= 0):
+        raise InputError(f"diam must be positive (disk {int(np.argmin(diam))} has {float(diam.min())})")
+    if len(pos) == 0:
+        return np.zeros((0, 2), np.int64)
     cand = pairs_within(pos, box, cutoff * float(diam.max()) * (1 + 1e-12))
     if cand.size == 0:
         return cand
@@ -282,6 +288,24 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
     r = np.hypot(dr[:, 0], dr[:, 1])
     dij = 0.5 * (diam[cand[:, 0]] + diam[cand[:, 1]])
     return cand[r <= cutoff * dij]
+
+
+def disk_indices(idx, n: int, what: str = "disk indices", distinct: bool = True) -> np.ndarray:
+    """``idx`` as a 1-D int64 array of indices into ``n`` disks.
+
+    :class:`InputError` for non-integers (0.5 is not silently disk 0), a nested list, an index
+    out of ``[0, n)`` and, with ``distinct``, a repeated index.
+    """
+    a = np.asarray(idx)
+    if a.size and (a.dtype.kind not in "iu" or a.ndim > 1):
+        raise InputError(f"{what} must be integers (a 1-D list), got {a.dtype} {a.shape}")
+    a = a.astype(np.int64).ravel()
+    if a.size and (a.min() < 0 or a.max() >= n):
+        bad = int(a[(a < 0) | (a >= n)][0])
+        raise InputError(f"{what}: index {bad} out of range [0, {n})")
+    if distinct and np.unique(a).size != a.size:
+        raise InputError(f"{what} must be distinct")
+    return a
 
 
 def constrict(net: Network, idx, factor: float) -> Network:
@@ -293,14 +317,7 @@ def constrict(net: Network, idx, factor: float) -> Network:
     """
     if not 0.0 < factor <= 1.0:
         raise InputError(f"constriction factor must be in (0, 1], got {factor}")
-    idx = np.asarray(idx)
-    if idx.size and (idx.dtype.kind not in "iu" or idx.ndim > 1):
-        raise InputError(f"disk indices must be integers (a 1-D list), got {idx.dtype} {idx.shape}")
-    idx = idx.astype(np.int64).ravel()
-    if idx.size and (idx.min() < 0 or idx.max() >= net.n):
-        raise InputError(f"disk index out of range [0, {net.n})")
-    if np.unique(idx).size != idx.size:
-        raise InputError("disk indices must be distinct")
+    idx = disk_indices(idx, net.n)
     diam = net.diam.copy()
     diam[idx] *= factor
     state = None

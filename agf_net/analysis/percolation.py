@@ -32,7 +32,7 @@ import networkx as nx
 import numpy as np
 
 from ..errors import InputError
-from ..network import CONSTRICTED, Network
+from ..network import CONSTRICTED, Network, disk_indices
 from .graph import components, constricted_graph, edge_shift, require_state
 
 __all__ = ["component_offsets", "component_winding", "percolating_components", "percolates",
@@ -228,13 +228,9 @@ def unwrap_component(net: Network, nodes, images: np.ndarray | None = None) -> n
     -----
     Complexity O(M) numpy plus O(k + e) Python.
     """
-    idx = np.asarray(nodes, dtype=np.int64).reshape(-1)
+    idx = disk_indices(nodes, net.n, "unwrap_component: node indices")
     if idx.size == 0:
         raise InputError("unwrap_component: no nodes given")
-    if idx.min() < 0 or idx.max() >= net.n:
-        raise InputError(f"unwrap_component: node index out of range [0, {net.n})")
-    if np.unique(idx).size != idx.size:
-        raise InputError("unwrap_component: repeated node index")
     if images is None:
         images = net.bond_images()
     inside = np.zeros(net.n, dtype=bool)
@@ -348,11 +344,14 @@ def percolation_onset(net0: Network, particles: Sequence[int], n_after: Sequence
     Complexity O(N + M + K * deg) with near-constant union-find operations.
     """
     n = net0.n
-    particles = [int(p) for p in particles]
+    particles = disk_indices(particles, n, "percolation_onset: particles", distinct=False).tolist()
     if n_after is None:
         base = int(np.count_nonzero(net0.state == CONSTRICTED)) if net0.state is not None else 0
         n_after = [base + k + 1 for k in range(len(particles))]
-    n_after = [int(x) for x in n_after]
+    counts = np.asarray(n_after)
+    if counts.size and (counts.dtype.kind not in "iu" or counts.ndim > 1):
+        raise InputError(f"percolation_onset: n_after must be integers (a 1-D list), got {counts.dtype}")
+    n_after = counts.astype(np.int64).ravel().tolist()
     if len(n_after) != len(particles):
         raise InputError("percolation_onset: particles and n_after differ in length")
     if images is None:
