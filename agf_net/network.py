@@ -160,6 +160,15 @@ def real_array(value, name: str) -> np.ndarray:
     return a
 
 
+def _check_finite_positive(pos: np.ndarray, diam: np.ndarray) -> None:
+    if not np.all(np.isfinite(pos)):
+        _fail("pos contains NaN or inf (must be finite)")
+    if not np.all(np.isfinite(diam)):
+        _fail("diam contains NaN or inf (must be finite)")
+    if np.any(diam <= 0):
+        _fail(f"diam must be positive (disk {int(np.argmin(diam))} has {float(diam.min())})")
+
+
 def validate(net: Network) -> None:
     """Check dtypes, shapes, finiteness, indices and diameters; raise :class:`InputError`."""
     for name in ("pos", "diam", "bonds", "state", "tether_anchor", "tether_k"):
@@ -185,17 +194,12 @@ def validate(net: Network) -> None:
         _fail(f"a network needs at least 2 disks, got {n}")
     if diam.shape != (n,):
         _fail(f"diam must have shape ({n},), got {diam.shape}")
-    if not np.all(np.isfinite(pos)):
-        _fail("pos contains NaN or inf")
+    _check_finite_positive(pos, diam)
     free = np.abs(pos[:, ~net.box.periodic])
     if free.size and float(free.max()) > MAX_FREE_COORDINATE:
         axis = "xy"[int(np.flatnonzero(~net.box.periodic)[np.argmax(free.max(axis=0))])]
         _fail(f"pos: the free coordinate {axis} reaches {float(free.max()):.3g}; beyond "
               f"{MAX_FREE_COORDINATE:.0e} its squared distances overflow")
-    if not np.all(np.isfinite(diam)):
-        _fail("diam contains NaN or inf")
-    if np.any(diam <= 0):
-        _fail(f"diam must be positive (disk {int(np.argmin(diam))} has {float(diam.min())})")
     half_box = 0.5 * net.box.lengths[net.box.periodic]
     if half_box.size and float(diam.max()) >= float(half_box.min()):
         _fail(f"the largest disk ({float(diam.max()):.3g}) is not below half the periodic box "
@@ -275,10 +279,7 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
         raise InputError(f"need pos (N, 2) and diam (N,), got {pos.shape} and {diam.shape}")
     if not (isinstance(cutoff, (int, float, np.floating, np.integer)) and 0 < cutoff < math.inf):
         raise InputError(f"the bond cutoff must be a positive finite number, got {cutoff!r}")
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(diam))):
-        raise InputError("pos and diam must be finite (NaN or inf found)")
-    if np.any(diam <= 0):
-        raise InputError(f"diam must be positive (disk {int(np.argmin(diam))} has {float(diam.min())})")
+    _check_finite_positive(pos, diam)
     if len(pos) == 0:
         return np.zeros((0, 2), np.int64)
     cand = pairs_within(pos, box, cutoff * float(diam.max()) * (1 + 1e-12))
@@ -290,16 +291,21 @@ def build_bonds(pos: np.ndarray, diam: np.ndarray, box: Box, cutoff: float = 1.1
     return cand[r <= cutoff * dij]
 
 
+def integer_list(values, what: str) -> np.ndarray:
+    """``values`` as a 1-D int64 array; :class:`InputError` for non-integers or a nested list."""
+    a = np.asarray(values)
+    if a.size and (a.dtype.kind not in "iu" or a.ndim > 1):
+        raise InputError(f"{what} must be integers (a 1-D list), got {a.dtype} {a.shape}")
+    return a.astype(np.int64).ravel()
+
+
 def disk_indices(idx, n: int, what: str = "disk indices", distinct: bool = True) -> np.ndarray:
     """``idx`` as a 1-D int64 array of indices into ``n`` disks.
 
     :class:`InputError` for non-integers (0.5 is not silently disk 0), a nested list, an index
     out of ``[0, n)`` and, with ``distinct``, a repeated index.
     """
-    a = np.asarray(idx)
-    if a.size and (a.dtype.kind not in "iu" or a.ndim > 1):
-        raise InputError(f"{what} must be integers (a 1-D list), got {a.dtype} {a.shape}")
-    a = a.astype(np.int64).ravel()
+    a = integer_list(idx, what)
     if a.size and (a.min() < 0 or a.max() >= n):
         bad = int(a[(a < 0) | (a >= n)][0])
         raise InputError(f"{what}: index {bad} out of range [0, {n})")

@@ -32,7 +32,7 @@ import networkx as nx
 import numpy as np
 
 from ..errors import InputError
-from ..network import CONSTRICTED, Network, disk_indices
+from ..network import CONSTRICTED, Network, disk_indices, integer_list
 from .graph import components, constricted_graph, edge_shift, require_state
 
 __all__ = ["component_offsets", "component_winding", "percolating_components", "percolates",
@@ -348,10 +348,7 @@ def percolation_onset(net0: Network, particles: Sequence[int], n_after: Sequence
     if n_after is None:
         base = int(np.count_nonzero(net0.state == CONSTRICTED)) if net0.state is not None else 0
         n_after = [base + k + 1 for k in range(len(particles))]
-    counts = np.asarray(n_after)
-    if counts.size and (counts.dtype.kind not in "iu" or counts.ndim > 1):
-        raise InputError(f"percolation_onset: n_after must be integers (a 1-D list), got {counts.dtype}")
-    n_after = counts.astype(np.int64).ravel().tolist()
+    n_after = integer_list(n_after, "percolation_onset: n_after").tolist()
     if len(n_after) != len(particles):
         raise InputError("percolation_onset: particles and n_after differ in length")
     if images is None:

@@ -345,8 +345,8 @@ class DampedMDSolver:
                     break
                 if step >= self.maxsteps:
                     stopped_by = "maxsteps"
-                    fmax = mech.max_force(F)  # of this state, not of the last check (maxsteps need
-                    message = f"no convergence in {self.maxsteps} MD steps (max|F| = {fmax:.3e})"  # not be one)
+                    fmax = mech.max_force(F)  # this state's, not the last check's (maxsteps % check_every)
+                    message = f"no convergence in {self.maxsteps} MD steps (max|F| = {fmax:.3e})"
                     break
                 step += 1
                 v += hh * (F + damp.forces(v)) * inv_m
