@@ -5,6 +5,7 @@ convergence measure, ``max_i |F_i| <= ftol``.
 """
 from __future__ import annotations
 
+import functools
 import inspect
 import numbers
 
@@ -39,7 +40,8 @@ def make_solver(method: str = "newton", **options):
     return cls(**options)
 
 
-def _option_names(cls) -> set | None:
+@functools.lru_cache(maxsize=None)
+def _option_names(cls) -> frozenset | None:
     """The keyword options of ``cls(...)``, following ``**kw`` passed on to a base class; None
     where that cannot be told (a registered factory, or ``**kw`` that reaches ``object``)."""
     if not isinstance(cls, type):
@@ -54,7 +56,7 @@ def _option_names(cls) -> set | None:
         params = list(inspect.signature(init).parameters.values())
         names |= {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)} - {"self"}
         if not any(p.kind is p.VAR_KEYWORD for p in params):
-            return names
+            return frozenset(names)
     return None
 
 
