@@ -157,7 +157,8 @@ def run_group(runs: list, metrics_n: list, out: str) -> list:
     from .run import check_target, initial_network, run_protocol
 
     out = Path(out)
-    done = [item["id"] for item in runs if finished_rows(out / "runs" / f"{item['id']}.json") is not None]
+    done = [item["id"] for item in runs
+            if reusable_rows(out / "runs" / f"{item['id']}.json", metrics_n) is not None]
     pending = [item for item in runs if item["id"] not in done]
     if not pending:
         return done
@@ -176,7 +177,7 @@ def run_group(runs: list, metrics_n: list, out: str) -> list:
                       "seconds_run": time.perf_counter() - t_run + shared,
                       **{k: initial[1].get(k) for k in PACKING_COLUMNS}})
         write_json(out / "runs" / f"{item['id']}.json", {"run_id": item["id"], "params": item["params"],
-                                                          "rows": rows})
+                                                          "metrics_n": list(metrics_n), "rows": rows})
         done.append(item["id"])
     return done
 
@@ -193,12 +194,40 @@ def finished_rows(path: Path) -> list | None:
     return rows
 
 
-def collect(out: Path, runs: list) -> list:
+def reusable_rows(path: Path, metrics_n) -> list | None:
+    """The rows of a finished run at the sweep's ``metrics_n``, or None when the run must be done
+    (again): no readable result, or one measured at other n.  A run is keyed by its scene, which
+    ``metrics_n`` is not part of: a sweep file whose ``metrics_n`` changed reused a run's rows at the
+    old n (a helper's find).  Results written before ``metrics_n`` was recorded cover an n when
+    they have its row or the run ended below it (``n_final``)."""
+    rows = finished_rows(path)
+    if rows is None:
+        return None
+    wanted = set(metrics_n)
+    try:
+        measured = json.loads(path.read_text()).get("metrics_n")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if isinstance(measured, list):
+        covered = wanted <= set(measured)
+    else:
+        have = {r.get("n_requested") for r in rows}
+        covered = bool(rows) and all(n in have or n > rows[0].get("n_final", math.inf) for n in wanted)
+    return [r for r in rows if r.get("n_requested") in wanted] if covered else None
+
+
+def collect(out: Path, runs: list, metrics_n) -> list:
+    """The table's rows: each run's rows at ``metrics_n``, with this sweep file's grid values (a
+    reused run's stored rows carry the axes of the file that ran it: a helper's find)."""
     rows = []
     for item in runs:
-        got = finished_rows(out / "runs" / f"{item['id']}.json")
-        if got is not None:
-            rows.extend(got)
+        path = out / "runs" / f"{item['id']}.json"
+        got = reusable_rows(path, metrics_n)
+        if got is None:
+            continue
+        stored = json.loads(path.read_text()).get("params") or {}
+        for r in got:
+            rows.append({**{k: v for k, v in r.items() if k not in stored}, **item["params"]})
     return rows
 
 
@@ -256,8 +285,11 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
     finished = set()
     for item in spec["runs"]:
         path = out / "runs" / f"{item['id']}.json"
-        if finished_rows(path) is not None:
+        if reusable_rows(path, spec["metrics_n"]) is not None:
             finished.add(item["id"])
+        elif finished_rows(path) is not None:
+            warnings.warn(f"{path} was measured at other n than sweep.metrics_n: that run is done again",
+                          RuntimeWarning, stacklevel=2)
         elif path.exists():
             warnings.warn(f"{path} is not a readable run result: that run is done again",
                           RuntimeWarning, stacklevel=2)
@@ -304,7 +336,7 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
             client.close()
             if cluster is not None:
                 cluster.close()
-    rows = collect(out, spec["runs"])
+    rows = collect(out, spec["runs"], spec["metrics_n"])
     first = ["run_id", *spec["axes"], "n_requested", "n_constricted"]
     write_text(out / "table.csv", table_csv(rows, first))
     return {"runs": len(spec["runs"]), "ran": n_todo, "skipped": len(spec["runs"]) - n_todo,

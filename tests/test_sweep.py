@@ -128,6 +128,39 @@ def test_a_busy_dashboard_port_gives_no_warning(tmp_path, capsys):
     assert "already in use" not in err and "warning" not in err
 
 
+def _table(out):
+    strip = lambda r: {k: v for k, v in r.items() if not k.startswith("seconds")}
+    with open(out / "table.csv") as fh:
+        return sorted(map(strip, csv.DictReader(fh)), key=lambda r: (r["run_id"], int(r["n_requested"])))
+
+
+def test_a_resumed_sweep_with_a_changed_file_equals_a_fresh_one(tmp_path, capsys):
+    """Runs are keyed by their scene, which neither ``metrics_n`` nor the grid's axes are part of:
+    a resumed directory reused rows at the old n and the old file's axis columns (a helper's find).
+    Now its table equals a fresh sweep's of the new file."""
+    import shutil
+
+    first, changed, regrid = (tmp_path / f"{k}.toml" for k in ("first", "changed", "regrid"))
+    first.write_text(SWEEP)
+    changed.write_text(SWEEP.replace("metrics_n = [3, 6]", "metrics_n = [3, 5]")
+                       .replace('"activity.beta" = [1e4, -1e4]', '"activity.beta" = [1e4, 10.0]'))
+    regrid.write_text('[sweep]\nmetrics_n = [3]\n[base]\npacking = { n = 64, seed = 7 }\n'
+                      'run = { n_target = 6 }\nactivity = { beta = 1e4 }\n[grid]\n"run.seed" = [0, 1]\n')
+    old = tmp_path / "old"
+    assert main(["sweep", str(first), "--out", str(old), "--workers", "1", "--quiet"]) == 0
+    for new, name in ((changed, "c"), (regrid, "g")):
+        resumed, fresh = tmp_path / f"resumed_{name}", tmp_path / f"fresh_{name}"
+        shutil.copytree(old, resumed)
+        assert main(["sweep", str(new), "--out", str(resumed), "--workers", "1", "--quiet"]) == 0
+        assert main(["sweep", str(new), "--out", str(fresh), "--workers", "1", "--quiet"]) == 0
+        assert _table(resumed) == _table(fresh), name
+    err = capsys.readouterr().err
+    assert "measured at other n than sweep.metrics_n" in err  # the beta = 1e4 runs, done again
+    with open(tmp_path / "resumed_g" / "table.csv") as fh:
+        header = next(csv.reader(fh))
+    assert "activity.beta" not in header and "run.seed" in header
+
+
 def test_grid_values_listed_twice_are_one_run(tmp_path):
     p = tmp_path / "s.toml"
     p.write_text(SWEEP.replace('"run.seed" = [0, 1]', '"run.seed" = [1, 1]'))
