@@ -315,8 +315,13 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
             # sweep holds 8787, and says so in a three-line warning that concerns nothing here
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="Port .* is already in use")
-                cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.CRITICAL)
+                before = _registered_clusters()
+                try:
+                    cluster = LocalCluster(n_workers=nw, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, silence_logs=logging.CRITICAL)
+                except BaseException:  # e.g. Ctrl-C while the cluster starts
+                    _forget_clusters(_registered_clusters() - before)
+                    raise
             client = Client(cluster)
         try:
             futures = {client.submit(run_group, g, spec["metrics_n"], str(out), pure=False): len(g)
@@ -341,6 +346,24 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
     write_text(out / "table.csv", table_csv(rows, first))
     return {"runs": len(spec["runs"]), "ran": n_todo, "skipped": len(spec["runs"]) - n_todo,
             "rows": len(rows), "seconds": time.perf_counter() - t0, "table": str(out / "table.csv")}
+
+
+def _registered_clusters() -> set:
+    """The clusters Dask's exit handler will close."""
+    from distributed.deploy.spec import SpecCluster
+
+    return set(SpecCluster._instances)
+
+
+def _forget_clusters(clusters) -> None:
+    """Take ``clusters`` off Dask's exit handler: a LocalCluster interrupted while it starts has a
+    worker still in ``Status.init``, and the handler's ``close()`` then fails with a 29-line
+    AssertionError traceback after the one-line "interrupted" (a helper's find).  Its worker
+    processes are this process's multiprocessing children, ended when it exits."""
+    from distributed.deploy.spec import SpecCluster
+
+    for cluster in clusters:
+        SpecCluster._instances.discard(cluster)
 
 
 def cmd_sweep(args) -> int:

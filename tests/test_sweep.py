@@ -280,3 +280,27 @@ def test_source_networks_are_shared_only_at_the_same_first_relaxation_ftol(tmp_p
             keys[(bool(source), ftol)] = packing_key(load_scene(None, over))
     assert keys[(False, 1e-3)] == keys[(False, 1e-12)]
     assert keys[(True, 1e-3)] != keys[(True, 1e-12)]
+
+
+def test_an_interrupt_while_the_cluster_starts_leaves_no_cluster_for_dasks_exit_handler(tmp_path, monkeypatch):
+    """Ctrl-C while LocalCluster starts: exit 130 (one line from the CLI), and the
+    half-started cluster is off Dask's exit handler, whose close() of it printed a 29-line
+    AssertionError traceback (a helper's find; the race itself is timed, so it is simulated)."""
+    import dask.distributed
+    from distributed.deploy.spec import SpecCluster
+
+    made = []  # (a strong reference: the registry is a WeakSet)
+
+    class Starting:  # registers itself, as SpecCluster.__init__ does, then is interrupted
+        def __init__(self, **kw):
+            made.append(self)
+            SpecCluster._instances.add(self)
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(dask.distributed, "LocalCluster", Starting)
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP)
+    before = set(SpecCluster._instances)
+    assert main(["sweep", str(p), "--out", str(tmp_path / "out"), "--workers", "1", "--quiet"]) == 130
+    assert len(made) == 1 and set(SpecCluster._instances) == before
+    assert not (tmp_path / "out").exists()
