@@ -381,8 +381,8 @@ def register(sub):
     p.add_argument("sweep", help="sweep TOML file")
     p.add_argument("--out", required=True,
                    help="sweep directory; an existing one is resumed: runs already in its runs/ (keyed by "
-                        "a hash of their scene) are reused, others left alone, and table.csv covers the "
-                        "runs of this sweep file")
+                        "a hash of their scene) are reused where measured at this file's metrics_n, others "
+                        "left alone, and table.csv covers the runs of this sweep file")
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
     p.add_argument("--workers", type=int, default=None, help="local workers (default: one per core)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
