@@ -182,32 +182,35 @@ def run_group(runs: list, metrics_n: list, out: str) -> list:
     return done
 
 
-def finished_rows(path: Path) -> list | None:
-    """The table rows of a finished run's ``runs/ID.json``, or None when there is no such file
-    or it is not a run result (damaged or written by something else: the run is done again)."""
+def run_record(path: Path) -> dict | None:
+    """A finished run's ``runs/ID.json`` (a dict whose ``rows`` is a list of row dicts), or None
+    when there is no such file or it is not a run result (damaged or written by something else:
+    the run is done again)."""
     try:
-        rows = json.loads(path.read_text())["rows"]
-    except (OSError, ValueError, KeyError, TypeError):
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
         return None
+    rows = record.get("rows") if isinstance(record, dict) else None
     if not (isinstance(rows, list) and all(isinstance(r, dict) for r in rows)):
         return None
-    return rows
+    return record
 
 
-def reusable_rows(path: Path, metrics_n) -> list | None:
-    """The rows of a finished run at the sweep's ``metrics_n``, or None when the run must be done
-    (again): no readable result, or one measured at other n.  A run is keyed by its scene, which
+def finished_rows(path: Path) -> list | None:
+    """The table rows of a finished run's ``runs/ID.json``, or None (see :func:`run_record`)."""
+    record = run_record(path)
+    return None if record is None else record["rows"]
+
+
+def covered_rows(record: dict | None, metrics_n) -> list | None:
+    """The rows of a run record at the sweep's ``metrics_n``, or None when the run must be done
+    (again): no record, or one measured at other n.  A run is keyed by its scene, which
     ``metrics_n`` is not part of: a sweep file whose ``metrics_n`` changed reused a run's rows at the
     old n (a helper's find).  Results written before ``metrics_n`` was recorded cover an n when
     they have its row or the run ended below it (``n_final``)."""
-    rows = finished_rows(path)
-    if rows is None:
+    if record is None:
         return None
-    wanted = set(metrics_n)
-    try:
-        measured = json.loads(path.read_text()).get("metrics_n")
-    except (OSError, ValueError, AttributeError):
-        return None
+    rows, wanted, measured = record["rows"], set(metrics_n), record.get("metrics_n")
     if isinstance(measured, list):
         covered = wanted <= set(measured)
     else:
@@ -216,16 +219,21 @@ def reusable_rows(path: Path, metrics_n) -> list | None:
     return [r for r in rows if r.get("n_requested") in wanted] if covered else None
 
 
+def reusable_rows(path: Path, metrics_n) -> list | None:
+    """:func:`covered_rows` of the run file at ``path``."""
+    return covered_rows(run_record(path), metrics_n)
+
+
 def collect(out: Path, runs: list, metrics_n) -> list:
     """The table's rows: each run's rows at ``metrics_n``, with this sweep file's grid values (a
     reused run's stored rows carry the axes of the file that ran it: a helper's find)."""
     rows = []
     for item in runs:
-        path = out / "runs" / f"{item['id']}.json"
-        got = reusable_rows(path, metrics_n)
+        record = run_record(out / "runs" / f"{item['id']}.json")
+        got = covered_rows(record, metrics_n)
         if got is None:
             continue
-        stored = json.loads(path.read_text()).get("params") or {}
+        stored = record.get("params") or {}
         for r in got:
             rows.append({**{k: v for k, v in r.items() if k not in stored}, **item["params"]})
     return rows
