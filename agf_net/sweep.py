@@ -22,8 +22,10 @@ atomically at the end.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
+import fcntl
 import hashlib
 import io as _io
 import itertools
@@ -266,13 +268,33 @@ def sweep(path, out, scheduler=None, workers=None, progress=True) -> dict:
     made = [p for p in (*reversed(out.parents), out, out / "runs") if not p.exists()]
     (out / "runs").mkdir(parents=True, exist_ok=True)
     try:
-        return _sweep_in(spec, out, scheduler, workers, progress)
+        with _exclusive(out):
+            return _sweep_in(spec, out, scheduler, workers, progress)
     except BaseException:
         # a failed invocation leaves the runs it finished (resumable), but no empty directories
         from .io import remove_made_dirs
 
         remove_made_dirs(made)
         raise
+
+
+@contextlib.contextmanager
+def _exclusive(out: Path):
+    """Hold an exclusive ``flock`` on the sweep directory: a second sweep started on the same
+    ``--out`` is refused instead of computing every run a second time (a helper's find).  The
+    lock goes with the process (no stale lock file)."""
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise InputError(f"--out {out}: another sweep is running in this directory "
+                             "(wait for it to end, or use another --out)") from None
+        except OSError:  # a file system without locks: run unguarded, as before
+            pass
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def _sweep_dir(out) -> Path:

@@ -304,3 +304,27 @@ def test_an_interrupt_while_the_cluster_starts_leaves_no_cluster_for_dasks_exit_
     assert main(["sweep", str(p), "--out", str(tmp_path / "out"), "--workers", "1", "--quiet"]) == 130
     assert len(made) == 1 and set(SpecCluster._instances) == before
     assert not (tmp_path / "out").exists()
+
+
+def test_a_second_sweep_on_a_busy_directory_is_refused(tmp_path, capsys):
+    """While a sweep holds its --out (an exclusive flock), another on it is exit 2 with one line and
+    runs nothing; once the lock is gone it runs (a helper found two concurrent sweeps both
+    computing every run)."""
+    import fcntl
+    import os
+
+    p = tmp_path / "s.toml"
+    p.write_text(SWEEP.replace('"run.seed" = [0, 1]', '"run.seed" = [0]'))
+    out = tmp_path / "out"
+    (out / "runs").mkdir(parents=True)
+    fd = os.open(out, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # as the running sweep holds it
+    try:
+        assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert "another sweep is running" in err and len(err.strip().splitlines()) == 1
+        assert list((out / "runs").iterdir()) == [] and not (out / "table.csv").exists()
+    finally:
+        os.close(fd)
+    assert main(["sweep", str(p), "--out", str(out), "--workers", "1", "--quiet"]) == 0
+    assert len(list((out / "runs").glob("*.json"))) == 2
