@@ -72,6 +72,10 @@ def load_ic(path: Path):
     return box.wrap(pos), ours, box
 
 
+def packing_fraction(diam, box) -> float:
+    return float(np.sum(np.pi * diam**2 / 4)) / float(box.lengths[0] * box.lengths[1])
+
+
 def describe(pos, diam, box, ref_keys) -> dict:
     """E/N, max|F|, contacts, phi - phi_J, inertia and bond difference of one state."""
     net = Network(pos, diam, np.zeros((0, 2), np.int64), box)
@@ -79,7 +83,7 @@ def describe(pos, diam, box, ref_keys) -> dict:
     E, F = mech.energy_forces(pos, net, plist)
     H, contacts = contact_hessian(pos, diam, box)
     n = len(pos)
-    phi = float(np.sum(np.pi * diam**2 / 4) / (box.lengths[0] * box.lengths[1]))
+    phi = packing_fraction(diam, box)
     keys = bond_keys(pos, diam, box)
     missing, extra = compare_bonds(keys, ref_keys)
     return {"phi": f"{phi:.8f}", "energy_per_disk": f"{E / n:.4e}", "max_force": f"{mech.max_force(F):.2e}",
@@ -129,8 +133,7 @@ def main(argv=None) -> int:
     ref = bond_keys(pos, diam, box)
     rows = [{"state": "IC", "kind": "as read", **describe(pos, diam, box, ref),
              "ftol": f"{default_ftol(L):.1e}", "seconds": ""}]
-    phi = float(np.sum(np.pi * diam**2 / 4)) / L**2
-    resume = {"unit": pos / L, "phi": phi, "kind": "jammed"}
+    resume = {"unit": pos / L, "phi": packing_fraction(diam, box), "kind": "jammed"}
     t0 = time.perf_counter()
 
     def progress(count, phi, e):
