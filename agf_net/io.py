@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import errno
+import fcntl
 import os
 import tempfile
 import zipfile
@@ -244,6 +245,25 @@ def atomic_write_all(items) -> None:
                 os.unlink(tmp)
         remove_made_dirs(made)
         raise
+
+
+def lock_nowait(path) -> int | None:
+    """Open ``path`` (a file or folder) and take an exclusive ``flock`` on it without waiting.
+
+    Returns the descriptor, which holds the lock until ``os.close`` (or until the process
+    ends, however it ends: no stale lock file); ``None`` on a file system without locks.
+    Raises ``BlockingIOError`` when another process holds the lock.
+    """
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
 
 
 def remove_made_dirs(made) -> None:

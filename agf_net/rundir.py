@@ -2,12 +2,16 @@
 
 An interrupted or failed run therefore never leaves a directory that looks
 complete: either ``DIR`` holds every file, or only ``DIR.partial-*`` exists
-(removed on failure).
+(removed on failure).  A run killed outright (SIGKILL, a power cut) cannot remove
+its partial directory; the next command writing the same ``DIR`` does, telling it
+from a concurrent command's by the ``flock`` every writer holds on its own.
 """
 from __future__ import annotations
 
+import errno
 import math
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -107,6 +111,7 @@ class OutDir:
         self.out = check_out_dir(out, overwrite, marker)
         self.created = []
         self.tmp = None
+        self.lock = None  # descriptor holding a flock on tmp while this process writes it
 
     def open(self) -> Path:
         missing = [p for p in reversed(self.out.parents) if not p.exists()]
@@ -115,13 +120,26 @@ class OutDir:
                 p.mkdir()
                 self.created.append(p)
             # (a name of up to 255 bytes must leave room for the suffix)
-            self.tmp = Path(tempfile.mkdtemp(prefix=_short(self.out.name) + ".partial-", dir=self.out.parent))
+            self.tmp, self.lock = self._locked_partial()
         except OSError as exc:
             self.discard()
             where = Path(exc.filename).parent if exc.filename else self.out.parent
             raise InputError(f"--out {self.out}: cannot create a directory in {where} "
                              f"({exc.strerror or exc.__class__.__name__})") from None
+        remove_stale_partials(self.out, keep=self.tmp)
         return self.tmp
+
+    def _locked_partial(self):
+        """A new partial folder and the descriptor of its lock.  Another command's
+        :func:`remove_stale_partials` may lock and remove the folder in the instant between
+        ``mkdtemp`` and our lock: then we take a new one."""
+        for _ in range(10):
+            tmp = Path(tempfile.mkdtemp(prefix=_short(self.out.name) + ".partial-", dir=self.out.parent))
+            try:
+                return tmp, io.lock_nowait(tmp)
+            except (BlockingIOError, FileNotFoundError):
+                continue
+        raise BlockingIOError(errno.EAGAIN, "cannot lock a new partial folder", str(self.out.parent))
 
     def commit(self) -> None:
         """Move the results into place; an old directory (``--overwrite``) is moved aside
@@ -141,16 +159,55 @@ class OutDir:
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
         self.created = []
+        self._unlock()
 
     def discard(self) -> None:
         if self.tmp is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
+        self._unlock()
         for p in reversed(self.created):
             try:
                 p.rmdir()
             except OSError:
                 break
         self.created = []
+
+
+    def _unlock(self) -> None:
+        if self.lock is not None:
+            os.close(self.lock)
+            self.lock = None
+
+
+def remove_stale_partials(out: Path, keep=None) -> list:
+    """Remove the ``out.partial-*`` folders left by killed writers of ``out``; return them.
+
+    Only folders named as :class:`OutDir` names them (the prefix and mkdtemp's
+    eight-character suffix) whose ``flock`` can be taken are removed: a live writer holds
+    its folder's lock, and the kernel drops it when the writer dies.  On a file system
+    without locks nothing is removed.
+    """
+    name = re.compile(re.escape(_short(out.name) + ".partial-") + r"[a-z0-9_]{8}")
+    removed = []
+    try:
+        siblings = list(out.parent.iterdir())
+    except OSError:
+        return removed
+    for p in siblings:
+        if p == keep or not name.fullmatch(p.name) or p.is_symlink() or not p.is_dir():
+            continue
+        try:
+            fd = io.lock_nowait(p)
+        except OSError:  # BlockingIOError: its writer is alive; else it went or is unreadable
+            continue
+        if fd is None:
+            return removed
+        try:
+            shutil.rmtree(p, ignore_errors=True)
+        finally:
+            os.close(fd)
+        removed.append(p)
+    return removed
 
 
 def platform_info() -> dict:

@@ -25,7 +25,6 @@ from __future__ import annotations
 import contextlib
 import copy
 import csv
-import fcntl
 import hashlib
 import io as _io
 import itertools
@@ -283,18 +282,18 @@ def _exclusive(out: Path):
     """Hold an exclusive ``flock`` on the sweep directory: a second sweep started on the same
     ``--out`` is refused instead of computing every run a second time (a helper's find).  The
     lock goes with the process (no stale lock file)."""
-    fd = os.open(out, os.O_RDONLY)
+    from .io import lock_nowait
+
     try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise InputError(f"--out {out}: another sweep is running in this directory "
-                             "(wait for it to end, or use another --out)") from None
-        except OSError:  # a file system without locks: run unguarded, as before
-            pass
+        fd = lock_nowait(out)
+    except BlockingIOError:
+        raise InputError(f"--out {out}: another sweep is running in this directory "
+                         "(wait for it to end, or use another --out)") from None
+    try:  # (fd None: a file system without locks; run unguarded, as before)
         yield
     finally:
-        os.close(fd)  # releases the lock
+        if fd is not None:
+            os.close(fd)  # releases the lock
 
 
 def _sweep_dir(out) -> Path:

@@ -763,3 +763,48 @@ def test_event_steps_include_the_idle_steps(net64):
         want += [step] * len(chosen)
     assert [e.step for e in res.events] == want
     assert res.steps == step and res.idle_steps == idle_total and idle_total > 0
+
+
+def _writer(out, then):
+    """A subprocess that opens an OutDir on ``out`` (its partial folder, locked) and then
+    either kills itself with SIGKILL ("kill") or waits for its stdin to close ("wait")."""
+    import subprocess
+    import sys
+
+    code = ("import os, signal, sys; from agf_net.rundir import OutDir; d = OutDir(sys.argv[1]); "
+            "t = d.open(); (t / 'half.txt').write_text('x'); print(t, flush=True); "
+            "os.kill(os.getpid(), signal.SIGKILL) if sys.argv[2] == 'kill' else sys.stdin.read()")
+    return subprocess.Popen([sys.executable, "-c", code, str(out), then], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+
+
+def test_a_killed_writers_partial_folder_is_removed_by_the_next_one(tmp_path):
+    """SIGKILL leaves ``DIR.partial-*`` (nothing can remove it then); the next command writing
+    DIR removes it, but not a live writer's partial folder nor anything else named alike."""
+    from agf_net.rundir import OutDir
+
+    out = tmp_path / "r"
+    dead = _writer(out, "kill")
+    dead_tmp = Path(dead.stdout.readline().strip())
+    assert dead.wait(timeout=60) < 0 and (dead_tmp / "half.txt").is_file()
+    live = _writer(out, "wait")
+    live_tmp = Path(live.stdout.readline().strip())
+    others = [tmp_path / "r.partial-notes.txt", tmp_path / "r.partial-abc", tmp_path / "rr.partial-abcdefgh",
+              tmp_path / "r.old-abcdefgh"]
+    for p in others:
+        p.mkdir()
+    try:
+        d = OutDir(out)
+        mine = d.open()
+        assert not dead_tmp.exists(), "a killed writer's partial folder was left"
+        assert (live_tmp / "half.txt").is_file(), "a live writer's partial folder was removed"
+        assert all(p.exists() for p in others) and mine.is_dir()
+        d.commit()
+        assert out.is_dir() and live_tmp.is_dir()
+    finally:
+        live.communicate("", timeout=60)
+    # the live writer ended without committing (it had no commit call): its folder is now stale
+    d2 = OutDir(tmp_path / "r", overwrite=True)
+    d2.open()
+    assert not live_tmp.exists()
+    d2.discard()
