@@ -150,12 +150,25 @@ def _as_float(value, name: str) -> float:
         raise InputError(f"'{name}' must be finite, got an integer of about {digits} digits") from None
 
 
+def _utf8(text: str) -> bool:
+    """Whether ``text`` is encodable as UTF-8: not if it holds a lone surrogate, as a file name
+    of undecodable bytes does (Python's ``surrogateescape``)."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
+
+
 def validate(scene: dict) -> dict:
     """Check values; return the scene (with floats normalised). Raises InputError naming the key."""
     for section, values in scene.items():
         for key, value in values.items():
             nums = value if isinstance(value, list) else [value]
             for v in nums:
+                if isinstance(v, str) and not _utf8(v):
+                    raise InputError(f"'{section}.{key}' is not valid UTF-8 text (got {v!r}), so scene.toml "
+                                     "could not record it: rename the file or folder")
                 if isinstance(v, float) and math.isinf(v):
                     unset = " (or nan: unset)" if (section, key) in NAN_OK else ""
                     raise InputError(f"'{section}.{key}' must be finite{unset}, got {v}")

@@ -394,6 +394,25 @@ def test_resolved_scene_with_control_characters_in_the_source_reruns(small_run, 
     assert (again / "events.csv").read_text() == (first / "events.csv").read_text()
 
 
+def test_a_source_in_a_folder_of_undecodable_bytes_is_refused_in_one_line(small_run, tmp_path, capsys):
+    """A scene file in a folder named by bytes that are not UTF-8 gives its relative source a
+    lone surrogate once resolved; scene.toml could not record that (TOML has no such escape),
+    so the run is refused with one line (exit 2) before anything is written."""
+    import os
+    import shutil
+
+    folder = os.fsencode(tmp_path) + b"/\xff"
+    os.mkdir(folder)
+    shutil.copy(small_run / "snapshots" / "n000.npz", os.fsdecode(folder + b"/ic.npz"))
+    scene = os.fsdecode(folder + b"/s.toml")
+    Path(scene).write_text('[packing]\nsource = "ic.npz"\n[run]\nn_target = 3\n', encoding="utf-8")
+    out = tmp_path / "out"
+    code = main(["run", scene, "--out", str(out), "--quiet", "--no-figures", "--no-trajectory"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "'packing.source' is not valid UTF-8" in err
+    assert not out.exists() and not list(tmp_path.glob("out.partial-*"))
+
+
 def test_fallback_is_used_recorded_and_exact(net64):
     """Newton limited to one iteration fails; the run falls back, records it, and stays exact."""
     from dataclasses import replace
