@@ -92,7 +92,7 @@ def packing_progress(scene: dict, show: bool = True):
         return
     from tqdm import tqdm
 
-    with tqdm(desc=f"packing N={scene['packing']['n']}", unit="trial", leave=False) as bar:
+    with tqdm(desc=f"packing N={scene['packing']['n']}", unit="trial", leave=False, disable=None) as bar:
         def tick(count, phi, e):
             bar.update(1)
             bar.set_postfix(phi=f"{phi:.6f}", E_per_N=f"{e:.1e}")
@@ -433,7 +433,7 @@ def run_protocol(net: Network, scene: dict, observers=(), progress: bool = False
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=rn["n_target"], desc=f"beta={ac['beta']:g}", unit="constr", leave=False)
+        bar = tqdm(total=rn["n_target"], desc=f"beta={ac['beta']:g}", unit="constr", leave=False, disable=None)
     stop_reason = ""
     last = None
     n = int(np.sum(net.state == CONSTRICTED))

@@ -359,7 +359,7 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
             if progress:
                 from tqdm import tqdm
 
-                bar = tqdm(total=n_todo, desc="sweep", unit="run")
+                bar = tqdm(total=n_todo, desc="sweep", unit="run", disable=None)
             for fut in as_completed(futures):
                 fut.result()  # re-raise a worker's error here
                 if bar is not None:

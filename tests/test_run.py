@@ -476,13 +476,29 @@ def test_unconverged_packing_is_said_on_one_line_and_recorded(tmp_path, capsys, 
     assert code == 0 and "warning" not in capsys.readouterr().err
 
 
-def test_packing_shows_progress_unless_quiet(tmp_path, capsys):
+def test_progress_bars_on_a_terminal_unless_quiet(tmp_path, capsys, monkeypatch):
+    """The packing's and the constrictions' bars are drawn on a terminal, not into a redirected
+    stderr (a helper found a log file filled with their carriage-return lines), and never with
+    --quiet; the run is the same either way."""
+    import io
+    import sys
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
     args = ["run", "--particles", "64", "--packing-seed", "7", "--n-target", "2", "--snapshots", "1",
             "--no-trajectory", "--no-figures"]
     assert main(args + ["--out", str(tmp_path / "a")]) == 0
-    assert "packing N=64" in capsys.readouterr().err
-    assert main(args + ["--out", str(tmp_path / "b"), "--quiet"]) == 0
-    assert "packing" not in capsys.readouterr().err
+    assert capsys.readouterr().err == ""
+    for name, extra in (("b", []), ("c", ["--quiet"])):
+        term = Terminal()
+        monkeypatch.setattr(sys, "stderr", term)
+        assert main(args + ["--out", str(tmp_path / name)] + extra) == 0
+        monkeypatch.undo()
+        drawn = term.getvalue()
+        assert ("packing N=64" in drawn and "beta=" in drawn) == (not extra), drawn
+        assert (tmp_path / name / "events.csv").read_text() == (tmp_path / "a" / "events.csv").read_text()
 
 
 def test_packing_window_flag_reaches_that_window(tmp_path, capsys):
