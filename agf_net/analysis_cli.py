@@ -86,6 +86,13 @@ TABLE = (("file", "file", "<9", "s"), ("n", "n_constricted", ">4", "d"),
          ("lin", "mean_linearity", ">5", ".2f"))
 
 
+TABLE_KEY = ("columns: n constricted disks; comps components; largest the largest one's size; perc percolates along x; "
+             "<z_c> mean constricted neighbours; f0..f3+ fractions with 0, 1, 2, >= 3 of them; cyc mean "
+             "cyclomatic number; cos2th <cos 2 theta> of constricted bonds to x; asph, axcos2, lin mean "
+             "asphericity, cos 2 (principal axis to x) and hop diameter / (size - 1) of the components of "
+             ">= 3 disks that do not wrap the box (-: none); analysis.json has every value")
+
+
 def _table_line(row: dict) -> str:
     cells = []
     for _, key, align, spec in TABLE:
@@ -122,7 +129,9 @@ def _snapshot_files(run: Path) -> list[Path]:
     sdir = run / "snapshots"
     files = sorted(p for p in sdir.iterdir() if SNAPSHOT_RE.match(p.name)) if sdir.is_dir() else []
     if not files:
-        raise InputError(f"{run}: not a run directory (no snapshots/nNNN.npz)")
+        runs = sorted(p.name for p in run.glob("beta_*") if (p / "snapshots").is_dir()) if run.is_dir() else []
+        hint = f": analyze its run directories ({', '.join(runs)}) one by one" if runs else ""
+        raise InputError(f"{run}: not a run directory (no snapshots/nNNN.npz){hint}")
     return files
 
 
@@ -313,6 +322,7 @@ def cmd_analyze(args) -> int:
         n_star = res["n_star"]
         print(f"percolation onset n* = {n_star if n_star is not None else 'not reached'} "
               f"({res['n_events']} events, replayed on {res['base_snapshot']})")
+        print(TABLE_KEY)
         for w in res["warnings"]:
             print(f"agf-net: warning: {w}", file=sys.stderr)
         outputs = [(path / "analysis.json", _json_writer(res), ".json")]

@@ -29,6 +29,21 @@ SNAPS = [25, 50, 75, 100, 141]
 MOVIE_FRAMES = 48  # frames per GIF (evenly subsampled; first and last kept)
 
 
+def _chain_numbers(result, n: int = 100) -> dict:
+    """n* of a run and the snapshot metrics at the first state with at least ``n`` constricted
+    disks (``sweep.measure_run``'s row; only n* if the run ended before ``n``)."""
+    from .sweep import measure_run
+
+    rows = measure_run(result, result.frames[0].network, [n])
+    if rows:
+        return rows[0]
+    return {"n_star": measure_run(result, result.frames[0].network, [0])[0]["n_star"]}
+
+
+def _cell(v, spec: str) -> str:
+    return "-" if v is None else format(v, spec)
+
+
 def _frame_at(result, n):
     """The first equilibrium with at least n constricted (None if never reached)."""
     for fr in result.frames:
@@ -260,12 +275,25 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
              f"Packing: N = {initial[1]['n_disks']}, phi = {initial[1].get('phi', float('nan')):.4f}, "
              f"{initial[1]['n_bonds']} bonds, {initial[1]['n_active_initial']} active disks initially "
              f"(the paper: 258).", "",
-             "| beta | stop reason | n reached | steps (idle) | equilibria | run s | ms / equilibrium |",
-             "|---|---|---|---|---|---|---|"]
+             f"Hexatic order of the initial bonds: psi6 global {initial[1]['initial_psi6_global']:.3f}, "
+             f"local {initial[1]['initial_psi6_local']:.3f} (README, The model).", "",
+             "| beta | stop reason | n reached | steps (idle) | equilibria | run s | ms / equilibrium | "
+             "n* | at n = 100: largest | <z_c> | f3+ |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for beta in BETAS:
         sec, s = timings[beta]
+        m = _chain_numbers(results[beta])
         lines.append(f"| {beta:g} | {s['stop_reason']} | {s['n']} | {s['steps']} ({s['idle_steps']}) | "
-                     f"{s['equilibria']} | {sec:.2f} | {s['ms_per_equilibrium_step']:.2f} |")
+                     f"{s['equilibria']} | {sec:.2f} | {s['ms_per_equilibrium_step']:.2f} | "
+                     f"{_cell(m.get('n_star'), 'd')} | {_cell(m.get('largest'), 'd')} | "
+                     f"{_cell(m.get('mean_constricted_neighbors'), '.2f')} | "
+                     f"{_cell(m.get('frac_neighbors_3plus'), '.2f')} |")
+    lines += ["", "n*: the percolation onset (the first n at which the constricted disks span the periodic "
+              "x direction; `-`: not by the end of the run). At n = 100: the largest component, the mean "
+              "number of constricted neighbours of a constricted disk and the fraction with three or more, "
+              "as `agf-net analyze` gives them. Which metrics tell chains from clusters over an ensemble "
+              "is measured in `validation/claims_report.md` (the neighbour counts do not: tensile chains "
+              "are as branched as compressive clusters; n*, the elongation and the x alignment do)."]
     if chain_numbers is not None:
         cn = chain_numbers
         lines += ["", f"Fig. 6(c), a straight chain of four constricted disks {chain} (relaxed): mean stress "

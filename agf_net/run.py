@@ -99,6 +99,18 @@ def packing_progress(scene: dict, show: bool = True):
         yield tick
 
 
+def _initial_order(net: Network) -> dict:
+    """The hexatic order of the initial network's bonds, as ``initial_psi6_global`` /
+    ``initial_psi6_local`` (:func:`agf_net.analysis.order.hexatic_order`): how crystalline the
+    packing is, which the paper's 1:1.1 mixture does not rule out (README, The model)."""
+    from .analysis.order import hexatic_order
+
+    if net.n_bonds == 0:
+        return {"initial_psi6_global": None, "initial_psi6_local": None}
+    h = hexatic_order(net)
+    return {"initial_psi6_global": h["psi6_global"], "initial_psi6_local": h["psi6_local"]}
+
+
 def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
     """The bonded network before any relaxation, with states, and info about its making."""
     from .packing import jammed_packing
@@ -121,7 +133,7 @@ def initial_network(scene: dict, progress=None) -> tuple[Network, dict]:
                 "packing_minimizations": packing.minimizations, "packing_converged": packing.converged}
     info.update({"n_disks": net.n, "n_bonds": net.n_bonds,
                  "n_active_initial": int(np.sum(net.state == ACTIVE)),
-                 "seconds_packing": time.perf_counter() - t0})
+                 **_initial_order(net), "seconds_packing": time.perf_counter() - t0})
     if info["n_active_initial"] == 0:
         raise InputError("the source network's 'state' has no active disk"
                          if info.get("state_from") == "source file" else "'activity.stripe' contains no disk")

@@ -47,6 +47,18 @@ def test_run_directory_contents(small_run):
     assert not list(small_run.parent.glob("*.partial-*"))
 
 
+def test_summary_records_the_initial_packings_hexatic_order(small_run):
+    """summary.json says how crystalline the initial packing is: the hexatic order of the
+    initial (unrelaxed) network's bonds, against the plain loop of tests/test_order.py."""
+    from test_order import _by_loop
+
+    summary = json.loads((small_run / "summary.json").read_text())
+    net, _ = initial_network(load_scene(small_run / "scene.toml"))
+    g, loc, _ = _by_loop(net)
+    assert summary["initial_psi6_global"] == pytest.approx(g, abs=1e-13)
+    assert summary["initial_psi6_local"] == pytest.approx(loc, abs=1e-13)
+
+
 def test_snapshots_are_equilibria_with_consistent_stress(small_run):
     ev = read_events(small_run / "events.csv")
     for path in sorted((small_run / "snapshots").glob("n*.npz")):
@@ -773,6 +785,27 @@ def test_a_run_from_constricted_disks_snapshots_its_initial_state(tmp_path, caps
         assert res["n_star"] == expected and res["warnings"] == [], (drop, res["warnings"])
 
 
+def test_analyze_keys_its_table_and_points_a_reproduce_folder_to_its_runs(small_run, tmp_path, capsys):
+    """The table's abbreviated columns are explained under it; a reproduce output (run folders
+    beta_*) is refused with the names of the run folders to analyze instead."""
+    import shutil
+
+    run = tmp_path / "r"
+    shutil.copytree(small_run, run)
+    capsys.readouterr()
+    assert main(["analyze", str(run), "--no-figure"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    key = next(line for line in out if line.startswith("columns:"))
+    for word in ("perc percolates", "<z_c> mean constricted neighbours", "asph", "lin"):
+        assert word in key
+    rep = tmp_path / "rep"
+    for beta in ("beta_10", "beta_-10"):
+        shutil.copytree(small_run, rep / beta)
+    assert main(["analyze", str(rep)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "(beta_-10, beta_10) one by one" in err
+
+
 # From a mutation audit (twenty-first session): each test kills a mutant that survived the suite.
 def test_event_steps_include_the_idle_steps(net64):
     """With beta = 0 every active disk constricts with alpha / N_A per step, whatever the
@@ -843,3 +876,24 @@ def test_a_killed_writers_partial_folder_is_removed_by_the_next_one(tmp_path):
     d2.open()
     assert not live_tmp.exists()
     d2.discard()
+
+
+def test_reproduce_reports_n_star_and_the_neighbour_counts():
+    """report.md's chain columns: n* by replaying the events, and the metrics of the first state
+    with at least n constricted disks, as analyze gives them (a helper missed them there)."""
+    from agf_net.analysis import percolation_onset, snapshot_metrics
+    from agf_net.reproduce import _chain_numbers
+    from agf_net.scene import default_scene, merge, validate
+
+    scene = validate(merge(default_scene(), {"packing": {"n": 64, "seed": 7}, "run": {"n_target": 12}}))
+    net, _ = initial_network(scene)
+    res = run_protocol(net, scene, keep_frames=True)
+    ev = res.events
+    want = percolation_onset(res.frames[0].network, [e.particle for e in ev], [e.n for e in ev])["n_star"]
+    fr = next(f for f in res.frames if f.n >= 6)
+    m = snapshot_metrics(fr.network.with_positions(fr.network.box.wrap(fr.network.pos)))
+    got = _chain_numbers(res, 6)
+    assert got["n_star"] == want and got["n_constricted"] == fr.n >= 6
+    for key in ("largest", "mean_constricted_neighbors", "frac_neighbors_3plus"):
+        assert got[key] == m[key], key
+    assert _chain_numbers(res, 10**6) == {"n_star": want}

@@ -11,10 +11,13 @@ percolation
     :class:`OffsetUnionFind` / :func:`percolation_onset` for the onset n*.
 metrics
     :func:`component_metrics` and :func:`snapshot_metrics` (JSON-ready dicts).
+order
+    :func:`hexatic_order`: six-fold bond-orientational order (how crystalline a packing is).
 """
 from .graph import components, constricted_graph, constricted_mask, edge_shift
 from .metrics import (component_metrics, gyration_tensor, hop_diameters, shape_descriptors,
                       snapshot_metrics)
+from .order import hexatic_order
 from .percolation import (OffsetUnionFind, component_offsets, component_winding,
                           percolating_components, percolates, percolation_onset, unwrap_component)
 
@@ -22,4 +25,4 @@ __all__ = ["constricted_graph", "constricted_mask", "edge_shift", "components",
            "component_offsets", "component_winding", "percolating_components", "percolates",
            "unwrap_component", "OffsetUnionFind", "percolation_onset",
            "gyration_tensor", "shape_descriptors", "hop_diameters", "component_metrics",
-           "snapshot_metrics"]
+           "snapshot_metrics", "hexatic_order"]
