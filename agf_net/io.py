@@ -382,7 +382,8 @@ class GSDTrajectory:
 
     Types are the states (``inactive``, ``active``, ``constricted``); the particle
     stress is logged as ``particles/stress``; the step and n as ``agf/step`` and
-    ``agf/n``.  GSD boxes are periodic in every direction: along a free y the box
+    ``agf/n``.  The bonds (one type, ``bond``) are in frame 0 and so, for a reader, in every
+    frame (they do not change in a run).  GSD boxes are periodic in every direction: along a free y the box
     height is the span of the disks plus a margin, and y is centred on zero.
     """
 
@@ -422,6 +423,14 @@ class GSDTrajectory:
             width = max(len(t) for t in self.TYPES) + 1
             names = np.array(self.TYPES, dtype=np.dtype((bytes, width)))
             w("particles/types", names.view(np.int8).reshape(len(names), width))
+            # the bonds never change in a run (constriction changes rest lengths, not pairs):
+            # written once, in frame 0, from which readers take them for every frame
+            w("bonds/N", np.array([net.n_bonds], dtype=np.uint32))
+            if net.n_bonds:
+                bond_type = np.array(["bond"], dtype=np.dtype((bytes, 5)))
+                w("bonds/types", bond_type.view(np.int8).reshape(1, 5))
+                w("bonds/typeid", np.zeros(net.n_bonds, dtype=np.uint32))
+                w("bonds/group", np.asarray(net.bonds, dtype=np.uint32))
         w("particles/N", np.array([net.n], dtype=np.uint32))
         w("particles/typeid", np.asarray(net.state, dtype=np.uint32))
         xyz = np.zeros((net.n, 3), dtype=np.float32)

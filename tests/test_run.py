@@ -96,6 +96,11 @@ def test_gsd_trajectory_readable(small_run):
         assert f.particles.types == ["inactive", "active", "constricted"]
         assert np.sum(f.particles.typeid == 2) == summary["n"]
         assert "particles/stress" in f.log
+        bonds = load_network(small_run / "snapshots" / "n000.npz").bonds
+        for f in (traj[0], traj[-1]):  # written once, read in every frame (OVITO draws them)
+            assert f.bonds.N == len(bonds) and f.bonds.types == ["bond"]
+            np.testing.assert_array_equal(f.bonds.group, bonds)
+            assert np.all(f.bonds.typeid == 0)
 
 
 def test_same_seeds_same_results_bit_for_bit(net64):
