@@ -127,14 +127,14 @@ def _as_written(res, args):
     """``res``, or its method's equilibrium from the wrapped positions where the written file
     would not meet ``--ftol`` (:func:`~agf_net.mechanics.wrapped_max_force`)."""
     from . import mechanics as mech
-    from .solvers import relax
+    from .solvers import not_as_written, relax
 
     fw = mech.wrapped_max_force(res.network, res.max_force, args.ftol)
     if fw is None or fw <= args.ftol:
         return res
     net = res.network
-    again = relax(net.with_positions(net.box.wrap(net.pos)), method=args.method, ftol=args.ftol)
-    return again if again.converged else res
+    again = relax(net.with_positions(net.box.wrap(net.pos)), method=res.method, ftol=args.ftol)
+    return again if again.converged else not_as_written(res, fw, again)
 
 
 @contextlib.contextmanager

@@ -294,6 +294,8 @@ class Equilibrator:
             wrapped = self._as_written(solver, res)
             if wrapped is not res:
                 res, plist = wrapped, None
+            if not res.converged:
+                raise ConvergenceError(f"{res.method}: {res.message} (equilibrium {self.count})", res)
         stress = mech.particle_stress(res.network, plist=plist)
         if self.method == "linear-elastic":
             from .solvers.linear import LinearElasticNetwork
@@ -310,6 +312,8 @@ class Equilibrator:
         """``res``, or the equilibrium re-reached from its wrapped positions where the files,
         which hold wrapped positions, would not meet ftol (:func:`mechanics.wrapped_max_force`):
         the state passed on is then the one written."""
+        from .solvers import not_as_written
+
         fw = mech.wrapped_max_force(res.network, res.max_force, self.ftol)
         if fw is None or fw <= self.ftol:
             return res
@@ -317,7 +321,7 @@ class Equilibrator:
         again = solver.minimize(net.with_positions(net.box.wrap(net.pos)))
         self.iterations += again.iterations
         if not (again.converged and self._certified(solver, again)):
-            return res  # (not seen) keep the certified equilibrium; its file is within rounding of ftol
+            return not_as_written(res, fw, again)
         return again
 
     def _fallback(self, net: Network, failed):

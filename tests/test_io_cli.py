@@ -8,6 +8,7 @@ from agf_net.box import Box
 from agf_net.cli import main
 from agf_net.io import load_network, save_network
 from agf_net.errors import InputError
+from agf_net import mechanics as mech
 from agf_net.mechanics import particle_stress
 from agf_net.scene import load_scene
 
@@ -498,3 +499,61 @@ def test_relax_of_a_random_overlapping_start_continues_newton(tmp_path, capsys):
     assert "no convergence in 100 Newton iterations" in record["failure"]
     assert record["fallback"] == "newton continued" and record["fire_steps"] == 0
     assert 0 < record["continued_iterations"] < 1000 and last["max_force"] <= 1e-12
+
+
+def _tiny_disks_at_the_edge(isolated: bool):
+    """30 disks of diameter ~1e-3 (bond stiffness ~1e6) just right of x = 0 in a periodic box
+    of Lx = 20: relaxing moves one to x < 0, which the written file wraps to x ~ 20, where an ulp
+    (3.6e-15) moves the forces by ~1e-9.  ``isolated`` adds a lone disk at x = 19."""
+    from agf_net.network import build_bonds
+
+    r = np.random.default_rng(0)
+    pos = r.uniform(0, 5.0, (30, 2))
+    diam = r.choice([1.0, 1.1], 30)
+    bonds = build_bonds(pos, diam, Box([5.0, 5.0], [False, False]))
+    pos = pos * 1e-3
+    pos[:, 0] += 1e-6 - pos[:, 0].min()
+    diam = diam * 1e-3
+    if isolated:
+        pos, diam = np.vstack([pos, [[19.0, 2.5e-3]]]), np.append(diam, 1e-3)
+    return dict(pos=pos, diam=diam, bonds=bonds, box=np.array([20.0, 20.0]), periodic=np.array([True, False]))
+
+
+@pytest.mark.parametrize("isolated", [False, True])
+def test_relax_json_is_true_of_the_written_file_after_a_wrap(tmp_path, capsys, isolated):
+    """A helper's find: the file's max|F| was 1e-9 with --ftol 1e-10 while the JSON said
+    converged at 4.6e-12 (exit 0). The wrap's round-off bound took the unwrapped |x| (5e-3), not
+    the wrapped one (~20); and where the check did run (with a disk at x = 19), a failed re-run
+    from the wrapped positions was ignored. Now the written file meets --ftol and the JSON says
+    its max|F|, or the command exits 3 and writes nothing."""
+    src = write(tmp_path, **_tiny_disks_at_the_edge(isolated))
+    out = tmp_path / "out.npz"
+    code, stdout, err = run_cli(["relax", src, "--out", out, "--ftol", "1e-10"], capsys)
+    if code == 0:
+        res = json.loads(stdout.splitlines()[-1])
+        _, F = mech.net_energy_forces(load_network(out))
+        assert res["converged"] and mech.max_force(F) == res["max_force"] <= 1e-10
+    else:
+        assert code == 3 and not out.exists() and len(err.strip().splitlines()) == 1
+        assert "wrapping the positions into the box" in err
+
+
+@pytest.mark.parametrize("isolated", [False, True])
+def test_run_equilibria_are_equilibria_as_written(isolated):
+    """The run's Equilibrator on the same two networks: the state it passes on (and writes) meets
+    ftol with wrapped positions, or it raises ConvergenceError; before, a failed re-run from the
+    wrapped positions was ignored ("not seen"; it is seen with the lone disk at x = 19)."""
+    from agf_net.errors import ConvergenceError
+    from agf_net.network import Network
+    from agf_net.run import Equilibrator
+
+    a = _tiny_disks_at_the_edge(isolated)
+    net = Network(a["pos"], a["diam"], a["bonds"], Box(a["box"], a["periodic"]))
+    eq = Equilibrator("newton", 1e-10)
+    try:
+        out, _ = eq(net)
+    except ConvergenceError as exc:
+        assert isolated and "wrapping the positions into the box" in str(exc)
+        return
+    wrapped = out.with_positions(out.box.wrap(out.pos))
+    assert mech.max_force(mech.net_energy_forces(wrapped)[1]) <= 1e-10

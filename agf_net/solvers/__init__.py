@@ -18,7 +18,7 @@ from .lbfgs import LBFGSSolver
 from .linear import OneStepSolver
 from .md import DampedMDSolver
 from .newton import NewtonSolver
-from .result import MinimizeResult
+from .result import MinimizeResult, not_as_written
 
 METHODS = {"newton": NewtonSolver, "lbfgs": LBFGSSolver, "linear": OneStepSolver, "fire": FIRESolver, "md": DampedMDSolver}
 
@@ -192,4 +192,4 @@ def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[M
     return res, record
 
 
-__all__ = ["relax", "make_solver", "register", "fallback", "MinimizeResult", "NewtonSolver", "METHODS"]
+__all__ = ["relax", "make_solver", "register", "fallback", "MinimizeResult", "not_as_written", "NewtonSolver", "METHODS"]

@@ -93,3 +93,23 @@ class MinimizeResult:
             "energy": float(self.energy),
             "message": self.message,
         }
+
+
+def not_as_written(res: MinimizeResult, wrapped_force: float, again: MinimizeResult) -> MinimizeResult:
+    """The answer where an equilibrium meets ftol only with unwrapped positions: files hold
+    wrapped ones (:func:`agf_net.mechanics.wrapped_max_force`), and ``again``, the method
+    re-run from the wrapped positions, did not converge.  Not converged, with the wrapped
+    state and its max|F| ``wrapped_force``, so that the caller says so (never a file quietly
+    above ftol)."""
+    from dataclasses import replace
+
+    from ..mechanics import net_energy_forces
+
+    net = res.network
+    wrapped = net.with_positions(net.box.wrap(net.pos))
+    return replace(res, network=wrapped, energy=float(net_energy_forces(wrapped)[0]),
+                   max_force=float(wrapped_force), converged=False,
+                   iterations=res.iterations + again.iterations,
+                   message=f"converged unwrapped (max|F| = {res.max_force:.3e}), but wrapping the positions "
+                           f"into the box, as files hold them, gives max|F| = {wrapped_force:.3e}, and "
+                           f"{again.method} from there did not converge ({again.message})")
