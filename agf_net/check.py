@@ -34,12 +34,12 @@ from .errors import ConvergenceError
 from .network import ACTIVE, Network
 from .solvers import fallback, relax
 from .solvers.linalg import SPDSolver
-from .solvers.newton import CURVATURE_PER_FORCE, ROUNDOFF_REACH
+from .solvers.newton import ROUNDOFF_REACH, certificate_slack
 
 REFINE = 1e-3  # the reference equilibrium is resolved to this fraction of the given state's max|F|
 # (but not below ROUNDOFF_REACH = 10 times the forces' round-off)
 ZERO_MODE = 1e-9  # eigenvalues below this fraction of the median |H_ii| are zero modes (mechanisms),
-# or below CURVATURE_PER_FORCE times the residual force of the state (its mechanisms' curvature)
+# or below certificate_slack(net, max|F|) (its mechanisms' curvature at the residual force)
 MECHANISM_WEIGHT = 1e-3  # a disk whose share of the zero modes exceeds this moves in them
 CLOSE_STRESS = 1e-6  # "close to equilibrium": stresses within this of the reference
 DENSE_BELOW = 400  # unknowns: dense eigenvalues below, shift-invert Lanczos above
@@ -89,7 +89,7 @@ def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHA
     single bond turning about its partner, an unstressed chain of disks): a minimiser's end
     point along them depends on its path.  The modes are the eigenvectors of the Hessian
     (one disk pinned when there are translation zero modes) with eigenvalues below
-    ``max(zero * median|H_ii|, CURVATURE_PER_FORCE * force)`` (``force``: the state's max|F|,
+    ``max(zero * median|H_ii|, certificate_slack(net, force))`` (``force``: the state's max|F|,
     whose residual tensions give its mechanisms curvatures of that order; the median, not the
     largest, diagonal, so that stiff constricted pairs do not lift the threshold to the soft
     elastic modes: a reviewer's find): dense below ``DENSE_BELOW`` unknowns, else by shift-invert Lanczos
@@ -123,7 +123,7 @@ def mechanism_disks(net: Network, zero: float = ZERO_MODE, weight: float = MECHA
     diag = np.abs(A.diagonal())
     if not np.any(diag > 0):  # no interacting pair (and no tether): every disk is free
         return np.ones(net.n, dtype=bool)
-    thresh = max(zero * float(np.median(diag[diag > 0])), CURVATURE_PER_FORCE * force)
+    thresh = max(zero * float(np.median(diag[diag > 0])), certificate_slack(net, force))
     if A.shape[0] < DENSE_BELOW:
         w, V = np.linalg.eigh(A.toarray())
     else:

@@ -450,3 +450,25 @@ def test_fallback_from_a_stationary_saddle_does_not_loop():
     out, record = fallback(net, at_saddle, 1e-12)
     assert record["continued_iterations"] == 0 and record["fallback"] == "fire(1e-6) + newton"
     assert not out.converged and not record["converged"]
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e4])
+def test_the_certificate_slack_does_not_depend_on_the_unit_of_length(scale):
+    """The straight ring of four disks compressed by 3e-5, a saddle (transverse curvature
+    -strain / d^2), with a residual force of 0.9e-12 / scale: certified as a minimum nowhere.
+    With the slack 10 max|F| (no length in it) the ring in units 1e4 times larger passed
+    (eigenvalue -1.2e-12 against a slack of 9e-12; a helper's find); the slack is now
+    10 max|F| / d, so the rule is the same in any unit."""
+    from agf_net.solvers.result import MinimizeResult
+
+    s = 1 - 3e-5
+    box = Box([4 * s * scale, 6.0 * scale], (True, False))
+    pos = scale * np.array([[0.5 + s * k, 1.0] for k in range(4)])
+    pos[1, 0] += 0.45e-12 * scale * scale
+    net = Network(pos, scale * np.ones(4), [[0, 1], [1, 2], [2, 3], [0, 3]], box)
+    E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
+    f = mech.max_force(F)
+    assert f == pytest.approx(0.9e-12 / scale, rel=1e-2)
+    assert min_eig(net) * scale**2 == pytest.approx(-1.2e-4, rel=0.1)  # the same saddle in both units
+    res = MinimizeResult(net, E, f, 1, True, "converged", [f], "md", {})
+    assert not NewtonSolver().certify(res)

@@ -135,7 +135,7 @@ ZERO_MODE_SHIFT = 1e-10  # relative diagonal floor of every factorisation (with 
 FLOPPY_SHIFT = 1e-8  # local shift of dangling disks, relative to the bond stiffness eps/d^2 ~ 1
 NEGATIVE_CURVATURE_AFTER = 3  # failed factorisations in one step before it gets a negative-curvature part
 INVERSE_ITERATIONS = 2  # refinement of that direction with the shifted factorisation
-CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force (1/d, d the small diameter)
+CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force and inverse median diameter
 ROUNDOFF_REACH = 10.0  # a failure within this factor of the forces' round-off is said to be at it
 # Hessian-pattern padding (``contact_margin=None``): near non-bonded pairs enter the pattern with
 # a gap below 0.3 for networks under 1000 disks, below 0.1 from there on.  Mean equilibrium of
@@ -207,6 +207,18 @@ def _dangling(on, touch, cand, net: Network, plist):
     owned = np.concatenate([idx[wi], idx[wj]])
     at = np.stack([2 * owner, 2 * owner + 1], axis=1).ravel()
     return np.repeat(np.where(weak, FLOPPY_SHIFT, 0.0), 2), owned, at
+
+
+def certificate_slack(net, force: float) -> float:
+    """``CURVATURE_PER_FORCE * force / d``, ``d`` the median diameter: the curvature down to
+    which a state stationary to max|F| = ``force`` is taken as next to a minimum (the residual
+    tensions ``t ~ force`` give its mechanisms geometric stiffnesses ``t / r``, and ``r ~ d``;
+    the division keeps the rule independent of the unit of length: a helper's ring scaled by
+    1e4 was certified at eigenvalue -1.2e-12 and max|F| 9e-13 when the slack was ``10 f``).
+    0 for a non-finite force."""
+    if not math.isfinite(force):
+        return 0.0
+    return CURVATURE_PER_FORCE * float(force) / float(np.median(net.diam))
 
 
 class NewtonSolver:
@@ -444,7 +456,7 @@ class NewtonSolver:
 
         Factorises the pinned Hessian at the final positions (with the local
         shift of dangling disks, see :func:`floppy_diagonal`) plus
-        ``max(tolerance * max|H_ii|, CURVATURE_PER_FORCE * res.max_force)`` on
+        ``max(tolerance * max|H_ii|, certificate_slack(net, res.max_force))`` on
         the diagonal, reusing the pattern and the symbolic analysis; records the
         answer in ``res.stats["certified"]``.  The factorisation is kept as the
         preconditioner of the next minimisation.
@@ -464,14 +476,19 @@ class NewtonSolver:
         both.  A genuine saddle has a negative curvature set by the prestress (a
         compressed chain: ``-f_chain / r``), far below ``-10 f``.  For Newton's own
         end points (``f <= 1e-12``) the term is below the first.
+
+        What the slack cannot tell apart: a saddle whose prestress is itself of the order
+        of the tolerance.  A helper's examples: a ring of four disks compressed by 1 %
+        (eigenvalue -0.042) passes at max|F| = 9e-3, and L-BFGS, FIRE and damped MD end a
+        six-disk ring compressed by 0.2 % at ftol = 2e-3 with eigenvalues of -5 to -7 f,
+        also passed.  Such a certificate says "a minimum within what the tolerance
+        resolves"; a tighter ftol (Newton's default 1e-12) resolves them.
         """
         net = res.network
         plist = self._pair_list(net)
         fixed = self._fixed_dofs(net, net.pos, plist)
         H, pat = self._hessian(net.pos, net, plist, fixed)
-        tiny = tolerance * float(np.max(np.abs(H.diagonal())))
-        if math.isfinite(res.max_force):
-            tiny = max(tiny, CURVATURE_PER_FORCE * float(res.max_force))
+        tiny = max(tolerance * float(np.max(np.abs(H.diagonal()))), certificate_slack(net, res.max_force))
         try:
             self.linear.factorize(H, self._pattern_id, tiny)
             ok = True
