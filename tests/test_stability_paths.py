@@ -472,3 +472,23 @@ def test_the_certificate_slack_does_not_depend_on_the_unit_of_length(scale):
     assert min_eig(net) * scale**2 == pytest.approx(-1.2e-4, rel=0.1)  # the same saddle in both units
     res = MinimizeResult(net, E, f, 1, True, "converged", [f], "md", {})
     assert not NewtonSolver().certify(res)
+
+
+def test_fallback_starts_from_the_input_where_the_method_went_uphill(net64):
+    """A failed method whose end point lies above the input's energy (a diverged FIRE or MD)
+    is not where the fallback starts: the input is (its record says which). From the relaxed
+    default-like network the continued Newton then needs at most one iteration; from the
+    uphill point (every disk kicked by 0.05) it would need many."""
+    from agf_net.solvers import fallback, relax
+    from agf_net.solvers.result import MinimizeResult
+
+    eq = relax(net64).network
+    kicked = eq.with_positions(eq.pos + 0.05 * np.random.default_rng(3).standard_normal(eq.pos.shape))
+    E, F = mech.energy_forces(kicked.pos, kicked, mech.PairList(kicked))
+    failed = MinimizeResult(kicked, E, mech.max_force(F), 10, False, "diverged", [], "fire", {})
+    res, record = fallback(eq, failed, 1e-12)
+    assert res.converged and record["start"] == "input" and record["continued_iterations"] <= 1
+    np.testing.assert_allclose(res.network.pos, eq.pos, atol=1e-9)
+    downhill = MinimizeResult(kicked, -1.0, mech.max_force(F), 10, False, "stalled", [], "fire", {})
+    res, record = fallback(eq, downhill, 1e-12)  # (an energy below the input's: its end point is kept)
+    assert record["start"] == "failed end point" and record["continued_iterations"] > 1

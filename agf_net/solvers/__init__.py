@@ -149,10 +149,22 @@ def _continue_newton(start, failed: MinimizeResult, ftol: float):
     return res, done
 
 
+def _fallback_start(net, failed: MinimizeResult):
+    """Where the fallback starts: the failed end point, or ``net`` where that is not finite or
+    went uphill (a helper's find: FIRE diverged at disks of diameter 1e-3 to E = 203 from 4.3,
+    and the fallback from there failed after 116 s where Newton from the input takes 2 s)."""
+    if not (np.isfinite(failed.max_force) and np.isfinite(failed.energy)):
+        return net
+    from ..mechanics import net_energy_forces
+
+    return net if failed.energy > net_energy_forces(net)[0] else failed.network
+
+
 def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[MinimizeResult, dict]:
     """The robust alternative where a method failed, the cheaper stage first.
 
-    1. Newton from the failed end point (if it is finite, else from ``net``), continued while
+    1. Newton from the failed end point (unless it is not finite or lies above the input's
+       energy, as a diverged FIRE or MD leaves it: then from ``net``), continued while
        it makes progress: in blocks of ``CONTINUE_BLOCK`` (100) iterations, each of which must
        lower max|F| by 20 % or more (and so must the failed Newton's last 100), at most
        ``CONTINUE_ITERATIONS`` (1000).  Measured (``validation/bench_fallback.py``): of 20
@@ -174,9 +186,10 @@ def fallback(net, failed: MinimizeResult, ftol: float, progress=None) -> tuple[M
     import time
 
     t0 = time.perf_counter()
-    start = failed.network if np.isfinite(failed.max_force) else net
+    start = _fallback_start(net, failed)
     res, continued = _continue_newton(start, failed, ftol)
     record = {"method": failed.method, "failure": failed.message, "residual": float(failed.max_force),
+              "start": "input" if start is net else "failed end point",
               "fallback": "newton continued", "continued_iterations": continued,
               "fire_steps": 0, "newton_iterations": 0}
     if res is None or not res.converged:
