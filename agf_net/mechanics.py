@@ -661,17 +661,19 @@ def wrapped_max_force(net: Network, max_force_now: float, ftol: float) -> float 
     0.05 (stiffness 400) a helper found a run's snapshot at max|F| = 1.02e-12 whose
     equilibrium in memory had 9.2e-13.  Only where ``max_force_now`` plus the bound
     ``4 eps max|x| / d_min^2`` exceeds ``ftol`` are the wrapped forces evaluated (at factor
-    0.6: end points within ~1e-13 of ftol).  ``|x|`` is the larger of the unwrapped and
-    the wrapped coordinate.
+    0.6: end points within ~1e-13 of ftol).  ``max|x|`` is that of the unwrapped positions or
+    the largest periodic length (a wrapped coordinate's bound), whichever is larger.
     """
+    # the ulps of the unwrapped and of the wrapped coordinates (below a periodic length): a disk
+    # at x = -1e-4 wraps to about Lx, whose ulp is what the force sees (a helper's find: a bound
+    # from the unwrapped |x| alone passed a written file at 10 ftol)
+    reach = max(float(np.max(np.abs(net.pos))), float(np.max(net.box.lengths[net.box.periodic], initial=0.0)))
+    with np.errstate(divide="ignore", over="ignore"):  # a tiny disk: an infinite bound, forces evaluated
+        bound = 4.0 * EPS * reach / np.min(net.diam) ** 2
+    if max_force_now + bound <= ftol:
+        return None
     wrapped = net.box.wrap(net.pos)
     if np.array_equal(wrapped, net.pos):
-        return None
-    # the ulps of both: a disk at x = -1e-4 wraps to about Lx, whose ulp is what the force sees
-    # (a helper's find: a bound from the unwrapped |x| alone passed a written file at 10 ftol)
-    with np.errstate(divide="ignore", over="ignore"):  # a tiny disk: an infinite bound, forces evaluated
-        bound = 4.0 * EPS * max(np.max(np.abs(net.pos)), np.max(np.abs(wrapped))) / np.min(net.diam) ** 2
-    if max_force_now + bound <= ftol:
         return None
     return max_force(net_energy_forces(net.with_positions(wrapped))[1])
 
