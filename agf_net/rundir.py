@@ -172,7 +172,6 @@ class OutDir:
                 break
         self.created = []
 
-
     def _unlock(self) -> None:
         if self.lock is not None:
             os.close(self.lock)
