@@ -40,10 +40,6 @@ def _chain_numbers(result, n: int = 100) -> dict:
     return {"n_star": measure_run(result, result.frames[0].network, [0])[0]["n_star"]}
 
 
-def _cell(v, spec: str) -> str:
-    return "-" if v is None else format(v, spec)
-
-
 def _frame_at(result, n):
     """The first equilibrium with at least n constricted (None if never reached)."""
     for fr in result.frames:
@@ -280,6 +276,8 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
              "| beta | stop reason | n reached | steps (idle) | equilibria | run s | ms / equilibrium | "
              "n* | at n = 100: largest | <z_c> | f3+ |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    from .analysis_cli import _fmt as _cell  # "-" for None, as analyze's table
+
     for beta in BETAS:
         sec, s = timings[beta]
         m = _chain_numbers(results[beta])
