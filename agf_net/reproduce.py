@@ -73,7 +73,8 @@ def _movies(jobs, results):
             keep = sorted(set(int(round(x)) for x in
                               [i * (len(frs) - 1) / (MOVIE_FRAMES - 1) for i in range(MOVIE_FRAMES)]))
             frs = [frs[i] for i in keep]
-        return [(fr.network, fr.stress) for fr in frs]
+        # each frame says its beta (a helper could not tell the Movie 2 GIFs apart by their frames)
+        return [(fr.network, fr.stress, f"{F.beta_label(beta)}, {F.n_label(fr.n)}") for fr in frs]
 
     workers = min(len(jobs), os.cpu_count() or 1)
     if workers <= 1:
