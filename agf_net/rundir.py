@@ -8,11 +8,13 @@ from a concurrent command's by the ``flock`` every writer holds on its own.
 """
 from __future__ import annotations
 
+import contextlib
 import errno
 import math
 import os
 import re
 import shutil
+import signal
 import tempfile
 import time
 from pathlib import Path
@@ -93,6 +95,18 @@ def check_out_dir(out, overwrite: bool | None, marker: str) -> Path:
     return out
 
 
+@contextlib.contextmanager
+def _signals_held():
+    """SIGINT and SIGTERM held back (delivered when the block ends), so that the block's
+    bookkeeping is not cut in half by the exception they raise."""
+    held = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 def _short(name: str) -> str:
     """At most 200 bytes of ``name`` (UTF-8), so that a suffix keeps it below the 255-byte limit."""
     return name.encode()[:200].decode("utf-8", "ignore")
@@ -120,25 +134,30 @@ class OutDir:
                 p.mkdir()
                 self.created.append(p)
             # (a name of up to 255 bytes must leave room for the suffix)
-            self.tmp, self.lock = self._locked_partial()
+            self._locked_partial()
+            remove_stale_partials(self.out, keep=self.tmp)
         except OSError as exc:
             self.discard()
             where = Path(exc.filename).parent if exc.filename else self.out.parent
             raise InputError(f"--out {self.out}: cannot create a directory in {where} "
                              f"({exc.strerror or exc.__class__.__name__})") from None
-        remove_stale_partials(self.out, keep=self.tmp)
+        except BaseException:  # Ctrl-C or SIGTERM right after the folder was made
+            self.discard()
+            raise
         return self.tmp
 
-    def _locked_partial(self):
-        """A new partial folder and the descriptor of its lock.  Another command's
-        :func:`remove_stale_partials` may lock and remove the folder in the instant between
-        ``mkdtemp`` and our lock: then we take a new one."""
+    def _locked_partial(self) -> None:
+        """A new partial folder (``self.tmp``) and the descriptor of its lock (``self.lock``).
+        Another command's :func:`remove_stale_partials` may lock and remove the folder in the
+        instant between ``mkdtemp`` and our lock: then we take a new one."""
         for _ in range(10):
-            tmp = Path(tempfile.mkdtemp(prefix=_short(self.out.name) + ".partial-", dir=self.out.parent))
+            with _signals_held():  # a Ctrl-C / SIGTERM between mkdir and the assignment would leak it
+                self.tmp = Path(tempfile.mkdtemp(prefix=_short(self.out.name) + ".partial-", dir=self.out.parent))
             try:
-                return tmp, io.lock_nowait(tmp)
+                self.lock = io.lock_nowait(self.tmp)
+                return
             except (BlockingIOError, FileNotFoundError):
-                continue
+                self.tmp = None  # (the other command removes it)
         raise BlockingIOError(errno.EAGAIN, "cannot lock a new partial folder", str(self.out.parent))
 
     def commit(self) -> None:

@@ -902,3 +902,19 @@ def test_reproduce_reports_n_star_and_the_neighbour_counts():
     for key in ("largest", "mean_constricted_neighbors", "frac_neighbors_3plus"):
         assert got[key] == m[key], key
     assert _chain_numbers(res, 10**6) == {"n_star": want}
+
+
+def test_an_interrupt_while_the_partial_folder_is_made_leaves_nothing(tmp_path, monkeypatch):
+    """Ctrl-C or SIGTERM arriving right after the partial folder exists (here: while it is being
+    locked) removes it: OutDir.open cleans up on any exception, and knows the folder as soon as
+    it exists (a fresh clone's SIGTERM test once left one, signalled in that instant)."""
+    from agf_net import io as agf_io
+    from agf_net.rundir import OutDir
+
+    def interrupted(path):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(agf_io, "lock_nowait", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        OutDir(tmp_path / "sub" / "r").open()
+    assert list(tmp_path.iterdir()) == []  # neither the partial folder nor the parent it made
