@@ -268,17 +268,17 @@ def _reproduce_into(out: Path, base: dict, progress: bool, movies: bool, t0: flo
         _movies(jobs, results)
     t_fig = time.perf_counter() - tf
     total = time.perf_counter() - t0
+    from .analysis_cli import _fmt as _cell  # "-" for None, as analyze's table
+
     lines = ["# agf-net reproduce", "",
              f"Packing: N = {initial[1]['n_disks']}, phi = {initial[1].get('phi', float('nan')):.4f}, "
              f"{initial[1]['n_bonds']} bonds, {initial[1]['n_active_initial']} active disks initially "
              f"(the paper: 258).", "",
-             f"Hexatic order of the initial bonds: psi6 global {initial[1]['initial_psi6_global']:.3f}, "
-             f"local {initial[1]['initial_psi6_local']:.3f} (README, The model).", "",
+             f"Hexatic order of the initial bonds: psi6 global {_cell(initial[1]['initial_psi6_global'], '.3f')}, "
+             f"local {_cell(initial[1]['initial_psi6_local'], '.3f')} (README, The model).", "",
              "| beta | stop reason | n reached | steps (idle) | equilibria | run s | ms / equilibrium | "
              "n* | at n = 100: largest | <z_c> | f3+ |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    from .analysis_cli import _fmt as _cell  # "-" for None, as analyze's table
-
     for beta in BETAS:
         sec, s = timings[beta]
         m = _chain_numbers(results[beta])

@@ -317,12 +317,18 @@ class Equilibrator:
         fw = mech.wrapped_max_force(res.network, res.max_force, self.ftol)
         if fw is None or fw <= self.ftol:
             return res
-        net = res.network
-        again = solver.minimize(net.with_positions(net.box.wrap(net.pos)))
+        wrapped = res.network.with_positions(res.network.box.wrap(res.network.pos))
+        again = solver.minimize(wrapped)
         self.iterations += again.iterations
-        if not (again.converged and self._certified(solver, again)):
-            return not_as_written(res, fw, again)
-        return again
+        if again.converged and self._certified(solver, again):
+            return again
+        if not again.converged and not again.at_saddle:  # the robust path before a run ends
+            again = self._fallback(wrapped, again)
+            if again.converged and self._certified(solver, again):
+                fw_again = mech.wrapped_max_force(again.network, again.max_force, self.ftol)
+                if fw_again is None or fw_again <= self.ftol:  # (its disks may have left the box again)
+                    return again
+        return not_as_written(res, fw, again)
 
     def _fallback(self, net: Network, failed):
         """A robust alternative when the primary method fails (:func:`agf_net.solvers.fallback`:

@@ -8,13 +8,12 @@ from a concurrent command's by the ``flock`` every writer holds on its own.
 """
 from __future__ import annotations
 
-import contextlib
 import errno
 import math
 import os
 import re
+import secrets
 import shutil
-import signal
 import tempfile
 import time
 from pathlib import Path
@@ -23,6 +22,9 @@ from pathlib import Path
 from . import io
 from .errors import InputError
 from .scene import to_toml
+
+
+PARTIAL_MARKER = ".agf-net-partial"  # in every partial folder until commit: only such folders are removed
 
 
 class SnapshotWriter:
@@ -95,18 +97,6 @@ def check_out_dir(out, overwrite: bool | None, marker: str) -> Path:
     return out
 
 
-@contextlib.contextmanager
-def _signals_held():
-    """SIGINT and SIGTERM held back (delivered when the block ends), so that the block's
-    bookkeeping is not cut in half by the exception they raise."""
-    held = {signal.SIGINT, signal.SIGTERM}
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-
-
 def _short(name: str) -> str:
     """At most 200 bytes of ``name`` (UTF-8), so that a suffix keeps it below the 255-byte limit."""
     return name.encode()[:200].decode("utf-8", "ignore")
@@ -150,19 +140,29 @@ class OutDir:
         """A new partial folder (``self.tmp``) and the descriptor of its lock (``self.lock``).
         Another command's :func:`remove_stale_partials` may lock and remove the folder in the
         instant between ``mkdtemp`` and our lock: then we take a new one."""
-        for _ in range(10):
-            with _signals_held():  # a Ctrl-C / SIGTERM between mkdir and the assignment would leak it
-                self.tmp = Path(tempfile.mkdtemp(prefix=_short(self.out.name) + ".partial-", dir=self.out.parent))
+        prefix = _short(self.out.name) + ".partial-"
+        for _ in range(100):
+            # the name is recorded before the folder exists, so that an interrupt at any point
+            # leaves nothing discard() does not know of (a signal mask would not hold it off
+            # once another thread runs: a reviewer's find)
+            self.tmp = self.out.parent / (prefix + secrets.token_hex(4))
             try:
+                os.mkdir(self.tmp, 0o700)
+            except FileExistsError:
+                self.tmp = None
+                continue
+            try:
+                (self.tmp / PARTIAL_MARKER).write_text(f"{os.getpid()}\n")
                 self.lock = io.lock_nowait(self.tmp)
                 return
             except (BlockingIOError, FileNotFoundError):
                 self.tmp = None  # (the other command removes it)
-        raise BlockingIOError(errno.EAGAIN, "cannot lock a new partial folder", str(self.out.parent))
+        raise BlockingIOError(errno.EAGAIN, "cannot lock a new partial folder", str(self.out.parent / (prefix + "*")))
 
     def commit(self) -> None:
         """Move the results into place; an old directory (``--overwrite``) is moved aside
         first and removed only once the new one is in place."""
+        (self.tmp / PARTIAL_MARKER).unlink(missing_ok=True)
         os.chmod(self.tmp, 0o777 & ~io.umask())
         old = None
         if self.out.exists():
@@ -200,10 +200,13 @@ class OutDir:
 def remove_stale_partials(out: Path, keep=None) -> list:
     """Remove the ``out.partial-*`` folders left by killed writers of ``out``; return them.
 
-    Only folders named as :class:`OutDir` names them (the prefix and mkdtemp's
-    eight-character suffix) whose ``flock`` can be taken are removed: a live writer holds
-    its folder's lock, and the kernel drops it when the writer dies.  On a file system
-    without locks nothing is removed.
+    Only folders named as :class:`OutDir` names them (the prefix and an eight-character
+    suffix), holding its marker file ``PARTIAL_MARKER``, owned by this user and whose
+    ``flock`` can be taken are removed: a live writer holds its folder's lock, and the
+    kernel drops it when the writer dies.  On a file system without locks nothing is
+    removed.  Not safe where ``flock`` is local to each node of a cluster file system
+    (BeeGFS by default, Lustre with ``localflock``) and one user writes the same ``DIR``
+    from two nodes at once; NFS and local file systems are fine.
     """
     name = re.compile(re.escape(_short(out.name) + ".partial-") + r"[a-z0-9_]{8}")
     removed = []
@@ -214,7 +217,9 @@ def remove_stale_partials(out: Path, keep=None) -> list:
     for p in siblings:
         if p == keep or not name.fullmatch(p.name) or p.is_symlink() or not p.is_dir():
             continue
-        try:
+        try:  # only agf-net's own partial folders (the marker), and only this user's
+            if p.stat().st_uid != os.getuid() or not (p / PARTIAL_MARKER).is_file():
+                continue
             fd = io.lock_nowait(p)
         except OSError:  # BlockingIOError: its writer is alive; else it went or is unreadable
             continue

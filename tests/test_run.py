@@ -419,7 +419,10 @@ def test_a_source_in_a_folder_of_undecodable_bytes_is_refused_in_one_line(small_
     import shutil
 
     folder = os.fsencode(tmp_path) + b"/\xff"
-    os.mkdir(folder)
+    try:
+        os.mkdir(folder)
+    except OSError:  # a file system that takes UTF-8 names only (APFS, ZFS utf8only)
+        pytest.skip("this file system refuses names that are not UTF-8")
     shutil.copy(small_run / "snapshots" / "n000.npz", os.fsdecode(folder + b"/ic.npz"))
     scene = os.fsdecode(folder + b"/s.toml")
     Path(scene).write_text('[packing]\nsource = "ic.npz"\n[run]\nn_target = 3\n', encoding="utf-8")
@@ -863,7 +866,7 @@ def test_a_killed_writers_partial_folder_is_removed_by_the_next_one(tmp_path):
     live = _writer(out, "wait")
     live_tmp = Path(live.stdout.readline().strip())
     others = [tmp_path / "r.partial-notes.txt", tmp_path / "r.partial-abc", tmp_path / "rr.partial-abcdefgh",
-              tmp_path / "r.old-abcdefgh"]
+              tmp_path / "r.old-abcdefgh", tmp_path / "r.partial-20241201"]  # the last: named alike, no marker
     for p in others:
         p.mkdir()
     try:

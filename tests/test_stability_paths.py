@@ -455,10 +455,10 @@ def test_fallback_from_a_stationary_saddle_does_not_loop():
 @pytest.mark.parametrize("scale", [1.0, 1e4])
 def test_the_certificate_slack_does_not_depend_on_the_unit_of_length(scale):
     """The straight ring of four disks compressed by 3e-5, a saddle (transverse curvature
-    -strain / d^2), with a residual force of 0.9e-12 / scale: certified as a minimum nowhere.
+    -strain / d^2), with a residual force of 0.9e-12: certified as a minimum nowhere.
     With the slack 10 max|F| (no length in it) the ring in units 1e4 times larger passed
     (eigenvalue -1.2e-12 against a slack of 9e-12; a helper's find); the slack is now
-    10 max|F| / d, so the rule is the same in any unit."""
+    10 max|F| / d_max, so the rule is the same in any unit."""
     from agf_net.solvers.result import MinimizeResult
 
     s = 1 - 3e-5
@@ -468,7 +468,7 @@ def test_the_certificate_slack_does_not_depend_on_the_unit_of_length(scale):
     net = Network(pos, scale * np.ones(4), [[0, 1], [1, 2], [2, 3], [0, 3]], box)
     E, F = mech.energy_forces(net.pos, net, mech.PairList(net))
     f = mech.max_force(F)
-    assert f == pytest.approx(0.9e-12 / scale, rel=1e-2)
+    assert f == pytest.approx(0.9e-12, rel=1e-2, abs=0)  # the same residual force in both units
     assert min_eig(net) * scale**2 == pytest.approx(-1.2e-4, rel=0.1)  # the same saddle in both units
     res = MinimizeResult(net, E, f, 1, True, "converged", [f], "md", {})
     assert not NewtonSolver().certify(res)

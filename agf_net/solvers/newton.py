@@ -135,7 +135,7 @@ ZERO_MODE_SHIFT = 1e-10  # relative diagonal floor of every factorisation (with 
 FLOPPY_SHIFT = 1e-8  # local shift of dangling disks, relative to the bond stiffness eps/d^2 ~ 1
 NEGATIVE_CURVATURE_AFTER = 3  # failed factorisations in one step before it gets a negative-curvature part
 INVERSE_ITERATIONS = 2  # refinement of that direction with the shifted factorisation
-CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force and inverse median diameter
+CURVATURE_PER_FORCE = 10.0  # certificate slack per unit residual force and inverse largest diameter
 ROUNDOFF_REACH = 10.0  # a failure within this factor of the forces' round-off is said to be at it
 # Hessian-pattern padding (``contact_margin=None``): near non-bonded pairs enter the pattern with
 # a gap below 0.3 for networks under 1000 disks, below 0.1 from there on.  Mean equilibrium of
@@ -210,15 +210,16 @@ def _dangling(on, touch, cand, net: Network, plist):
 
 
 def certificate_slack(net, force: float) -> float:
-    """``CURVATURE_PER_FORCE * force / d``, ``d`` the median diameter: the curvature down to
+    """``CURVATURE_PER_FORCE * force / d``, ``d`` the largest diameter: the curvature down to
     which a state stationary to max|F| = ``force`` is taken as next to a minimum (the residual
     tensions ``t ~ force`` give its mechanisms geometric stiffnesses ``t / r``, and ``r ~ d``;
     the division keeps the rule independent of the unit of length: a helper's ring scaled by
     1e4 was certified at eigenvalue -1.2e-12 and max|F| 9e-13 when the slack was ``10 f``).
-    0 for a non-finite force."""
+    The largest diameter, not the median, so that constricting half the disks does not move
+    it (a reviewer's find).  0 for a non-finite force."""
     if not math.isfinite(force):
         return 0.0
-    return CURVATURE_PER_FORCE * float(force) / float(np.median(net.diam))
+    return CURVATURE_PER_FORCE * float(force) / float(np.max(net.diam))
 
 
 class NewtonSolver:

@@ -98,7 +98,8 @@ class MinimizeResult:
 def not_as_written(res: MinimizeResult, wrapped_force: float, again: MinimizeResult) -> MinimizeResult:
     """The answer where an equilibrium meets ftol only with unwrapped positions: files hold
     wrapped ones (:func:`agf_net.mechanics.wrapped_max_force`), and ``again``, the method
-    re-run from the wrapped positions, did not converge.  Not converged, with the wrapped
+    re-run from the wrapped positions (and, in a run, the fallback), did not converge or was not
+    certified a minimum.  Not converged, with the wrapped
     state and its max|F| ``wrapped_force``, so that the caller says so (never a file quietly
     above ftol)."""
     from dataclasses import replace
@@ -112,4 +113,5 @@ def not_as_written(res: MinimizeResult, wrapped_force: float, again: MinimizeRes
                    iterations=res.iterations + again.iterations,
                    message=f"converged unwrapped (max|F| = {res.max_force:.3e}), but wrapping the positions "
                            f"into the box, as files hold them, gives max|F| = {wrapped_force:.3e}, and "
-                           f"{again.method} from there did not converge ({again.message})")
+                           f"{again.method} from there " + (f"did not converge ({again.message})" if not again.converged
+                                                             else "ended where it was not certified a minimum"))
