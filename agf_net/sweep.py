@@ -197,12 +197,6 @@ def run_record(path: Path) -> dict | None:
     return record
 
 
-def finished_rows(path: Path) -> list | None:
-    """The table rows of a finished run's ``runs/ID.json``, or None (see :func:`run_record`)."""
-    record = run_record(path)
-    return None if record is None else record["rows"]
-
-
 def covered_rows(record: dict | None, metrics_n) -> list | None:
     """The rows of a run record at the sweep's ``metrics_n``, or None when the run must be done
     (again): no record, or one measured at other n.  A run is keyed by its scene, which
@@ -314,9 +308,10 @@ def _sweep_in(spec, out: Path, scheduler, workers, progress) -> dict:
     finished = set()
     for item in spec["runs"]:
         path = out / "runs" / f"{item['id']}.json"
-        if reusable_rows(path, spec["metrics_n"]) is not None:
+        record = run_record(path)  # read once
+        if covered_rows(record, spec["metrics_n"]) is not None:
             finished.add(item["id"])
-        elif finished_rows(path) is not None:
+        elif record is not None:
             warnings.warn(f"{path} was measured at other n than sweep.metrics_n: that run is done again",
                           RuntimeWarning, stacklevel=2)
         elif path.exists():

@@ -137,7 +137,6 @@ def test_cli_and_protocol_entry_points_are_wrapped(two_threads, monkeypatch, tmp
         raise RuntimeError("stop")
 
     monkeypatch.setattr(run, "initial_network", first_step)
-    monkeypatch.setattr(sweep, "finished_rows", lambda path: None)
     with pytest.raises(RuntimeError):
         sweep.run_group([{"id": "x", "scene": scene}], [], str(tmp_path))
     assert seen == [(1,) * len(_threads())] and set(_threads()) == {2}

@@ -7,6 +7,8 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import random_network
+from test_stability_paths import compressed_ring
 
 SWEEP = """
 [sweep]
@@ -363,19 +365,6 @@ def test_disk_index_n_and_factor_zero_are_input_errors():
             constrict(net, [0], factor)
 
 
-def _random_network(n=12, seed=0, L=(6.0, 6.0)):
-    """As tests/conftest.py's random_network: bonds and overlapping non-bonded pairs."""
-    from agf_net.box import Box
-    from agf_net.network import Network, pairs_within
-
-    rng = np.random.default_rng(seed)
-    pos = rng.random((n, 2)) * np.array(L)
-    diam = rng.choice([1.0, 1.1], size=n)
-    box = Box(L, (True, False))
-    pairs = pairs_within(pos, box, 1.6)
-    return Network(pos, diam, pairs[rng.random(len(pairs)) < 0.5], box)
-
-
 @pytest.mark.parametrize("method", ["lbfgs", "newton", "fire"])
 def test_history_has_one_entry_per_iteration_after_the_start(method):
     """MinimizeResult.history is max|F| at the start and after every iteration: its length is
@@ -384,7 +373,7 @@ def test_history_has_one_entry_per_iteration_after_the_start(method):
     from agf_net.solvers import relax
 
     for seed in range(3):
-        res = relax(_random_network(seed=seed), method=method, ftol=1e-10)
+        res = relax(random_network(seed=seed), method=method, ftol=1e-10)
         assert res.converged and res.iterations > 0
         assert len(res.history) == res.iterations + 1, (seed, len(res.history), res.iterations)
         assert res.history[-1] == res.max_force
@@ -438,16 +427,6 @@ def test_md_check_every_zero_is_an_input_error():
     assert make_solver("md", check_every=1).check_every == 1
 
 
-def _ring(n=6, a=0.8, kick=0.05):
-    """tests/test_stability_paths.py's compressed ring: its straight state is a stationary saddle."""
-    from agf_net import Box, Network
-
-    pos = np.column_stack([a * np.arange(n), np.full(n, 1.0)])
-    pos[1, 0] += kick
-    bonds = np.sort(np.array([[i, (i + 1) % n] for i in range(n)]), axis=1)
-    return Network(pos, np.ones(n), bonds, Box([a * n, 5.0], (True, False)))
-
-
 def test_newton_with_the_cheap_end_rule_still_refuses_a_saddle():
     """certify_end=False (the run loop's rule) trusts the last factorisation only if it was of the
     unshifted Hessian; a run along the straight ring (no negative-curvature step) ends at the
@@ -456,7 +435,7 @@ def test_newton_with_the_cheap_end_rule_still_refuses_a_saddle():
     from agf_net import mechanics as mech
     from agf_net.solvers.newton import NewtonSolver
 
-    res = NewtonSolver(ftol=1e-12, certify_end=False, negative_curvature=False).minimize(_ring())
+    res = NewtonSolver(ftol=1e-12, certify_end=False, negative_curvature=False).minimize(compressed_ring())
     assert np.linalg.eigvalsh(mech.hessian(res.network).toarray())[0] < -0.5  # it is at the saddle
     assert not res.converged and "not a minimum" in res.message and not res.stats["end_covered"]
 
@@ -547,6 +526,6 @@ def test_a_step_that_needed_a_shift_is_not_reported_unshifted():
     which called every step that started unshifted unshifted)."""
     from agf_net.solvers import make_solver
 
-    res = make_solver("linear", ftol=1e-12).minimize(_ring())
+    res = make_solver("linear", ftol=1e-12).minimize(compressed_ring())
     assert res.stats["shifts"] and res.stats["last_shift"] > 0.1
     assert res.stats["unshifted_last"] is False
